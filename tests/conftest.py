@@ -17,7 +17,7 @@ def shared_dir() -> Path:
 
 @pytest.fixture(scope="session")
 def conformance_dir() -> Path:
-    """../shared/bml-conformance/bml-1 (the BMLRealizerTester cases, read in place, never copied)."""
+    """shared/bml-conformance/bml-1: the BMLRealizerTester cases, read in place."""
     path = shared_dir() / "bml-conformance" / "bml-1"
     if not path.is_dir():
         pytest.fail(f"BML conformance cases not found at {path}; set GAZE_REALIZER_SHARED")
