@@ -1,0 +1,105 @@
+"""Reading one element's attributes: typed values with a warning (and the default) when bad,
+and a warning for every attribute nobody read."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+from lxml import etree
+
+from bml.errors import CUSTOM_ATTRIBUTE_NOT_SUPPORTED, PARSING_FAILURE
+from bml.names import attribute_name
+from bml.syncref import parse_number
+
+Warn = Callable[[str, str], None]
+
+
+class Attrs:
+    """The attributes of `element` under normalised names ('target', 'sbm:joint-range', ...)."""
+
+    def __init__(self, element: etree._Element, what: str, warn: Warn) -> None:
+        self.what = what
+        self.warn = warn
+        self.values: dict[str, str] = {}
+        for qname, value in element.attrib.items():
+            self.values[attribute_name(qname)] = value
+        self.used: set[str] = set()
+
+    def has(self, name: str) -> bool:
+        return name in self.values
+
+    def text(self, name: str) -> str | None:
+        self.used.add(name)
+        return self.values.get(name)
+
+    def ignore(self, *names: str) -> None:
+        self.used.update(names)
+
+    def number(
+        self,
+        name: str,
+        *,
+        minimum: float | None = None,
+        maximum: float | None = None,
+        positive: bool = False,
+    ) -> float | None:
+        """A finite number within the bounds; a warning naming the attribute, and None, if not."""
+        raw = self.text(name)
+        if raw is None:
+            return None
+        expected = _expected(minimum, maximum, positive)
+        try:
+            value = parse_number(raw, name)
+        except ValueError:
+            self.bad(name, raw, expected)
+            return None
+        if (
+            (positive and value <= 0)
+            or (minimum is not None and value < minimum)
+            or (maximum is not None and value > maximum)
+        ):
+            self.bad(name, raw, expected)
+            return None
+        return value
+
+    def numbers(self, name: str) -> list[float] | None:
+        """Whitespace- or comma-separated finite numbers; a warning and None if any is bad."""
+        raw = self.text(name)
+        if raw is None:
+            return None
+        tokens = raw.replace(",", " ").split()
+        try:
+            values = [parse_number(t, name) for t in tokens]
+        except ValueError:
+            self.bad(name, raw, "numbers separated by spaces")
+            return None
+        if not tokens or not all(math.isfinite(v) for v in values):
+            self.bad(name, raw, "numbers separated by spaces")
+            return None
+        return values
+
+    def bad(self, name: str, raw: str, expected: str, default: str = "the default") -> None:
+        self.warn(
+            PARSING_FAILURE,
+            f"{self.what}: {name}={raw!r} is not valid; expected {expected}; using {default}",
+        )
+
+    def finish(self) -> None:
+        """Warn once for each attribute that was not read."""
+        for name in self.values:
+            if name not in self.used and not name.startswith("{http://www.w3.org/"):
+                self.warn(
+                    CUSTOM_ATTRIBUTE_NOT_SUPPORTED,
+                    f"{self.what}: attribute {name!r} is not supported and was ignored",
+                )
+
+
+def _expected(minimum: float | None, maximum: float | None, positive: bool) -> str:
+    if positive:
+        return "a number > 0"
+    if minimum is not None and maximum is not None:
+        return f"a number in [{minimum:g}, {maximum:g}]"
+    if minimum is not None:
+        return f"a number >= {minimum:g}"
+    return "a number"

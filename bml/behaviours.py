@@ -1,0 +1,269 @@
+"""Behaviour elements as Drafts: what each kind is, its sync points and default timing."""
+
+from __future__ import annotations
+
+import re
+
+from lxml import etree
+
+from bml.attrs import Attrs, Warn
+from bml.errors import (
+    BEHAVIOR_TYPE_NOT_SUPPORTED,
+    CANNOT_CREATE_BEHAVIOR,
+    CUSTOM_BEHAVIOUR_NOT_SUPPORTED,
+    PARSING_FAILURE,
+)
+from bml.gazespec import read_gaze
+from bml.names import CORE_NAMESPACES, element_namespace, local_name
+from bml.plan import HeadSpec, SaccadeSpec, SpeechSpec
+from bml.schedule import Draft
+from bml.syncref import SyncRef, SyncRefError, parse_number, parse_syncref
+from bml.timing import (
+    GAZE_HOLD_S,
+    OTHER_DURATION_S,
+    SACCADE_MODE_S,
+    SACCADE_S,
+    Segment,
+    fraction_segments,
+    head_segments,
+    head_syncs,
+    predicted_shift_s,
+    seconds_per_word,
+)
+
+# Default sync points of the behaviours we only schedule (BMLRealizerTester DefaultSyncPoints).
+_STROKED = ("start", "ready", "strokeStart", "stroke", "strokeEnd", "relax", "end")
+_OTHER_SYNCS = {
+    "gesture": _STROKED,
+    "pointing": _STROKED,
+    "face": ("start", "attackPeak", "relax", "end"),
+    "faceLexeme": ("start", "attackPeak", "relax", "end"),
+    "faceFacs": ("start", "attackPeak", "relax", "end"),
+    "posture": ("start", "ready", "relax", "end"),
+}
+_GAZE_SYNCS = ("start", "ready", "relax", "end")
+_MAX_REPETITION = 100
+_WORD = re.compile(r"\w[\w'’-]*")
+_SYNC_ALIASES = {"stroke_start": "strokeStart", "stroke_end": "strokeEnd"}
+
+
+def read_behaviour(
+    element: etree._Element,
+    beh_id: str,
+    *,
+    block_id: str,
+    smartbody: bool,
+    words_per_minute: float,
+    warn: Warn,
+) -> Draft | None:
+    """A Draft for one behaviour element, or None when it cannot be scheduled at all (after a
+    warning). Unsupported behaviours give a warning and a Draft with supported=False."""
+    tag = local_name(element.tag)
+    what = f"<{tag} id={beh_id!r}>"
+    ns = element_namespace(element.tag)
+    if ns not in CORE_NAMESPACES or tag not in _READERS:
+        custom = ns not in CORE_NAMESPACES
+        warn(
+            CUSTOM_BEHAVIOUR_NOT_SUPPORTED if custom else BEHAVIOR_TYPE_NOT_SUPPORTED,
+            f"{what}: this realizer does not perform <{tag}> behaviours; the rest of the "
+            "block runs",
+        )
+        syncs = _OTHER_SYNCS.get(tag, ("start", "end"))
+        draft = Draft(beh_id, "other", syncs, fraction_segments(syncs, OTHER_DURATION_S))
+        draft.supported = False
+        draft.refs = _quiet_refs(element, syncs)
+        return draft if draft.refs is not None else None
+    attrs = Attrs(element, what, warn)
+    attrs.ignore("id")
+    draft = _READERS[tag](element, beh_id, attrs, smartbody, words_per_minute, warn)
+    if draft is None:
+        return None
+    refs = _sync_refs(attrs, draft.syncs, warn)
+    if refs is None:
+        return None
+    draft.refs = refs
+    attrs.finish()
+    return draft
+
+
+def _sync_refs(attrs: Attrs, syncs: tuple[str, ...], warn: Warn) -> dict[str, SyncRef] | None:
+    refs: dict[str, SyncRef] = {}
+    for name, raw in attrs.values.items():
+        sync = _SYNC_ALIASES.get(name, name)
+        if sync not in syncs or sync.startswith("stroke:"):
+            continue
+        attrs.ignore(name)
+        try:
+            refs[sync] = parse_syncref(raw)
+        except SyncRefError as exc:
+            warn(PARSING_FAILURE, f"{attrs.what}: {name}: {exc}; the behaviour is dropped")
+            return None
+    return refs
+
+
+def _quiet_refs(element: etree._Element, syncs: tuple[str, ...]) -> dict[str, SyncRef] | None:
+    refs: dict[str, SyncRef] = {}
+    for name, raw in element.attrib.items():
+        sync = _SYNC_ALIASES.get(name, name)
+        if sync in syncs:
+            try:
+                refs[sync] = parse_syncref(raw)
+            except SyncRefError:
+                return None
+    return refs
+
+
+def _gaze(element, beh_id, attrs: Attrs, smartbody, wpm, warn) -> Draft | None:
+    # SmartBody gazes persist until replaced: so does a SmartBody-dialect gaze with no relax/end.
+    permanent = smartbody and not attrs.has("end") and not attrs.has("relax")
+    spec = read_gaze(element, attrs, permanent=permanent, warn=warn)
+    if spec is None:
+        return None
+    shift = _shift_time(spec)
+    hold, back = (0.0, 0.0) if permanent else (GAZE_HOLD_S, shift)
+    segments = [Segment(shift, elastic=False), Segment(hold), Segment(back, elastic=False)]
+    return Draft(beh_id, "gaze", _GAZE_SYNCS, segments, output=_GAZE_SYNCS, spec=spec)
+
+
+def _gaze_shift(element, beh_id, attrs: Attrs, smartbody, wpm, warn) -> Draft | None:
+    spec = read_gaze(element, attrs, permanent=True, warn=warn)
+    if spec is None:
+        return None
+    syncs = ("start", "end")
+    segments = [Segment(_shift_time(spec), elastic=False)]
+    return Draft(beh_id, "gazeShift", syncs, segments, output=syncs, spec=spec)
+
+
+def _shift_time(spec) -> float:
+    return predicted_shift_s(
+        eyes_only=spec.low == "EYES",
+        head_speed=spec.head_speed,
+        eye_speed=spec.eye_speed,
+        time_hint=spec.time_hint,
+    )
+
+
+def _head(element, beh_id, attrs: Attrs, smartbody, wpm, warn) -> Draft | None:
+    raw = attrs.text("lexeme")
+    if raw is None:
+        raw = attrs.text("type")
+    else:
+        attrs.ignore("type")
+    lexeme = (raw or "").strip().upper()
+    if lexeme not in ("NOD", "SHAKE", "TILT"):
+        warn(
+            CANNOT_CREATE_BEHAVIOR,
+            f"{attrs.what}: lexeme={raw!r} is not supported; expected NOD, SHAKE or TILT; "
+            "the behaviour is dropped",
+        )
+        return None
+    repetition = 1
+    rep_name = "repetition" if attrs.has("repetition") else "repeats"
+    rep = attrs.number(rep_name, minimum=1, maximum=_MAX_REPETITION)
+    if rep is not None:
+        if rep != int(rep):
+            attrs.bad(rep_name, attrs.values[rep_name], "a whole number of repetitions", "1")
+        else:
+            repetition = int(rep)
+    attrs.ignore("repeats", "repetition")
+    amount = attrs.number("amount", minimum=0.0, maximum=1.0)
+    spec = HeadSpec(lexeme=lexeme, repetition=repetition, amount=0.5 if amount is None else amount)
+    syncs = head_syncs(repetition)
+    output = tuple(s for s in syncs if not s.startswith("stroke:"))
+    return Draft(beh_id, "head", syncs, head_segments(lexeme, repetition), output=output, spec=spec)
+
+
+def _speech(element, beh_id, attrs: Attrs, smartbody, wpm, warn) -> Draft | None:
+    # SmartBody's speech carries a sound reference and a MIME type; timing comes from the text.
+    attrs.ignore("ref", "type")
+    text_el = next(
+        (c for c in element if isinstance(c.tag, str) and local_name(c.tag) == "text"), element
+    )
+    per_word = seconds_per_word(wpm)
+    state = {"t": 0.0, "words": []}
+    marks: dict[str, float] = {}
+    _walk_speech(text_el, state, marks, per_word, attrs.what, warn, top=True)
+    end = max(state["t"], per_word if not state["words"] else 0.0)
+    syncs = ("start", *marks, "end")
+    rigid = {**marks, "end": end}
+    spec = SpeechSpec(text=" ".join(state["words"]), marks=marks)
+    segments = [Segment(0.0) for _ in syncs[1:]]
+    return Draft(beh_id, "speech", syncs, segments, rigid=rigid, output=syncs, spec=spec)
+
+
+def _walk_speech(el, state, marks, per_word, what, warn, *, top: bool) -> None:
+    def words(text: str | None) -> None:
+        for word in _WORD.findall(text or ""):
+            state["words"].append(word)
+            state["t"] += per_word
+
+    if not top:
+        name = local_name(el.tag)
+        if name in ("sync", "mark"):
+            _mark(el, name, state, marks, what, warn)
+            words(el.tail)
+            return
+    words(el.text)
+    for child in el:
+        if isinstance(child.tag, str):
+            _walk_speech(child, state, marks, per_word, what, warn, top=False)
+            if local_name(child.tag) not in ("sync", "mark"):
+                words(child.tail)
+        else:
+            words(child.tail)
+
+
+def _mark(el, name, state, marks, what, warn) -> None:
+    mark_id = (el.get("id") if name == "sync" else el.get("name")) or el.get("id")
+    if not mark_id or ":" in mark_id or mark_id in ("start", "end") or mark_id in marks:
+        warn(
+            PARSING_FAILURE,
+            f"{what}: <{name}> needs a unique id other than start/end and without ':', "
+            f"got {mark_id!r}; ignored",
+        )
+        return
+    raw_time = el.get("time")
+    if raw_time is not None:
+        try:
+            given = parse_number(raw_time, "time")
+            if given < 0:
+                raise ValueError
+            state["t"] = given
+        except ValueError:
+            warn(
+                PARSING_FAILURE,
+                f"{what}: <{name} id={mark_id!r}> time={raw_time!r} is not valid; expected "
+                "seconds >= 0 from the speech start; using the time from the text",
+            )
+    marks[mark_id] = state["t"]
+
+
+def _wait(element, beh_id, attrs: Attrs, smartbody, wpm, warn) -> Draft | None:
+    duration = attrs.number("duration", minimum=0.0)
+    syncs = ("start", "end")
+    rigid = {} if duration is None else {"end": duration}
+    return Draft(beh_id, "wait", syncs, [Segment(0.0)], rigid=rigid, output=syncs, spec=None)
+
+
+def _saccade(element, beh_id, attrs: Attrs, smartbody, wpm, warn) -> Draft | None:
+    raw = attrs.text("mode")
+    mode = None
+    if raw is not None:
+        mode = raw.strip().upper()
+        if mode not in ("TALK", "LISTEN", "THINK"):
+            attrs.bad("mode", raw, "TALK, LISTEN or THINK", "the realizer's default")
+            mode = None
+    syncs = ("start", "end")
+    length = SACCADE_MODE_S if mode is not None else SACCADE_S
+    spec = SaccadeSpec(mode=mode)
+    return Draft(beh_id, "saccade", syncs, [Segment(length)], output=syncs, spec=spec)
+
+
+_READERS = {
+    "gaze": _gaze,
+    "gazeShift": _gaze_shift,
+    "head": _head,
+    "speech": _speech,
+    "wait": _wait,
+    "saccade": _saccade,
+}

@@ -1,0 +1,372 @@
+"""parse_block: BML text -> a validated, scheduled Block, or a BMLError.
+
+Accepted envelopes: <bml> in the BML 1.0 namespace, the old mindmakers namespace or none;
+SmartBody's <act><bml>...</bml></act>; and a bare behaviour element (<gaze target="X"/>), which
+becomes a block with a generated id. See docs/bml.md for everything understood.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+
+from lxml import etree
+
+from bml.attrs import Attrs
+from bml.behaviours import read_behaviour
+from bml.errors import (
+    CUSTOM_ATTRIBUTE_NOT_SUPPORTED,
+    IMPOSSIBLE_TO_SCHEDULE,
+    PARSING_FAILURE,
+    BMLError,
+)
+from bml.names import CORE_NAMESPACES, SBM_NS_PREFIX, element_namespace, local_name
+from bml.overlap import covered_gazes
+from bml.plan import Behaviour, Block, PlanWarning
+from bml.schedule import Constraint, Draft, Unsolvable, solve
+from bml.syncref import SyncRefError, parse_syncref
+from bml.timing import Segment
+from bml.xmlsafe import decode, load
+
+_auto_ids = itertools.count(1)
+_COMPOSITIONS = ("MERGE", "APPEND", "REPLACE")
+
+
+class _Warnings:
+    def __init__(self, block_id: str) -> None:
+        self.block_id = block_id
+        self.items: list[PlanWarning] = []
+
+    def add(self, type: str, id: str, text: str) -> None:
+        self.items.append(PlanWarning(type=type, id=id, text=text))
+
+    def bound(self, beh_id: str | None):
+        target = self.block_id if beh_id is None else f"{self.block_id}:{beh_id}"
+        return lambda type, text: self.add(type, target, text)
+
+
+def parse_block(
+    text: str | bytes, *, speech_rate_wpm: float = 150.0, max_bytes: int = 1_000_000
+) -> Block:
+    """Parse, validate and schedule one BML block.
+
+    Raises BMLError for a document that cannot run at all (bad XML, no block id, a required
+    behaviour or constraint that cannot be scheduled); problems of single behaviours become
+    Block.warnings, and the behaviour is dropped or its default used.
+    """
+    if not (isinstance(speech_rate_wpm, int | float) and math.isfinite(speech_rate_wpm)):
+        raise ValueError(f"speech_rate_wpm must be a finite number, got {speech_rate_wpm!r}")
+    if speech_rate_wpm <= 0:
+        raise ValueError(f"speech_rate_wpm must be > 0 words per minute, got {speech_rate_wpm}")
+    root = load(decode(text, max_bytes))
+    env = _envelope(root)
+    block_id = _block_id(env)
+    warnings = _Warnings(block_id)
+    character, composition = env.character, "MERGE"
+    if env.block is not None:
+        character, composition = _block_attrs(env.block, block_id, character, warnings)
+    smartbody = env.smartbody or _uses_sbm(root)
+    children = [env.bare] if env.bare is not None else list(env.block)
+    drafts, constraints = _read_children(children, block_id, smartbody, speech_rate_wpm, warnings)
+    drafts, times = _schedule(drafts, constraints, block_id, warnings)
+    kept = [d for d in drafts if d.supported]
+    for d, by in covered_gazes(kept, times):
+        warnings.add(
+            IMPOSSIBLE_TO_SCHEDULE,
+            f"{block_id}:{d.id}",
+            f"<{d.kind} id={d.id!r}> is fully covered by the later {by.id!r} (the same keys for "
+            "all of its time), so it could never be seen; it is dropped",
+        )
+        kept.remove(d)
+    behaviours = [_behaviour(d, times[d.id]) for d in kept]
+    end = max((t for b in behaviours for t in b.sync.values()), default=0.0)
+    return Block(
+        id=block_id,
+        character=character,
+        composition=composition,
+        behaviours=behaviours,
+        end=end,
+        warnings=warnings.items,
+    )
+
+
+@dataclass(frozen=True)
+class _Envelope:
+    block: etree._Element | None  # the <bml> element (None for a bare behaviour)
+    bare: etree._Element | None  # a bare behaviour element sent on its own
+    character: str | None  # from <act><participant id=".." role="actor"/>
+    smartbody: bool  # SmartBody dialect: gazes without an end persist
+    generated: bool  # the block id is generated (SmartBody blocks need none)
+
+
+def _envelope(root: etree._Element) -> _Envelope:
+    name = local_name(root.tag)
+    if name == "act":
+        blocks = [c for c in root if isinstance(c.tag, str) and local_name(c.tag) == "bml"]
+        if len(blocks) != 1:
+            raise BMLError(
+                PARSING_FAILURE, f"<act> holds {len(blocks)} <bml> elements; expected exactly one"
+            )
+        character = None
+        for child in root:
+            is_actor = isinstance(child.tag, str) and local_name(child.tag) == "participant"
+            if is_actor and (child.get("role") or "actor") == "actor" and child.get("id"):
+                character = child.get("id")
+        return _Envelope(blocks[0], None, character, True, blocks[0].get("id") is None)
+    if name == "bml" and element_namespace(root.tag) in CORE_NAMESPACES:
+        return _Envelope(root, None, None, False, False)
+    return _Envelope(None, root, None, True, True)
+
+
+def _block_id(env: _Envelope) -> str:
+    if env.generated:
+        return f"bml-auto-{next(_auto_ids)}"
+    raw = env.block.get("id") if env.block is not None else None
+    if raw is None:
+        raise BMLError(PARSING_FAILURE, 'the <bml> block has no id; expected <bml id="...">')
+    block_id = raw.strip()
+    if not block_id or ":" in block_id or any(c.isspace() for c in block_id):
+        raise BMLError(
+            PARSING_FAILURE,
+            f"block id {raw!r} is not usable; expected a non-empty id without ':' or spaces",
+        )
+    return block_id
+
+
+def _block_attrs(block_el, block_id, character, warnings: _Warnings):
+    attrs = Attrs(block_el, f"<bml id={block_id!r}>", warnings.bound(None))
+    attrs.ignore("id")
+    raw_char = attrs.text("characterId")
+    if raw_char is not None and raw_char.strip():
+        character = raw_char.strip()
+    composition = "MERGE"
+    raw = attrs.text("composition")
+    if raw is not None:
+        value = raw.strip().upper()
+        if value in _COMPOSITIONS:
+            composition = value
+        else:
+            fallback = "APPEND" if value.startswith("APPEND") else "MERGE"
+            warnings.add(
+                CUSTOM_ATTRIBUTE_NOT_SUPPORTED,
+                block_id,
+                f"composition={raw!r} is not supported; expected MERGE, APPEND or REPLACE; "
+                f"using {fallback}",
+            )
+            composition = fallback
+    attrs.finish()
+    return character, composition
+
+
+def _uses_sbm(root: etree._Element) -> bool:
+    for el in root.iter():
+        if not isinstance(el.tag, str):
+            continue
+        if element_namespace(el.tag).startswith(SBM_NS_PREFIX):
+            return True
+        if any(k.startswith("{" + SBM_NS_PREFIX) for k in el.attrib):
+            return True
+    return False
+
+
+def _read_children(children, block_id, smartbody, wpm, warnings: _Warnings):
+    elements: list[tuple[etree._Element, bool]] = []
+    constraint_els: list[tuple[etree._Element, bool]] = []
+    for child in children:
+        if not isinstance(child.tag, str):
+            continue
+        name = local_name(child.tag)
+        core = element_namespace(child.tag) in CORE_NAMESPACES
+        if core and name == "required":
+            for inner in child:
+                if isinstance(inner.tag, str):
+                    target = constraint_els if local_name(inner.tag) == "constraint" else elements
+                    target.append((inner, True))
+        elif core and name == "constraint":
+            constraint_els.append((child, False))
+        else:
+            elements.append((child, False))
+    ids = _behaviour_ids(elements, block_id, smartbody, warnings)
+    drafts: list[Draft] = []
+    seen: set[str] = set()
+    for (el, required), beh_id in zip(elements, ids, strict=True):
+        if beh_id is None:
+            continue
+        if beh_id in seen:
+            warnings.add(
+                PARSING_FAILURE,
+                f"{block_id}:{beh_id}",
+                f"behaviour id {beh_id!r} is used twice; the second <{local_name(el.tag)}> "
+                "is dropped",
+            )
+            continue
+        seen.add(beh_id)
+        draft = read_behaviour(
+            el,
+            beh_id,
+            block_id=block_id,
+            smartbody=smartbody,
+            words_per_minute=wpm,
+            warn=warnings.bound(beh_id),
+        )
+        if draft is None:
+            if required:
+                raise BMLError(
+                    IMPOSSIBLE_TO_SCHEDULE,
+                    f"required behaviour {beh_id!r} cannot run: "
+                    + (warnings.items[-1].text if warnings.items else "it is invalid"),
+                    block_id=block_id,
+                )
+            continue
+        draft.required = required
+        drafts.append(draft)
+    constraints = []
+    for n, (el, required) in enumerate(constraint_els, start=1):
+        constraints.extend(_constraints(el, required, f"c{n}", block_id, warnings))
+    _retime_speech(drafts, constraints)
+    return drafts, constraints
+
+
+def _retime_speech(drafts: list[Draft], constraints: list[Constraint]) -> None:
+    """Speech timed from its text alone is only an estimate: where the block fixes two or more
+    of its sync points (attributes or <synchronize>), the text timing stretches to fit them."""
+    pinned: dict[str, set[str]] = {}
+    for c in constraints:
+        if c.kind == "synchronize":
+            for m in c.members:
+                if m.behaviour is not None and m.sync is not None:
+                    pinned.setdefault(m.behaviour, set()).add(m.sync)
+    for d in drafts:
+        if d.kind != "speech" or len(set(d.refs) | pinned.get(d.id, set())) < 2:
+            continue
+        offsets = [0.0] + [d.rigid[s] for s in d.syncs[1:]]
+        d.segments = [Segment(max(b - a, 0.0)) for a, b in itertools.pairwise(offsets)]
+        d.rigid = {}
+
+
+def _behaviour_ids(elements, block_id, smartbody, warnings: _Warnings) -> list[str | None]:
+    given = {el.get("id") for el, _ in elements if el.get("id")}
+    counters: dict[str, int] = {}
+    ids: list[str | None] = []
+    for el, _ in elements:
+        raw = el.get("id")
+        name = local_name(el.tag)
+        if raw is None or not raw.strip():
+            n = counters.get(name, 0)
+            while True:
+                n += 1
+                candidate = f"{name}{n}"
+                if candidate not in given:
+                    break
+            counters[name] = n
+            given.add(candidate)
+            if not smartbody:
+                warnings.add(
+                    PARSING_FAILURE,
+                    f"{block_id}:{candidate}",
+                    f"a <{name}> has no id; it is called {candidate!r}",
+                )
+            ids.append(candidate)
+            continue
+        beh_id = raw.strip()
+        if beh_id.startswith(f"{block_id}:"):
+            beh_id = beh_id[len(block_id) + 1 :]
+        if ":" in beh_id or any(c.isspace() for c in beh_id):
+            warnings.add(
+                PARSING_FAILURE,
+                block_id,
+                f"<{name}> id {raw!r} is not usable (':' and spaces are not allowed); dropped",
+            )
+            ids.append(None)
+            continue
+        ids.append(beh_id)
+    return ids
+
+
+def _constraints(el, required, default_id, block_id, warnings: _Warnings) -> list[Constraint]:
+    cid = (el.get("id") or "").strip() or default_id
+    out: list[Constraint] = []
+    for k, child in enumerate((c for c in el if isinstance(c.tag, str)), start=1):
+        kind = local_name(child.tag)
+        item_id = cid if k == 1 else f"{cid}.{k}"
+        try:
+            if kind not in ("synchronize", "before", "after"):
+                raise SyncRefError(
+                    f"<{kind}> is not a constraint; expected synchronize, before, after"
+                )
+            members = [
+                parse_syncref(s.get("ref", ""))
+                for s in child
+                if isinstance(s.tag, str) and local_name(s.tag) == "sync"
+            ]
+            ref = None
+            if child.get("ref") is not None:
+                ref = parse_syncref(child.get("ref"))
+            if kind == "synchronize":
+                if ref is not None:
+                    members.insert(0, ref)
+                    ref = None
+                if len(members) < 2:
+                    raise SyncRefError("<synchronize> needs at least two <sync ref=…/>")
+            elif ref is None:
+                raise SyncRefError(f"<{kind}> needs a ref attribute")
+            elif not members:
+                raise SyncRefError(f"<{kind}> needs at least one <sync ref=…/>")
+        except SyncRefError as exc:
+            text = f"constraint {cid!r}: {exc}"
+            if required:
+                raise BMLError(PARSING_FAILURE, text, block_id=block_id) from None
+            warnings.add(PARSING_FAILURE, block_id, f"{text}; the constraint is ignored")
+            continue
+        out.append(Constraint(item_id, kind, members, ref, required))
+    return out
+
+
+def _schedule(
+    drafts: list[Draft], constraints: list[Constraint], block_id: str, warnings: _Warnings
+) -> tuple[list[Draft], dict[str, dict[str, float]]]:
+    """The drafts that could be scheduled and their times; the others are warned about."""
+    drafts = list(drafts)
+    constraints = list(constraints)
+    dropped: dict[str, str] = {}
+    while True:
+        try:
+            return drafts, solve(drafts, constraints, block_id, dropped=dropped)
+        except Unsolvable as exc:
+            if exc.constraint:
+                c = next(c for c in constraints if c.id == exc.owner)
+                if c.required:
+                    raise BMLError(IMPOSSIBLE_TO_SCHEDULE, exc.reason, block_id=block_id) from None
+                warnings.add(IMPOSSIBLE_TO_SCHEDULE, block_id, f"{exc.reason}; it is ignored")
+                constraints.remove(c)
+                continue
+            d = next(d for d in drafts if d.id == exc.owner)
+            if d.required:
+                raise BMLError(
+                    IMPOSSIBLE_TO_SCHEDULE,
+                    f"required behaviour {d.id!r}: {exc.reason}",
+                    block_id=block_id,
+                ) from None
+            if d.supported:
+                warnings.add(
+                    IMPOSSIBLE_TO_SCHEDULE,
+                    f"{block_id}:{d.id}",
+                    f"{exc.reason}; the behaviour is dropped",
+                )
+            dropped[d.id] = exc.reason
+            drafts.remove(d)
+
+
+def _behaviour(d: Draft, times: dict[str, float]) -> Behaviour:
+    sync = {s: round(times[s], 6) for s in d.output}
+    fields: dict[str, object] = {}
+    if d.kind in ("gaze", "gazeShift"):
+        fields["gaze"] = d.spec
+    elif d.kind == "head":
+        fields["head"] = d.spec
+    elif d.kind == "speech":
+        fields["speech"] = d.spec.model_copy(update={"marks": {m: sync[m] for m in d.spec.marks}})
+    elif d.kind == "saccade":
+        fields["saccade"] = d.spec
+    return Behaviour(id=d.id, kind=d.kind, sync=sync, **fields)

@@ -1,0 +1,123 @@
+"""The scheduled plan of one BML block, handed to the realizer (pydantic v2, frozen).
+
+Times are block-local seconds, angles degrees, speeds deg/s. Gaze keys are named as strings
+("BACK" .. "EYES", bottom to top); the realizer maps them onto gaze.keys.Key.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+KeyName = Literal["BACK", "CHEST", "NECK", "HEAD", "EYES"]
+KEY_ORDER: tuple[KeyName, ...] = ("BACK", "CHEST", "NECK", "HEAD", "EYES")
+
+BehaviourKind = Literal["gaze", "gazeShift", "head", "speech", "wait", "saccade"]
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+
+class TargetSpec(_Frozen):
+    """What to look at: a named pawn or character (`name`), one of its joints (`joint`), or a
+    world point in meters (`position`)."""
+
+    name: str | None = None
+    joint: str | None = None
+    position: tuple[float, float, float] | None = None
+
+
+class KeySettings(_Frozen):
+    """Per-key settings from `<sbm:neck pitch=".." .../>`: bias (degrees), blend weight (0..1),
+    pitch limits (degrees; pitch_min is the pitch-down limit, pitch_max the pitch-up limit)."""
+
+    pitch: float | None = None
+    heading: float | None = None
+    roll: float | None = None
+    blend: float | None = None
+    pitch_min: float | None = None
+    pitch_max: float | None = None
+
+
+class GazeSpec(_Frozen):
+    """A gaze or gazeShift, already mapped onto keys and controller settings.
+
+    `permanent` is True for gazeShift and for a SmartBody-dialect gaze without an end: the
+    controller then keeps holding after its `end` sync point (the new rest gaze) instead of
+    releasing the keys.
+    """
+
+    target: TargetSpec | None = None
+    low: KeyName = "BACK"
+    high: KeyName = "EYES"
+    priority: KeyName | None = None
+    head_speed: float | None = None
+    eye_speed: float | None = None
+    time_hint: float | None = None
+    smoothing: dict[KeyName, float] = Field(default_factory=dict)
+    keys: dict[KeyName, KeySettings] = Field(default_factory=dict)
+    offset_direction: float = 0.0
+    offset_angle: float = 0.0
+    offset_roll: float = 0.0
+    fade_in: float | None = None
+    fade_out: float | None = None
+    handle: str | None = None
+    permanent: bool = False
+
+
+class HeadSpec(_Frozen):
+    """A head movement: `repetition` cycles of the lexeme; `amount` in 0..1 scales its size."""
+
+    lexeme: Literal["NOD", "SHAKE", "TILT"]
+    repetition: int = 1
+    amount: float = 0.5
+
+
+class SpeechSpec(_Frozen):
+    """Speech text (whitespace normalised) and its marks, mark id -> block-local seconds."""
+
+    text: str
+    marks: dict[str, float] = Field(default_factory=dict)
+
+
+class SaccadeSpec(_Frozen):
+    """SmartBody `<saccade>`: `mode` is "TALK", "LISTEN" or "THINK" (None: the realizer's
+    default)."""
+
+    mode: str | None = None
+
+
+class Behaviour(_Frozen):
+    """One scheduled behaviour. `sync` maps each sync point to block-local seconds, in the
+    behaviour's default order (speech: start, its marks in text order, end)."""
+
+    id: str
+    kind: BehaviourKind
+    sync: dict[str, float]
+    gaze: GazeSpec | None = None
+    head: HeadSpec | None = None
+    speech: SpeechSpec | None = None
+    saccade: SaccadeSpec | None = None
+
+
+class PlanWarning(_Frozen):
+    """A problem that did not stop the block: a warningFeedback `type`, the `id` ("block" or
+    "block:behaviour") and a readable `text`."""
+
+    type: str
+    id: str
+    text: str
+
+
+class Block(_Frozen):
+    """A parsed, validated and scheduled BML block. `end` is the block-local time at which every
+    behaviour has ended (0 for an empty block)."""
+
+    id: str
+    character: str | None = None
+    composition: Literal["MERGE", "APPEND", "REPLACE"] = "MERGE"
+    behaviours: list[Behaviour] = Field(default_factory=list)
+    end: float = 0.0
+    warnings: list[PlanWarning] = Field(default_factory=list)

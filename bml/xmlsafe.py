@@ -1,0 +1,124 @@
+"""Hardened XML loading for untrusted BML: a size cap, no DTD, no entities, no network.
+
+SmartBody's hand-written BML often uses the `sbm:` prefix without declaring it; such a document
+is recovered by declaring the prefix on a wrapper element before parsing.
+"""
+
+from __future__ import annotations
+
+import codecs
+import re
+
+from lxml import etree
+
+from bml.errors import PARSING_FAILURE, BMLError
+
+SBM_NS = "http://ict.usc.edu"
+
+_DECL_TEXT = re.compile(r"^\ufeff?\s*<\?xml[^>]*\?>", re.IGNORECASE)
+_ENCODING = re.compile(rb"^\s*<\?xml[^>]*encoding\s*=\s*[\"']([A-Za-z0-9._-]+)[\"']")
+_PROLOG_DOCTYPE = re.compile(r"^(?:\s|<\?.*?\?>|<!--.*?-->)*<!DOCTYPE", re.DOTALL | re.IGNORECASE)
+_SBM_PREFIX = re.compile(r"<[^>]*\bsbm:", re.DOTALL)
+_SBM_DECLARED = re.compile(r"xmlns:sbm\s*=")
+_WRAPPER = f'<sbm-wrapper xmlns:sbm="{SBM_NS}">'
+
+
+def _make_parser() -> etree.XMLParser:
+    # A fresh parser per document: its error_log then holds only this document's errors.
+    return etree.XMLParser(
+        resolve_entities=False,
+        no_network=True,
+        load_dtd=False,
+        dtd_validation=False,
+        huge_tree=False,
+        remove_comments=True,
+        remove_pis=True,
+    )
+
+
+def decode(data: str | bytes, max_bytes: int) -> str:
+    """The document as text, after the size cap; BMLError if it is too big or not decodable."""
+    if isinstance(data, str):
+        size = len(data.encode("utf-8", errors="surrogatepass"))
+        text = data
+    elif isinstance(data, bytes | bytearray):
+        size = len(data)
+        text = None
+    else:
+        raise BMLError(PARSING_FAILURE, f"BML must be text or bytes, got {type(data).__name__}")
+    if size > max_bytes:
+        raise BMLError(
+            PARSING_FAILURE, f"the document is {size} bytes; the limit is {max_bytes} bytes"
+        )
+    if text is None:
+        text = _decode_bytes(bytes(data))
+    return text
+
+
+def _decode_bytes(data: bytes) -> str:
+    encoding = "utf-8"
+    if data.startswith(codecs.BOM_UTF16_LE) or data.startswith(codecs.BOM_UTF16_BE):
+        encoding = "utf-16"
+    elif data.startswith(codecs.BOM_UTF8):
+        encoding = "utf-8-sig"
+    else:
+        match = _ENCODING.match(data)
+        if match:
+            encoding = match.group(1).decode("ascii")
+    try:
+        return data.decode(encoding)
+    except LookupError:
+        raise BMLError(
+            PARSING_FAILURE, f"unknown encoding {encoding!r} in the XML declaration"
+        ) from None
+    except UnicodeDecodeError as exc:
+        raise BMLError(
+            PARSING_FAILURE, f"the document is not valid {encoding} (byte {exc.start})"
+        ) from None
+
+
+def load(text: str) -> etree._Element:
+    """Parse decoded text into its root element; BMLError with line and column on failure."""
+    text = _DECL_TEXT.sub(lambda m: " " * len(m.group(0)), text, count=1)
+    if _PROLOG_DOCTYPE.match(text):
+        raise BMLError(
+            PARSING_FAILURE,
+            "DOCTYPE and ENTITY declarations are not allowed in BML (they could expand or read "
+            "files); send the document without them",
+        )
+    if text.strip() == "":
+        raise BMLError(PARSING_FAILURE, "the document is empty; expected a <bml> element")
+    wrapped = bool(_SBM_PREFIX.search(text)) and not _SBM_DECLARED.search(text)
+    source = f"{_WRAPPER}{text}</sbm-wrapper>" if wrapped else text
+    parser = _make_parser()
+    try:
+        root = etree.fromstring(source, parser)
+    except etree.XMLSyntaxError as exc:
+        raise _syntax_error(parser, exc, len(_WRAPPER) if wrapped else 0) from None
+    except ValueError as exc:
+        raise BMLError(PARSING_FAILURE, f"the document cannot be parsed: {exc}") from None
+    if root.getroottree().docinfo.doctype:
+        raise BMLError(PARSING_FAILURE, "DOCTYPE declarations are not allowed in BML")
+    if not wrapped:
+        return root
+    children = [c for c in root if isinstance(c.tag, str)]
+    if len(children) != 1:
+        raise BMLError(
+            PARSING_FAILURE,
+            f"expected one root element, found {len(children)}",
+        )
+    return children[0]
+
+
+def _syntax_error(parser: etree.XMLParser, exc: etree.XMLSyntaxError, shift: int) -> BMLError:
+    entries = [e for e in parser.error_log if e.level_name in ("ERROR", "FATAL")]
+    if entries:
+        first = entries[0]
+        message, line, column = first.message, first.line, first.column
+    else:
+        message = exc.msg
+        line, column = exc.position if exc.position else (None, None)
+    if line == 1 and column is not None and shift:
+        column = max(1, column - shift)
+    message = message.replace("sbm-wrapper", "document")
+    return BMLError(PARSING_FAILURE, f"not well-formed XML: {message}", line=line, column=column)

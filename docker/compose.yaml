@@ -1,0 +1,14 @@
+# docker compose -f docker/compose.yaml up --build
+# Not run on the development machine (no Docker engine there): treat as untested.
+services:
+  gaze-realizer:
+    build:
+      context: ..
+      dockerfile: docker/Dockerfile
+    ports:
+      - "127.0.0.1:8765:8765"
+    environment:
+      # Set a token before exposing the port beyond this machine.
+      GAZE_REALIZER_TOKEN: ${GAZE_REALIZER_TOKEN:-}
+    restart: unless-stopped
+    stop_grace_period: 10s

@@ -1,0 +1,43 @@
+"""The one table of gaze defaults, with the source of every value.
+
+Angles in degrees, speeds in degrees per second, smoothing as SmartBody's per-frame (30 Hz)
+decay factor in [0, 1].
+"""
+
+from __future__ import annotations
+
+from gaze.keys import Key
+
+# Joint limits per key: (pitch_up, pitch_down, heading, roll), magnitudes.
+# Source: SmartBody me_ct_gaze.cpp l.36-47, the uncombined 5-key table (reference §3.1).
+LIMITS: dict[Key, tuple[float, float, float, float]] = {
+    Key.BACK: (15.0, 15.0, 30.0, 10.0),
+    Key.CHEST: (6.0, 6.0, 15.0, 5.0),
+    Key.NECK: (25.0, 25.0, 60.0, 20.0),
+    Key.HEAD: (20.0, 20.0, 45.0, 15.0),
+    Key.EYES: (35.0, 35.0, 40.0, 0.0),
+}
+
+# Head (body chain) speed. Source: SmartBody me_ct_gaze.cpp comment, October 2008
+# "gaze paper update" settings (reference §3.2).
+HEAD_SPEED = 180.0
+
+# Eye speed. Source: same October 2008 settings (reference §3.2).
+EYE_SPEED = 1000.0
+
+# Smoothing per key. Source: October 2008 settings: back 0.3 (BACK and CHEST share it),
+# neck 0.1 (NECK and HEAD share it in SmartBody's combined cervical key), eyes 0.
+SMOOTHING: dict[Key, float] = {
+    Key.BACK: 0.3,
+    Key.CHEST: 0.3,
+    Key.NECK: 0.1,
+    Key.HEAD: 0.1,
+    Key.EYES: 0.0,
+}
+
+# Blend weight per key. Source: SmartBody MeCtGaze::init, 1.0 for every key (reference §3.4).
+BLEND: dict[Key, float] = {k: 1.0 for k in Key}
+
+# Within this angle a controller counts as having acquired its target (BML `ready` feedback).
+# Source: design choice of this project (SmartBody reports no acquisition).
+ACQUIRED_DEG = 1.0

@@ -1,0 +1,84 @@
+"""Joint limits (paper 3.2.3): an elliptical clamp on swing plus a clamp on twist.
+
+A local rotation is split into a swing, whose axis lies in the joint's XY plane, and a twist
+about its forward axis +Z. The swing vector (angle times axis) has an X part (pitch, positive
+looks down) and a Y part (heading); it may range inside an ellipse whose pitch semi-axis is the
+pitch-down limit when pitching down and the pitch-up limit when pitching up.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gaze.quat import EPS, Array
+
+# Columns of a limits array (..., 4), radians, magnitudes.
+PITCH_UP, PITCH_DOWN, HEADING, ROLL = range(4)
+
+# Smallest semi-axis: a zero limit still has a defined nearest point on its (flat) ellipse.
+MIN_AXIS = 1e-6
+
+NEWTON_STEPS = 6
+
+
+def swing_twist(q: Array) -> tuple[Array, Array, Array]:
+    """Swing vector parts (sx, sy) and twist angle (radians, each `(...)`) of `q` `(..., 4)`."""
+    q = np.where(q[..., 3:4] < 0.0, -q, q)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    n = np.sqrt(z * z + w * w)
+    has_twist = n > EPS
+    tz = np.where(has_twist, z / np.maximum(n, EPS), 0.0)
+    tw = np.where(has_twist, w / np.maximum(n, EPS), 1.0)
+    ax = x * tw - y * tz
+    ay = x * tz + y * tw
+    s = np.sqrt(ax * ax + ay * ay)
+    phi = 2.0 * np.arctan2(s, n)
+    scale = np.where(s > EPS, phi / np.maximum(s, EPS), 2.0)
+    return ax * scale, ay * scale, 2.0 * np.arctan2(tz, tw)
+
+
+def from_swing_twist(sx: Array, sy: Array, twist: Array) -> Array:
+    """Rotations `(..., 4)` = swing(sx, sy) * twist(twist about +Z), angles in radians."""
+    phi = np.sqrt(sx * sx + sy * sy)
+    k = np.where(phi > EPS, np.sin(0.5 * phi) / np.maximum(phi, EPS), 0.5)
+    a, b, c = sx * k, sy * k, np.cos(0.5 * phi)
+    s, t = np.sin(0.5 * twist), np.cos(0.5 * twist)
+    return np.stack((a * t + b * s, b * t - a * s, c * s, c * t), axis=-1)
+
+
+def closest_on_ellipse(x: Array, y: Array, a: Array, b: Array) -> tuple[Array, Array]:
+    """The point of the ellipse (x/a)^2 + (y/b)^2 = 1 nearest (x, y), for points outside it.
+
+    Solves for the Lagrange parameter t of p = (a^2 x/(t+a^2), b^2 y/(t+b^2)) by Newton's
+    method from a lower bound of the root, where the decreasing convex constraint function
+    makes the iterates rise monotonically onto the root.
+    """
+    a = np.maximum(a, MIN_AXIS)
+    b = np.maximum(b, MIN_AXIS)
+    ax_, by_ = a * np.abs(x), b * np.abs(y)
+    a2, b2 = a * a, b * b
+    t = np.maximum(np.maximum(ax_ - a2, by_ - b2), 0.0)
+    for _ in range(NEWTON_STEPS):
+        u = ax_ / (t + a2)
+        v = by_ / (t + b2)
+        f = u * u + v * v - 1.0
+        df = 2.0 * (u * u / (t + a2) + v * v / (t + b2))
+        t = t + np.where(df > 0.0, f / np.maximum(df, EPS), 0.0)
+    return a2 * x / (t + a2), b2 * y / (t + b2)
+
+
+def clamp(q: Array, limits: Array) -> Array:
+    """Rotations `(..., 4)` held inside `limits` `(..., 4)` = (pitch_up, pitch_down, heading,
+    roll) in radians: the swing moved to the nearest point of its ellipse, the twist clipped."""
+    sx, sy, tw = swing_twist(q)
+    a = np.where(sx > 0.0, limits[..., PITCH_DOWN], limits[..., PITCH_UP])
+    b = limits[..., HEADING]
+    aa = np.maximum(a, MIN_AXIS)
+    bb = np.maximum(b, MIN_AXIS)
+    outside = (sx / aa) ** 2 + (sy / bb) ** 2 > 1.0
+    cx, cy = closest_on_ellipse(sx, sy, a, b)
+    sx = np.where(outside, cx, sx)
+    sy = np.where(outside, cy, sy)
+    roll = limits[..., ROLL]
+    tw = np.clip(tw, -roll, roll)
+    return from_swing_twist(sx, sy, tw)

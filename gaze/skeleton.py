@@ -1,0 +1,323 @@
+"""Skeletons: joints, the gaze keys they belong to, presets, JSON loading, forward kinematics."""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+
+from gaze import quat
+from gaze.keys import Key, parse_key
+
+BODY_KEYS: tuple[Key, ...] = (Key.BACK, Key.CHEST, Key.NECK, Key.HEAD)
+
+
+class SkeletonError(ValueError):
+    """A skeleton description that cannot be used; the message names the problem."""
+
+
+@dataclass(frozen=True, eq=False)
+class Skeleton:
+    """Joints (parents listed before children) and the joints of each gaze key.
+
+    `offsets` `(J, 3)` are meters in the parent frame, `rest` `(J, 4)` local rest rotations,
+    `parents` `(J,)` with -1 for the root. `key_joints[key]` lists joint indices bottom to top;
+    EYES holds exactly (left, right). Build with `from_json` or `preset` for validation.
+    """
+
+    names: tuple[str, ...]
+    parents: np.ndarray
+    offsets: np.ndarray
+    rest: np.ndarray
+    key_joints: Mapping[Key, tuple[int, ...]]
+    levels: tuple[np.ndarray, ...] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        _validate(self.names, self.parents, self.offsets, self.rest, self.key_joints)
+        object.__setattr__(self, "parents", np.asarray(self.parents, dtype=np.int64))
+        object.__setattr__(self, "offsets", np.asarray(self.offsets, dtype=np.float64))
+        object.__setattr__(self, "rest", quat.normalize(self.rest))
+        for arr in (self.parents, self.offsets, self.rest):
+            arr.setflags(write=False)
+        keys = {k: tuple(int(j) for j in self.key_joints.get(k, ())) for k in Key}
+        object.__setattr__(self, "key_joints", MappingProxyType(keys))
+        depth = np.zeros(len(self.names), dtype=np.int64)
+        for j, p in enumerate(self.parents):
+            depth[j] = 0 if p < 0 else depth[p] + 1
+        levels = tuple(np.flatnonzero(depth == d) for d in range(int(depth.max()) + 1))
+        object.__setattr__(self, "levels", levels)
+
+    @property
+    def eyes(self) -> tuple[int, int]:
+        """(left, right) eye joint indices."""
+        left, right = self.key_joints[Key.EYES]
+        return left, right
+
+    @property
+    def body_joints(self) -> tuple[int, ...]:
+        """The driven joints below the eyes, bottom to top."""
+        return tuple(j for k in BODY_KEYS for j in self.key_joints[k])
+
+    def index(self, name: str) -> int:
+        """The index of joint `name`; SkeletonError if the skeleton has no such joint."""
+        try:
+            return self.names.index(name)
+        except ValueError:
+            raise SkeletonError(
+                f"unknown joint {name!r}; this skeleton has {', '.join(self.names)}"
+            ) from None
+
+    @classmethod
+    def from_json(cls, obj: Any) -> Skeleton:
+        """A skeleton from `{"joints": [{"name", "parent", "offset", "rotation"}...],
+        "keys": {"EYES": [left, right], ...}}`; SkeletonError naming the problem."""
+        if not isinstance(obj, Mapping):
+            raise SkeletonError(f"a skeleton must be a JSON object, got {type(obj).__name__}")
+        joints = obj.get("joints")
+        if not isinstance(joints, list) or not joints:
+            raise SkeletonError("skeleton needs a non-empty list 'joints'")
+        names: list[str] = []
+        parents: list[int] = []
+        offsets: list[list[float]] = []
+        rest: list[list[float]] = []
+        for i, joint in enumerate(joints):
+            if not isinstance(joint, Mapping):
+                raise SkeletonError(f"joints[{i}] must be an object with name, parent, offset")
+            name = joint.get("name")
+            if not isinstance(name, str) or not name:
+                raise SkeletonError(f"joints[{i}] needs a non-empty string 'name'")
+            if name in names:
+                raise SkeletonError(f"joint name {name!r} is used twice")
+            parent = joint.get("parent")
+            if parent is None:
+                parents.append(-1)
+            elif parent in names:
+                parents.append(names.index(parent))
+            else:
+                raise SkeletonError(
+                    f"joint {name!r} has parent {parent!r}, which is not a joint listed before it"
+                )
+            names.append(name)
+            offsets.append(_vector(joint.get("offset", [0.0, 0.0, 0.0]), 3, f"{name}.offset"))
+            rest.append(_vector(joint.get("rotation", [0.0, 0.0, 0.0, 1.0]), 4, f"{name}.rotation"))
+            if np.linalg.norm(rest[-1]) < 1e-6:
+                raise SkeletonError(f"{name}.rotation must be a unit quaternion [x, y, z, w]")
+        keys_obj = obj.get("keys")
+        if not isinstance(keys_obj, Mapping):
+            raise SkeletonError("skeleton needs an object 'keys' naming each gaze key's joints")
+        key_joints: dict[Key, tuple[int, ...]] = {}
+        for key_name, members in keys_obj.items():
+            try:
+                key = parse_key(key_name)
+            except ValueError as exc:
+                raise SkeletonError(str(exc)) from None
+            if key in key_joints:
+                raise SkeletonError(f"gaze key {key.name} is given twice")
+            if isinstance(members, str):
+                members = [members]
+            if not isinstance(members, list) or not all(isinstance(m, str) for m in members):
+                raise SkeletonError(f"keys.{key_name} must be a list of joint names")
+            unknown = [m for m in members if m not in names]
+            if unknown:
+                raise SkeletonError(f"keys.{key_name} names unknown joint(s) {', '.join(unknown)}")
+            key_joints[key] = tuple(names.index(m) for m in members)
+        return cls(tuple(names), np.array(parents), np.array(offsets), np.array(rest), key_joints)
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON description `from_json` reads back."""
+        return {
+            "joints": [
+                {
+                    "name": name,
+                    "parent": None if p < 0 else self.names[p],
+                    "offset": [float(v) for v in self.offsets[j]],
+                    "rotation": [float(v) for v in self.rest[j]],
+                }
+                for j, (name, p) in enumerate(zip(self.names, self.parents, strict=True))
+            ],
+            "keys": {
+                k.name: [self.names[j] for j in self.key_joints[k]]
+                for k in Key
+                if self.key_joints[k]
+            },
+        }
+
+
+def _vector(value: Any, n: int, what: str) -> list[float]:
+    if (
+        not isinstance(value, list | tuple)
+        or len(value) != n
+        or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)
+    ):
+        raise SkeletonError(f"{what} must be a list of {n} numbers, got {value!r}")
+    if not all(math.isfinite(v) for v in value):
+        raise SkeletonError(f"{what} must be finite, got {value!r}")
+    return [float(v) for v in value]
+
+
+def _ancestors(parents: np.ndarray, j: int) -> set[int]:
+    out: set[int] = set()
+    p = int(parents[j])
+    while p >= 0:
+        out.add(p)
+        p = int(parents[p])
+    return out
+
+
+def _validate(
+    names: tuple[str, ...],
+    parents: np.ndarray,
+    offsets: np.ndarray,
+    rest: np.ndarray,
+    key_joints: Mapping[Key, tuple[int, ...]],
+) -> None:
+    n = len(names)
+    if n == 0:
+        raise SkeletonError("skeleton has no joints")
+    if np.shape(parents) != (n,) or np.shape(offsets) != (n, 3) or np.shape(rest) != (n, 4):
+        raise SkeletonError(
+            f"expected parents ({n},), offsets ({n}, 3), rest ({n}, 4); got "
+            f"{np.shape(parents)}, {np.shape(offsets)}, {np.shape(rest)}"
+        )
+    for j, p in enumerate(parents):
+        if not -1 <= p < j:
+            raise SkeletonError(f"joint {names[j]!r}: its parent must be listed before it")
+    if not (np.all(np.isfinite(offsets)) and np.all(np.isfinite(rest))):
+        raise SkeletonError("offsets and rotations must be finite")
+    eyes = tuple(key_joints.get(Key.EYES, ()))
+    if len(eyes) != 2:
+        raise SkeletonError(
+            f"gaze key EYES must name exactly two joints (left, right), got {len(eyes)}"
+        )
+    used: dict[int, Key] = {}
+    for key in Key:
+        for j in key_joints.get(key, ()):
+            if j in used:
+                raise SkeletonError(
+                    f"joint {names[j]!r} belongs to both {used[j].name} and {key.name}"
+                )
+            used[j] = key
+    body = [j for k in BODY_KEYS for j in key_joints.get(k, ())]
+    if not body:
+        raise SkeletonError("at least one of BACK, CHEST, NECK, HEAD must name a joint")
+    for lower, upper in itertools.pairwise(body):
+        if lower not in _ancestors(parents, upper):
+            raise SkeletonError(
+                f"gaze joints must form one chain from BACK up to HEAD: {names[lower]!r} "
+                f"is not an ancestor of {names[upper]!r}"
+            )
+    for eye in eyes:
+        if body[-1] not in _ancestors(parents, eye):
+            raise SkeletonError(
+                f"eye {names[eye]!r} must be a descendant of the top gaze joint {names[body[-1]]!r}"
+            )
+    if eyes[0] in _ancestors(parents, eyes[1]) or eyes[1] in _ancestors(parents, eyes[0]):
+        raise SkeletonError("the two eyes must not be parent and child")
+
+
+def _build(
+    joints: list[tuple[str, str | None, tuple[float, float, float]]],
+    keys: dict[Key, tuple[str, ...]],
+    scale: float = 1.0,
+) -> Skeleton:
+    names = tuple(j[0] for j in joints)
+    parents = np.array([-1 if p is None else names.index(p) for _, p, _ in joints])
+    offsets = np.array([o for _, _, o in joints], dtype=np.float64) * scale
+    rest = quat.identity(len(joints))
+    key_joints = {k: tuple(names.index(m) for m in v) for k, v in keys.items()}
+    return Skeleton(names, parents, offsets, rest, key_joints)
+
+
+def _smartbody() -> Skeleton:
+    # common.sk gaze chain (reference §5), centimeters. The base's offset is the pelvis height
+    # above the character's ground position (SmartBody drives it through base's position
+    # channel), chosen so the eyes sit at 1.61 m like the humanoid preset's.
+    joints = [
+        ("base", None, (0.0, 90.0, 0.0)),
+        ("spine1", "base", (0.0, 7.78268, 0.0)),
+        ("spine2", "spine1", (0.0, 9.92536, 0.0)),
+        ("spine3", "spine2", (0.0, 11.1719, 0.0)),
+        ("spine4", "spine3", (0.0, 27.12006, 0.0)),
+        ("spine5", "spine4", (0.0, 3.7112, 0.0)),
+        ("skullbase", "spine5", (0.0, 5.0, 0.0)),
+        ("face_top_parent", "skullbase", (-0.03897, 3.90985, -1.94202)),
+        ("eyeball_left", "face_top_parent", (2.94513, 2.03514, 10.22271)),
+        ("eyeball_right", "face_top_parent", (-2.84217, 2.03609, 10.22148)),
+    ]
+    keys = {
+        Key.BACK: ("spine1", "spine2"),
+        Key.CHEST: ("spine3",),
+        Key.NECK: ("spine4", "spine5"),
+        Key.HEAD: ("skullbase",),
+        Key.EYES: ("eyeball_left", "eyeball_right"),
+    }
+    return _build(joints, keys, scale=0.01)
+
+
+def _humanoid() -> Skeleton:
+    # Unity Mecanim / VRM humanoid bone names, adult proportions in meters, facing +Z.
+    joints = [
+        ("Hips", None, (0.0, 1.0, 0.0)),
+        ("Spine", "Hips", (0.0, 0.1, 0.0)),
+        ("Chest", "Spine", (0.0, 0.12, 0.0)),
+        ("UpperChest", "Chest", (0.0, 0.13, 0.0)),
+        ("Neck", "UpperChest", (0.0, 0.12, -0.01)),
+        ("Head", "Neck", (0.0, 0.09, 0.01)),
+        ("LeftEye", "Head", (0.0315, 0.07, 0.08)),
+        ("RightEye", "Head", (-0.0315, 0.07, 0.08)),
+    ]
+    keys = {
+        Key.BACK: ("Spine",),
+        Key.CHEST: ("Chest", "UpperChest"),
+        Key.NECK: ("Neck",),
+        Key.HEAD: ("Head",),
+        Key.EYES: ("LeftEye", "RightEye"),
+    }
+    return _build(joints, keys)
+
+
+PRESETS = {"smartbody": _smartbody, "humanoid": _humanoid}
+
+
+def preset(name: str) -> Skeleton:
+    """A built-in skeleton: "smartbody" or "humanoid"; SkeletonError listing the names."""
+    make = PRESETS.get(name)
+    if make is None:
+        known = ", ".join(PRESETS)
+        raise SkeletonError(f"unknown skeleton preset {name!r}; expected one of {known}")
+    return make()
+
+
+def forward_kinematics(
+    skeleton: Skeleton, root_pos: np.ndarray, root_rot: np.ndarray, local: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """World joint positions `(N, J, 3)` and rotations `(N, J, 4)` for N characters.
+
+    `root_pos` `(N, 3)` and `root_rot` `(N, 4)` place each character; `local` `(N, J, 4)`
+    holds local joint rotations. One batched step per depth level of the skeleton.
+    """
+    local = np.asarray(local, dtype=np.float64)
+    n, j = local.shape[0], len(skeleton.names)
+    if local.shape != (n, j, 4):
+        raise ValueError(f"local must have shape (N, {j}, 4), got {local.shape}")
+    world_pos = np.empty((n, j, 3))
+    world_rot = np.empty((n, j, 4))
+    parent_pos = np.empty((n, j, 3))
+    parent_rot = np.empty((n, j, 4))
+    roots = skeleton.levels[0]
+    parent_pos[:, roots] = np.asarray(root_pos, dtype=np.float64)[:, None, :]
+    parent_rot[:, roots] = np.asarray(root_rot, dtype=np.float64)[:, None, :]
+    for depth, idx in enumerate(skeleton.levels):
+        if depth:
+            par = skeleton.parents[idx]
+            parent_pos[:, idx] = world_pos[:, par]
+            parent_rot[:, idx] = world_rot[:, par]
+        pr = parent_rot[:, idx]
+        world_pos[:, idx] = parent_pos[:, idx] + quat.rotate(pr, skeleton.offsets[idx])
+        world_rot[:, idx] = quat.mul(pr, local[:, idx])
+    return world_pos, world_rot

@@ -1,0 +1,104 @@
+"""Head movements (BML `<head lexeme="NOD|SHAKE|TILT">`) added over the gaze output.
+
+Each movement is a small pure function of time: `repetition` cycles of a smooth profile whose
+size is `amount` times a share of the neck's range, placed around the behaviour's stroke. The
+result is passed to `GazeRig.step` as `additive` local rotations on the neck and head joints,
+so the eyes re-solve after it and stay on their target (VOR).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gaze import quat
+
+LEXEMES = ("NOD", "SHAKE", "TILT")
+NOD, SHAKE, TILT = 0, 1, 2
+
+# Hale, Ward, Buccheri, Oliver & Hamilton 2020 (J Nonverbal Behav 44:63): slow nods 0.2–1.1 Hz,
+# fast nods 2.6–6.5 Hz; a cycle is kept between the two extremes.
+SLOWEST_CYCLE_S = 1.0 / 1.1
+FASTEST_CYCLE_S = 1.0 / 6.5
+
+# Active neck range of motion, gaze-physiology.md §2.5 (learnmuscles.com): flexion 50°,
+# rotation 80° each side, lateral flexion 45° each side; as (pitch, heading, roll).
+NECK_RANGE_DEG = np.array([50.0, 80.0, 45.0])
+# amount = 1 uses 40 % of that range: a large but comfortable movement (a design choice).
+FULL_AMOUNT_SHARE = 0.4
+# An interrupted movement fades out over this long instead of snapping back.
+INTERRUPT_FADE_S = 0.2
+
+
+def lexeme_code(name: str) -> int:
+    """The code of a head lexeme; ValueError naming the bad value and the valid ones."""
+    try:
+        return LEXEMES.index(name.upper())
+    except ValueError:
+        raise ValueError(f"unknown head lexeme {name!r}; expected one of {LEXEMES}") from None
+
+
+def cycle_seconds(duration: float, repetition: int) -> float:
+    """Length of one cycle when `repetition` cycles share `duration` s, at a human pace."""
+    reps = max(1, repetition)
+    natural = min(max(duration / reps, FASTEST_CYCLE_S), SLOWEST_CYCLE_S)
+    return min(natural, duration / reps) if duration > 0 else 0.0
+
+
+def window_start(start: float, end: float, stroke: float, length: float) -> float:
+    """Start of a movement of `length` s centred on `stroke`, kept inside [start, end]."""
+    return min(max(stroke - length / 2.0, start), max(start, end - length))
+
+
+def amplitude_deg(lexeme: np.ndarray, amount: np.ndarray) -> np.ndarray:
+    """Peak angle (degrees) of each movement: (M,) codes and (M,) amounts -> (M,)."""
+    return np.clip(amount, 0.0, 1.0) * FULL_AMOUNT_SHARE * NECK_RANGE_DEG[lexeme]
+
+
+def head_angles(
+    t: float,
+    lexeme: np.ndarray,
+    begin: np.ndarray,
+    cycle: np.ndarray,
+    reps: np.ndarray,
+    peak: np.ndarray,
+    weight: np.ndarray,
+) -> np.ndarray:
+    """(pitch, heading, roll) degrees of M movements at time `t`: all inputs (M,) -> (M, 3).
+
+    A nod dips (positive pitch) and comes back once per cycle; a shake swings left and right
+    once per cycle under an envelope that rises and falls over the whole movement; a tilt
+    leans toward the character's right (positive roll) and back once over the movement.
+    Every profile starts and ends at rest with zero velocity.
+    """
+    safe_cycle = np.where(cycle > 0, cycle, 1.0)
+    u = (t - begin) / safe_cycle
+    inside = (u > 0) & (u < reps) & (cycle > 0)
+    u = np.where(inside, u, 0.0)
+    whole = u / np.maximum(reps, 1)
+    out = np.zeros((lexeme.shape[0], 3))
+    size = peak * weight * inside
+    out[:, 0] = np.where(lexeme == NOD, size * np.sin(np.pi * u) ** 2, 0.0)
+    out[:, 1] = np.where(lexeme == SHAKE, size * np.sin(2 * np.pi * u) * np.sin(np.pi * whole), 0.0)
+    out[:, 2] = np.where(lexeme == TILT, size * np.sin(np.pi * whole) ** 2, 0.0)
+    return out
+
+
+def fade_weight(t: float, stop: np.ndarray) -> np.ndarray:
+    """Weight of movements interrupted at `stop` (M,) (inf when not interrupted) at time t."""
+    return np.clip((stop + INTERRUPT_FADE_S - t) / INTERRUPT_FADE_S, 0.0, 1.0)
+
+
+def head_additive(angles: np.ndarray, chain: np.ndarray, joints: int) -> np.ndarray:
+    """Local rotations spreading per-character head angles over the neck chain.
+
+    angles (C, 3) degrees (pitch, heading, roll), chain (K,) joint indices, bottom to top ->
+    (C, J) additive rotations (C, joints, 4): identity off the chain, an equal share of the
+    angles on every chain joint.
+    """
+    out = quat.identity((angles.shape[0], joints))
+    if chain.size == 0:
+        return out
+    share = angles / chain.size
+    per_joint = quat.from_euler(share[:, 0], share[:, 1], share[:, 2])  # (C, 4)
+    out[:, chain] = per_joint[:, None, :]
+    return out

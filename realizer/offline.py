@@ -1,0 +1,94 @@
+"""`gaze-realizer render`: the frames the server would stream, with no clock.
+
+    gaze-realizer render scene.json --bml file.xml [--bml more.xml] --seconds 5 \
+        --out frames.jsonl [--rate 60] [--character Brad]
+
+Every --bml file is submitted before the first tick, in order, to its characterId (or to
+--character). Then the world ticks `seconds * rate` times and each tick's frame is one JSON
+line, in the server's JSON frame format (realizer.frames). The same inputs give the same bytes.
+The scene file format is in realizer/scene.py and docs/realizer.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from .errors import WorldError
+from .feedback import Feedback
+from .frames import frame_dict
+from .scene import populate
+from .world import World
+
+
+def render(
+    scene: dict,
+    bml: Sequence[tuple[str | None, str]],
+    seconds: float,
+    rate: float = 60.0,
+    feedback: list[Feedback] | None = None,
+) -> list[dict]:
+    """Frames of `seconds` s of simulation at `rate` Hz: scene (scene.json object), bml
+    (character or None, BML text) pairs submitted before the first tick. Feedback is appended
+    to `feedback` when given. WorldError for a bad scene, character or duration."""
+    if not (isinstance(seconds, int | float) and math.isfinite(seconds) and seconds >= 0):
+        raise WorldError("bad_value", f"seconds must be a finite duration >= 0, got {seconds!r}")
+    world = World(rate=rate)
+    populate(world, scene)
+    sink: list[Feedback] = feedback if feedback is not None else []
+    for character, text in bml:
+        sink.extend(world.submit_bml(text, character))
+    frames = []
+    for _ in range(round(seconds * world.rate)):
+        sink.extend(world.tick())
+        frames.append(frame_dict(world.snapshot()))
+    sink.extend(world.shutdown())
+    return frames
+
+
+def _scene_rate(scene: object) -> float:
+    rate = scene.get("rate", 60.0) if isinstance(scene, dict) else 60.0
+    if isinstance(rate, bool) or not isinstance(rate, int | float):
+        raise WorldError("bad_value", f"scene rate must be a number of Hz, got {rate!r}")
+    return float(rate)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The render subcommand's options."""
+    parser.add_argument("scene", type=Path, help="scene JSON (characters and pawns)")
+    parser.add_argument(
+        "--bml", type=Path, action="append", default=[], help="BML file (repeatable, in order)"
+    )
+    parser.add_argument("--seconds", type=float, default=5.0, help="simulated seconds (5)")
+    parser.add_argument("--rate", type=float, default=None, help="ticks per second (60)")
+    parser.add_argument(
+        "--character", default=None, help="character for blocks without characterId"
+    )
+    parser.add_argument("--out", type=Path, required=True, help="output JSON lines file")
+    parser.add_argument("--feedback", type=Path, default=None, help="also write feedback XML lines")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Render to --out; 0 on success, 2 with a message on bad input."""
+    try:
+        scene = json.loads(args.scene.read_text(encoding="utf-8"))
+        texts = [(args.character, path.read_text(encoding="utf-8")) for path in args.bml]
+        rate = args.rate if args.rate is not None else _scene_rate(scene)
+        feedback: list[Feedback] = []
+        frames = render(scene, texts, args.seconds, rate, feedback)
+    except (OSError, json.JSONDecodeError, WorldError) as err:
+        print(f"gaze-realizer render: {err}", file=sys.stderr)
+        return 2
+    with args.out.open("w", encoding="utf-8") as out:
+        for frame in frames:
+            out.write(json.dumps(frame, separators=(",", ":")) + "\n")
+    if args.feedback is not None:
+        with args.feedback.open("w", encoding="utf-8") as out:
+            for item in feedback:
+                out.write(item.xml + "\n")
+    print(f"{len(frames)} frames -> {args.out}", file=sys.stderr)
+    return 0

@@ -1,0 +1,109 @@
+"""One rig group per distinct skeleton: a GazeRig and the per-row arrays the world feeds it."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gaze import quat
+from gaze.engine import GazeRig
+from gaze.keys import Key
+from gaze.skeleton import Skeleton, forward_kinematics
+
+from . import targets
+
+
+class RigGroup:
+    """Characters sharing one skeleton, in the rows of one GazeRig.
+
+    Arrays have the rig's capacity C in rows, J joints, L controller layers:
+    root_pos (C, 3), root_rot (C, 4), base (C, J, 4) underlying local pose, pose (C, J, 4)
+    last output, world_pos (C, J, 3) joint positions from it; per slot target kind (C, L),
+    fixed point or direction (C, L, 3), reference source/row/joint_a/joint_b (C, L);
+    awaiting (C, L) slots whose `ready` has not been reported.
+    """
+
+    def __init__(self, source: int, skeleton: Skeleton, layers: int) -> None:
+        self.source = source
+        self.skeleton = skeleton
+        self.joints = len(skeleton.names)
+        self.layers = layers
+        self.rig = GazeRig(skeleton, layers=layers, capacity=4)
+        self.neck_chain = np.array(
+            [j for key in (Key.NECK, Key.HEAD) for j in skeleton.key_joints.get(key, ())],
+            dtype=np.int64,
+        )
+        self.members = 0
+        self._allocate(0)
+
+    @property
+    def capacity(self) -> int:
+        return self.root_pos.shape[0]
+
+    def _allocate(self, old: int) -> None:
+        cap, joints, layers = self.rig.capacity, self.joints, self.layers
+        rest = np.broadcast_to(self.skeleton.rest, (cap, joints, 4))
+        fresh = {
+            "root_pos": np.zeros((cap, 3)),
+            "root_rot": quat.identity((cap,)),
+            "base": rest.copy(),
+            "pose": rest.copy(),
+            "world_pos": np.zeros((cap, joints, 3)),
+            "kind": np.zeros((cap, layers), dtype=np.int8),
+            "point": np.zeros((cap, layers, 3)),
+            "ref_source": np.zeros((cap, layers), dtype=np.int64),
+            "ref_row": np.zeros((cap, layers), dtype=np.int64),
+            "ref_a": np.zeros((cap, layers), dtype=np.int64),
+            "ref_b": np.zeros((cap, layers), dtype=np.int64),
+            "awaiting": np.zeros((cap, layers), dtype=bool),
+        }
+        for name, array in fresh.items():
+            if old:
+                array[:old] = getattr(self, name)[:old]
+            setattr(self, name, array)
+
+    def add(self, position: np.ndarray, rotation: np.ndarray) -> int:
+        """A new row at the given root transform, in the rest pose; its index."""
+        old = self.capacity
+        row = self.rig.add_character()
+        if self.rig.capacity != old:
+            self._allocate(old)
+        self.root_pos[row] = position
+        self.root_rot[row] = rotation
+        self.base[row] = self.skeleton.rest
+        self.pose[row] = self.skeleton.rest
+        self.kind[row] = targets.NONE
+        self.awaiting[row] = False
+        self.refresh_row(row)
+        self.members += 1
+        return row
+
+    def remove(self, row: int) -> None:
+        """Free a row (its slots go with it)."""
+        self.rig.remove_character(row)
+        self.kind[row] = targets.NONE
+        self.awaiting[row] = False
+        self.members -= 1
+
+    def refresh_row(self, row: int) -> None:
+        """Recompute one row's joint positions from its pose, after a move or when added."""
+        pos, _ = forward_kinematics(
+            self.skeleton,
+            self.root_pos[row : row + 1],
+            self.root_rot[row : row + 1],
+            self.pose[row : row + 1],
+        )
+        self.world_pos[row] = pos[0]
+
+    def step(
+        self,
+        dt: float,
+        table_targets: np.ndarray,
+        is_direction: np.ndarray,
+        additive: np.ndarray | None,
+    ) -> None:
+        """Advance every row by dt s: targets (C, L, 3), is_direction (C, L), additive
+        (C, J, 4) or None. Updates pose and world_pos."""
+        self.pose = self.rig.step(
+            dt, self.root_pos, self.root_rot, self.base, table_targets, is_direction, additive
+        )
+        self.world_pos = np.array(self.rig.world_pos, copy=True)

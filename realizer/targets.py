@@ -1,0 +1,45 @@
+"""Gaze targets resolved every tick from one joint table by a single gather.
+
+The joint table stacks, each tick, the world position of every pawn (source 0, one row per
+pawn slot) and of every joint of every character row of every rig (source g + 1 for rig g,
+`capacity * J` rows). A slot's target is a world point, a world direction, or a reference
+(source, row, joint a, joint b): the midpoint of two table rows, so a character's eyes are
+the mid-eye point and a single joint or pawn is a = b.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+NONE, POINT, DIRECTION, REFERENCE = 0, 1, 2, 3
+PAWN_SOURCE = 0
+
+
+def table_layout(sizes: np.ndarray, widths: np.ndarray) -> np.ndarray:
+    """First table row of each source: sizes (S,) rows per source x widths (S,) -> (S,)."""
+    spans = sizes * widths
+    return np.concatenate(([0], np.cumsum(spans)[:-1])).astype(np.int64)
+
+
+def gather_points(
+    table: np.ndarray,
+    offsets: np.ndarray,
+    widths: np.ndarray,
+    source: np.ndarray,
+    row: np.ndarray,
+    joint_a: np.ndarray,
+    joint_b: np.ndarray,
+) -> np.ndarray:
+    """World points of target references: table (T, 3); offsets, widths (S,); source, row,
+    joint_a, joint_b (...) integer arrays of one shape -> (..., 3)."""
+    base = offsets[source] + row * widths[source]
+    return 0.5 * (table[base + joint_a] + table[base + joint_b])
+
+
+def resolve(
+    kind: np.ndarray, point: np.ndarray, referenced: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-slot targets for GazeRig.step: kind (C, L), point (C, L, 3) fixed points or
+    directions, referenced (C, L, 3) gathered points -> (targets (C, L, 3), is_direction (C, L))."""
+    targets = np.where((kind == REFERENCE)[..., None], referenced, point)
+    return targets, kind == DIRECTION

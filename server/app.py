@@ -1,0 +1,757 @@
+"""`gaze-realizer serve`: the websockets service around a realizer World.
+
+One endpoint.  Text frames are JSON messages (server.protocol), raw BML (a frame starting with
+`<`) or VH Toolkit lines (server.vhmsg).  A fixed-rate tick steps the World, routes its feedback
+and hands each subscriber the newest frame; it never awaits a client (server.streams).
+`GET /healthz` answers JSON with the tick, counts and tick-time statistics.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import itertools
+import json
+import logging
+import math
+import os
+import signal
+import time
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from http import HTTPStatus
+from typing import Any
+from urllib.parse import parse_qs, urlsplit
+
+import numpy as np
+from lxml import etree
+from websockets.asyncio.server import Server, ServerConnection, serve
+from websockets.exceptions import ConnectionClosed
+from websockets.http11 import Request, Response
+
+from realizer.clock import TickSchedule
+from realizer.errors import WorldError
+from realizer.feedback import Feedback
+from server import coords, protocol, streams, vhmsg
+
+log = logging.getLogger("gaze_realizer.server")
+
+DEMO_CHARACTERS = (
+    # Brad and Rachel face each other 1.5 m apart along Z; the box sits to the side, at eye level.
+    ("Brad", (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)),
+    ("Rachel", (0.0, 0.0, 1.5), (0.0, 1.0, 0.0, 0.0)),
+)
+DEMO_PAWNS = (("bluebox", (0.8, 1.2, 0.75)),)
+
+
+@dataclass
+class ServerConfig:
+    """Every option of `gaze-realizer serve`."""
+
+    host: str = "127.0.0.1"
+    port: int = 8765
+    rate: float = 60.0
+    token: str | None = None
+    origins: Sequence[str] | None = None
+    demo: bool = True
+    max_message_bytes: int = 4 * 2**20
+    max_bml_bytes: int = 2**20
+    max_characters: int = 1000
+    max_controllers: int = 8
+    max_clients: int = 256
+    stuck_seconds: float = 5.0
+    time_scale: float = 1.0
+    speech_rate_wpm: float = 150.0
+    shutdown_grace: float = 2.0
+
+
+@dataclass
+class Subscription:
+    characters: frozenset[str] | None
+    frames: str
+    feedback: bool
+    coords: str
+
+    def covers(self, character: str) -> bool:
+        return self.characters is None or character in self.characters
+
+
+@dataclass
+class Client:
+    number: int
+    connection: ServerConnection
+    outbox: streams.Outbox
+    authenticated: bool
+    subscription: Subscription | None = None
+
+    def send_json(self, message: dict[str, Any]) -> None:
+        self.outbox.send(json.dumps(message, separators=(",", ":")))
+
+
+@dataclass
+class Origin:
+    """Who submitted a block, and how it wants to hear about it."""
+
+    client: Client
+    style: str  # "json" or "vh"
+    request_id: Any = None
+    agent: str = ""
+    msg_id: str = ""
+    warnings: list[str] = field(default_factory=list)
+
+
+class RealizerServer:
+    """The service: a World, its tick, and the connected clients."""
+
+    def __init__(self, config: ServerConfig, world: Any = None) -> None:
+        from realizer.world import World
+
+        self.config = config
+        self.world = (
+            world
+            if world is not None
+            else World(
+                rate=config.rate,
+                max_characters=config.max_characters,
+                max_controllers=config.max_controllers,
+                speech_rate_wpm=config.speech_rate_wpm,
+            )
+        )
+        self.clients: dict[int, Client] = {}
+        self._numbers = itertools.count(1)
+        self._origins: dict[tuple[str, str], Origin] = {}
+        self._schema = streams.SchemaTracker()
+        self._nvbg: Any = None
+        self._server: Server | None = None
+        self._tick_task: asyncio.Task[None] | None = None
+        self._schedule: TickSchedule | None = None
+        self._tick_ms: deque[float] = deque(maxlen=600)
+        self.frames_dropped_clients = 0
+        self.port: int | None = None
+        self._stopped = False
+        if config.demo:
+            self._build_demo()
+
+    def _build_demo(self) -> None:
+        for name, position, rotation in DEMO_CHARACTERS:
+            self.world.add_character(name, "smartbody", position, rotation)
+        for name, position in DEMO_PAWNS:
+            self.world.set_pawn(name, position)
+
+    # ---------------------------------------------------------------- lifecycle
+
+    async def start(self) -> None:
+        """Binds the socket (port 0 picks a free one, see `port`) and starts the tick."""
+        origins = None
+        if self.config.origins:
+            # None admits clients that send no Origin header: engines and scripts, not browsers.
+            origins = [*self.config.origins, None]
+        self._server = await serve(
+            self._handle,
+            self.config.host,
+            self.config.port,
+            origins=origins,
+            compression=None,
+            process_request=self._process_request,
+            max_size=self.config.max_message_bytes,
+            max_queue=64,
+            write_limit=2**16,
+            ping_interval=10,
+            ping_timeout=10,
+            close_timeout=2,
+            logger=logging.getLogger("gaze_realizer.websockets"),
+        )
+        self.port = self._server.sockets[0].getsockname()[1]
+        loop = asyncio.get_running_loop()
+        self._schedule = TickSchedule(self.config.rate * self.config.time_scale, loop.time())
+        self._tick_task = asyncio.create_task(self._tick_loop(), name="tick")
+        log.info(
+            "serving on ws://%s:%s at %g Hz (%d characters)",
+            self.config.host,
+            self.port,
+            self.config.rate,
+            len(self.world.scene()["characters"]),
+        )
+
+    async def stop(self) -> None:
+        """Ends what runs (interrupted end feedback), flushes every client, closes."""
+        if self._stopped:
+            return
+        self._stopped = True
+        if self._tick_task is not None:
+            self._tick_task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._tick_task
+            self._tick_task = None
+        self._route(self.world.shutdown())
+        clients = list(self.clients.values())
+        if clients:
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(self.config.shutdown_grace):
+                    await asyncio.gather(*(c.outbox.flush() for c in clients))
+        if self._server is not None:
+            self._server.close()
+            await self._server.wait_closed()
+            self._server = None
+        for client in clients:
+            await client.outbox.close()
+        log.info("stopped")
+
+    # ---------------------------------------------------------------- tick
+
+    async def _tick_loop(self) -> None:
+        loop = asyncio.get_running_loop()
+        schedule = self._schedule
+        assert schedule is not None
+        while True:
+            # Sleeping even for 0 s lets clients' messages in when ticks run late.
+            await asyncio.sleep(schedule.wait(loop.time()))
+            for _ in range(schedule.take(loop.time())):
+                started = time.perf_counter()
+                try:
+                    self.tick()
+                except Exception:
+                    log.exception("tick %d failed", self.world.tick_index)
+                self._tick_ms.append((time.perf_counter() - started) * 1000.0)
+
+    def tick(self) -> None:
+        """One step of the world: feedback to whoever wants it, then the newest frame."""
+        feedback = self.world.tick()
+        self._route(feedback)
+        snapshot = self.world.snapshot()
+        if self._schema.update(snapshot):
+            message = self._schema.current.message()
+            for client in self._binary_subscribers():
+                client.outbox.send(message)
+        encoder = streams.FrameEncoder(snapshot, self._schema.current)
+        for client in list(self.clients.values()):
+            if client.outbox.check_stuck():
+                self.frames_dropped_clients += 1
+                continue
+            sub = client.subscription
+            if sub is None or sub.frames == "none":
+                continue
+            if sub.frames == "binary":
+                client.outbox.offer_frame(encoder.binary_frame(sub.coords, sub.characters))
+            else:
+                client.outbox.offer_frame(encoder.json_frame(sub.coords, sub.characters))
+
+    def _binary_subscribers(self) -> list[Client]:
+        return [
+            c
+            for c in self.clients.values()
+            if c.subscription is not None and c.subscription.frames == "binary"
+        ]
+
+    def _route(self, feedback: Sequence[Feedback], submitter: Origin | None = None) -> None:
+        """Sends each feedback to its subscribers and to whoever submitted its block."""
+        for fb in feedback:
+            message = json.dumps(
+                {
+                    "type": "feedback",
+                    "character": fb.character,
+                    "kind": fb.kind,
+                    "block": fb.block_id,
+                    "status": fb.status,
+                    "time": round(self.world.time, 6),
+                    "xml": fb.xml,
+                },
+                separators=(",", ":"),
+            )
+            key = (fb.character, fb.block_id or "")
+            origin = submitter or self._origins.get(key)
+            told: set[int] = set()
+            for client in self.clients.values():
+                sub = client.subscription
+                if sub is not None and sub.feedback and sub.covers(fb.character):
+                    client.outbox.send(message)
+                    told.add(client.number)
+            if origin is None:
+                continue
+            if origin.style == "json" and origin.client.number not in told:
+                origin.client.outbox.send(message)
+            elif origin.style == "vh":
+                self._tell_vh(origin, fb)
+            if fb.kind == "block_end":
+                self._origins.pop(key, None)
+
+    @staticmethod
+    def _tell_vh(origin: Origin, fb: Feedback) -> None:
+        if fb.kind == "warning":
+            origin.warnings.append(_warning_text(fb.xml))
+        elif fb.kind == "block_start":
+            origin.client.outbox.send(vhmsg.started(origin.agent, origin.msg_id))
+        elif fb.kind == "block_end":
+            status = fb.status or "complete"
+            text = "; ".join(origin.warnings)
+            origin.client.outbox.send(vhmsg.ended(origin.agent, origin.msg_id, status, text))
+
+    # ---------------------------------------------------------------- connections
+
+    def _process_request(self, connection: ServerConnection, request: Request) -> Response | None:
+        url = urlsplit(request.path)
+        if url.path == "/healthz":
+            response = connection.respond(HTTPStatus.OK, json.dumps(self.health()) + "\n")
+            response.headers["Content-Type"] = "application/json"
+            return response
+        if self.config.token is not None:
+            offered = parse_qs(url.query).get("token")
+            if offered is not None and offered[0] != self.config.token:
+                return connection.respond(HTTPStatus.UNAUTHORIZED, "wrong token\n")
+        if len(self.clients) >= self.config.max_clients:
+            return connection.respond(
+                HTTPStatus.SERVICE_UNAVAILABLE,
+                f"too many clients (limit {self.config.max_clients})\n",
+            )
+        return None
+
+    def health(self) -> dict[str, Any]:
+        """The body of GET /healthz."""
+        ticks = np.array(self._tick_ms) if self._tick_ms else np.zeros(1)
+        scene = self.world.scene()
+        return {
+            "status": "ok",
+            "protocol": protocol.PROTOCOL_VERSION,
+            "tick": self.world.tick_index,
+            "time": round(self.world.time, 6),
+            "rate": self.config.rate,
+            "characters": len(scene["characters"]),
+            "pawns": len(scene["pawns"]),
+            "clients": len(self.clients),
+            "overruns": self._schedule.overruns if self._schedule else 0,
+            "skipped_ticks": self._schedule.skipped if self._schedule else 0,
+            "dropped_clients": self.frames_dropped_clients,
+            "tick_ms": {
+                "p50": round(float(np.percentile(ticks, 50)), 4),
+                "p99": round(float(np.percentile(ticks, 99)), 4),
+                "max": round(float(ticks.max()), 4),
+                "samples": len(self._tick_ms),
+            },
+        }
+
+    async def _handle(self, connection: ServerConnection) -> None:
+        number = next(self._numbers)
+        query = parse_qs(urlsplit(connection.request.path).query) if connection.request else {}
+        authenticated = self.config.token is None or query.get("token") == [self.config.token]
+        client = Client(
+            number,
+            connection,
+            streams.Outbox(connection, stuck_seconds=self.config.stuck_seconds),
+            authenticated,
+        )
+        self.clients[number] = client
+        log.info("client %d connected from %s", number, connection.remote_address)
+        client.send_json(
+            {
+                "type": "hello",
+                "protocol": protocol.PROTOCOL_VERSION,
+                "server": "gaze-realizer",
+                "rate": self.config.rate,
+                "auth_required": not authenticated,
+            }
+        )
+        try:
+            async for message in connection:
+                if isinstance(message, bytes):
+                    client.send_json(
+                        protocol.error(
+                            None, "bad_frame", "binary frames are not accepted; send text frames"
+                        )
+                    )
+                    continue
+                self.handle_text(client, message)
+        except ConnectionClosed:
+            pass
+        finally:
+            self.clients.pop(number, None)
+            for key in [k for k, o in self._origins.items() if o.client is client]:
+                del self._origins[key]
+            await client.outbox.close()
+            log.info("client %d disconnected", number)
+
+    # ---------------------------------------------------------------- messages
+
+    def handle_text(self, client: Client, text: str) -> None:
+        """Answers one text frame; every failure is an error reply to this client only."""
+        request_id = None
+        try:
+            stripped = text.lstrip()
+            if stripped.startswith("<"):
+                self._require_auth(client, None)
+                self._submit(client, stripped, None, Origin(client, "json"))
+            elif vhmsg.is_vh_line(stripped):
+                self._require_auth(client, None)
+                self._handle_vh(client, stripped)
+            else:
+                message = protocol.parse_message(text)
+                request_id = message.id
+                self._require_auth(client, message)
+                self._dispatch(client, message)
+        except protocol.ProtocolError as exc:
+            client.send_json(protocol.error(exc.request_id, exc.code, exc.message))
+        except Exception:
+            log.exception("client %d: message failed", client.number)
+            client.send_json(
+                protocol.error(
+                    request_id, "internal", "the server failed on this message; see its log"
+                )
+            )
+
+    def _require_auth(self, client: Client, message: Any) -> None:
+        if client.authenticated or isinstance(message, protocol.Auth | protocol.Hello):
+            return
+        raise protocol.ProtocolError(
+            "unauthorized",
+            'this server needs a token: connect with ?token=... or send {"type":"auth",'
+            '"token":...} first',
+            getattr(message, "id", None),
+        )
+
+    def _dispatch(self, client: Client, msg: Any) -> None:
+        rid = msg.id
+        try:
+            reply = self._answer(client, msg)
+        except protocol.ProtocolError:
+            raise
+        except WorldError as exc:
+            raise protocol.ProtocolError(exc.code, exc.message, rid) from None
+        except (ValueError, KeyError) as exc:
+            raise protocol.ProtocolError("bad_value", str(exc), rid) from None
+        if reply is not None:
+            client.send_json({"id": rid, **reply} if "type" in reply else protocol.ok(rid, **reply))
+
+    def _answer(self, client: Client, msg: Any) -> dict[str, Any] | None:
+        world = self.world
+        match msg:
+            case protocol.Hello():
+                if msg.protocol != protocol.PROTOCOL_VERSION:
+                    raise protocol.ProtocolError(
+                        "bad_protocol",
+                        f"protocol {msg.protocol} is not spoken here; this server speaks "
+                        f"protocol {protocol.PROTOCOL_VERSION}",
+                        msg.id,
+                    )
+                return {"protocol": protocol.PROTOCOL_VERSION}
+            case protocol.Auth():
+                if self.config.token is not None and msg.token != self.config.token:
+                    raise protocol.ProtocolError("unauthorized", "wrong token", msg.id)
+                client.authenticated = True
+                return {}
+            case protocol.CharacterCreate():
+                skeleton = msg.skeleton
+                world.add_character(
+                    msg.name,
+                    skeleton,
+                    _position_in(msg.coords, msg.position),
+                    _quat_in(msg.coords, msg.rotation),
+                )
+                return {"character": msg.name}
+            case protocol.CharacterRemove():
+                self._route(world.remove_character(msg.name))
+                return {"character": msg.name}
+            case protocol.CharacterMove():
+                world.move_character(
+                    msg.name,
+                    None if msg.position is None else _position_in(msg.coords, msg.position),
+                    None if msg.rotation is None else _quat_in(msg.coords, msg.rotation),
+                )
+                return {}
+            case protocol.PawnSet():
+                world.set_pawn(
+                    msg.name,
+                    _position_in(msg.coords, msg.position),
+                    _quat_in(msg.coords, msg.rotation),
+                )
+                return {"pawn": msg.name}
+            case protocol.PawnRemove():
+                world.remove_pawn(msg.name)
+                return {"pawn": msg.name}
+            case protocol.PoseSet():
+                joints = {k: _quat_in(msg.coords, v) for k, v in msg.joints.items()}
+                world.set_pose(msg.character, joints)
+                return {}
+            case protocol.Bml():
+                self._submit(client, msg.bml, msg.character, Origin(client, "json", msg.id))
+                return None
+            case protocol.Nvbg():
+                return self._nvbg_request(client, msg)
+            case protocol.Subscribe():
+                return self._subscribe(client, msg)
+            case protocol.Unsubscribe():
+                client.subscription = None
+                return {}
+            case protocol.SkeletonRequest():
+                return {"type": "skeleton", **self._skeleton(msg.character, msg.coords)}
+            case protocol.SceneRequest():
+                return {"type": "scene", **world.scene()}
+        raise protocol.ProtocolError("unknown_type", f"unhandled message {msg.type!r}", msg.id)
+
+    def _subscribe(self, client: Client, msg: protocol.Subscribe) -> None:
+        names = None if msg.characters == "*" else frozenset(msg.characters)
+        if names is not None:
+            known = set(self._character_names())
+            unknown = sorted(names - known)
+            if unknown:
+                raise protocol.ProtocolError(
+                    "unknown_character",
+                    f"no character named {', '.join(unknown)}; known: {', '.join(sorted(known))}",
+                    msg.id,
+                )
+        client.subscription = Subscription(names, msg.frames, msg.feedback, msg.coords)
+        client.send_json(protocol.ok(msg.id))
+        if msg.frames == "binary":
+            client.outbox.send(self._schema.current.message())
+        return None
+
+    def _skeleton(self, character: str, coords_name: str) -> dict[str, Any]:
+        data = self.world.skeleton(character).to_json()
+        for joint in data["joints"]:
+            joint["offset"] = np.round(coords.position_to(coords_name, joint["offset"]), 7).tolist()
+            joint["rotation"] = np.round(coords.quat_to(coords_name, joint["rotation"]), 7).tolist()
+        return {"character": character, "coords": coords_name, **data}
+
+    def _submit(
+        self,
+        client: Client,
+        text: str,
+        character: str | None,
+        origin: Origin,
+    ) -> None:
+        """Queues a BML block and replies; its feedback goes to `origin` and to subscribers."""
+        size = len(text.encode("utf-8"))
+        if size > self.config.max_bml_bytes:
+            raise protocol.ProtocolError(
+                "too_large",
+                f"the BML is {size} bytes; this server accepts at most "
+                f"{self.config.max_bml_bytes} bytes of BML per message",
+                origin.request_id,
+            )
+        block_id, character_id = _block_header(text)
+        name = character or character_id or self._only_character()
+        if name is None:
+            raise protocol.ProtocolError(
+                "unknown_character",
+                "which character? give 'character', a characterId attribute, or run a single "
+                "character",
+                origin.request_id,
+            )
+        key = (name, block_id or "")
+        if block_id:
+            self._origins[key] = origin
+        try:
+            immediate = self.world.submit_bml(text, name)
+        except WorldError as exc:
+            self._origins.pop(key, None)
+            raise protocol.ProtocolError(exc.code, exc.message, origin.request_id) from None
+        except BaseException:
+            self._origins.pop(key, None)
+            raise
+        rejected = [f for f in immediate if f.kind == "warning" and f.status == "rejected"]
+        if rejected:
+            self._route(immediate, origin)
+            self._origins.pop(key, None)
+            raise protocol.ProtocolError(
+                "bad_bml", _warning_text(rejected[0].xml), origin.request_id
+            )
+        if origin.style == "json":
+            client.send_json(protocol.ok(origin.request_id, character=name, block=block_id))
+        self._route(immediate, origin)
+
+    def _character_names(self) -> list[str]:
+        return [c["name"] for c in self.world.scene()["characters"]]
+
+    def _only_character(self) -> str | None:
+        names = self._character_names()
+        return names[0] if len(names) == 1 else None
+
+    def _handle_vh(self, client: Client, line: str) -> None:
+        if line.startswith("vrExpress "):
+            speaker, msg_id, bml = self._nvbg_engine().vrexpress(line)
+            request = vhmsg.VHRequest(speaker, msg_id, bml)
+        else:
+            try:
+                request = vhmsg.parse_request(line)
+            except vhmsg.VHMessageError as exc:
+                raise protocol.ProtocolError("bad_message", str(exc)) from None
+        origin = Origin(client, "vh", agent=request.agent, msg_id=request.msg_id)
+        try:
+            self._submit(client, request.bml, request.agent, origin)
+        except protocol.ProtocolError as exc:
+            client.outbox.send(vhmsg.ended(request.agent, request.msg_id, "error", exc.message))
+
+    def _nvbg_engine(self) -> Any:
+        if self._nvbg is None:
+            try:
+                from bml.nvbg import NVBG
+            except ImportError:
+                raise protocol.ProtocolError(
+                    "not_available", "NVBG rules are not installed in this server"
+                ) from None
+            self._nvbg = NVBG()
+        return self._nvbg
+
+    def _nvbg_request(self, client: Client, msg: protocol.Nvbg) -> dict[str, Any] | None:
+        from bml.nvbg import NVBGError
+
+        engine = self._nvbg_engine()
+        try:
+            if msg.xml.lstrip().startswith("vrExpress "):
+                speaker, _msg_id, bml = engine.vrexpress(msg.xml.strip())
+                character = msg.character or speaker
+            else:
+                character = msg.character or self._only_character()
+                if character is None:
+                    raise protocol.ProtocolError(
+                        "unknown_character", "nvbg: give 'character'", msg.id
+                    )
+                bml = engine.expand(msg.xml, character)
+        except NVBGError as exc:
+            raise protocol.ProtocolError("bad_nvbg", str(exc), msg.id) from None
+        client.send_json({"type": "nvbg", "id": msg.id, "character": character, "bml": bml})
+        if msg.run:
+            self._submit(client, bml, character, Origin(client, "json", msg.id))
+        return None
+
+
+def _position_in(coords_name: str, p: Sequence[float]) -> tuple[float, ...]:
+    return tuple(coords.position_from(coords_name, np.asarray(p, dtype=float)).tolist())
+
+
+def _quat_in(coords_name: str, q: Sequence[float]) -> tuple[float, ...]:
+    arr = np.asarray(q, dtype=float)
+    norm = float(np.linalg.norm(arr))
+    if not math.isfinite(norm) or norm < 1e-9:
+        raise ValueError(f"rotation {list(q)} is not a unit quaternion [x, y, z, w]")
+    return tuple(coords.quat_from(coords_name, arr / norm).tolist())
+
+
+_HEADER_PARSER = etree.XMLParser(
+    resolve_entities=False, no_network=True, load_dtd=False, huge_tree=False
+)
+
+
+def _block_header(text: str) -> tuple[str | None, str | None]:
+    """The id and characterId of a BML block's root element (None when absent or unreadable)."""
+    try:
+        root = etree.fromstring(text.encode("utf-8"), _HEADER_PARSER)
+    except etree.XMLSyntaxError:
+        return None, None
+    return root.get("id"), root.get("characterId")
+
+
+def _warning_text(xml: str) -> str:
+    try:
+        return " ".join(etree.fromstring(xml.encode("utf-8"), _HEADER_PARSER).itertext())
+    except etree.XMLSyntaxError:
+        return xml
+
+
+# -------------------------------------------------------------------- CLI
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of `gaze-realizer serve`."""
+    parser.add_argument("--host", default="127.0.0.1", help="interface (default 127.0.0.1)")
+    parser.add_argument("--port", type=int, default=8765, help="port (default 8765; 0 = any)")
+    parser.add_argument("--rate", type=float, default=60.0, help="ticks per second (default 60)")
+    parser.add_argument(
+        "--token",
+        default=os.environ.get("GAZE_REALIZER_TOKEN"),
+        help="require clients to present this token (default: env GAZE_REALIZER_TOKEN)",
+    )
+    parser.add_argument(
+        "--origin",
+        action="append",
+        dest="origins",
+        metavar="ORIGIN",
+        help="allow browsers from this Origin (repeatable); default: any origin",
+    )
+    parser.add_argument("--no-demo", action="store_true", help="start with an empty scene")
+    parser.add_argument("--max-characters", type=int, default=1000)
+    parser.add_argument("--max-controllers", type=int, default=8, help="gaze layers per character")
+    parser.add_argument("--max-clients", type=int, default=256)
+    parser.add_argument(
+        "--max-message-bytes",
+        type=int,
+        default=4 * 2**20,
+        help="largest websocket message; a bigger one closes the connection (code 1009)",
+    )
+    parser.add_argument(
+        "--max-bml-bytes",
+        type=int,
+        default=2**20,
+        help="largest BML text; a bigger one gets a too_large error",
+    )
+    parser.add_argument(
+        "--stuck-seconds",
+        type=float,
+        default=5.0,
+        help="drop a client whose send stays blocked this long",
+    )
+    parser.add_argument(
+        "--time-scale",
+        type=float,
+        default=1.0,
+        help="run simulation time this many times faster than the wall clock (tests, replays)",
+    )
+    parser.add_argument("--log-level", default="INFO", help="DEBUG, INFO, WARNING, ERROR")
+
+
+def config_from_args(args: argparse.Namespace) -> ServerConfig:
+    """The ServerConfig an argparse namespace of `add_arguments` describes."""
+    for name in ("rate", "time_scale", "stuck_seconds"):
+        value = getattr(args, name)
+        if not (math.isfinite(value) and value > 0):
+            raise ValueError(f"--{name.replace('_', '-')} must be a positive number, got {value}")
+    return ServerConfig(
+        host=args.host,
+        port=args.port,
+        rate=args.rate,
+        token=args.token or None,
+        origins=args.origins,
+        demo=not args.no_demo,
+        max_message_bytes=args.max_message_bytes,
+        max_bml_bytes=args.max_bml_bytes,
+        max_characters=args.max_characters,
+        max_controllers=args.max_controllers,
+        max_clients=args.max_clients,
+        stuck_seconds=args.stuck_seconds,
+        time_scale=args.time_scale,
+    )
+
+
+async def serve_forever(config: ServerConfig) -> None:
+    """Runs the server until SIGINT or SIGTERM, then shuts down cleanly."""
+    server = RealizerServer(config)
+    await server.start()
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError):
+            loop.add_signal_handler(sig, stop.set)
+    try:
+        await stop.wait()
+    finally:
+        log.info("shutting down")
+        await server.stop()
+
+
+def run(args: argparse.Namespace) -> int:
+    """Entry point of `gaze-realizer serve`."""
+    logging.basicConfig(
+        level=getattr(logging, str(args.log_level).upper(), logging.INFO),
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    try:
+        config = config_from_args(args)
+    except ValueError as exc:
+        log.error("%s", exc)
+        return 2
+    try:
+        asyncio.run(serve_forever(config))
+    except OSError as exc:
+        log.error("cannot serve on %s:%s: %s", config.host, config.port, exc)
+        return 1
+    return 0

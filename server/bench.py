@@ -1,0 +1,101 @@
+"""`gaze-realizer bench`: median milliseconds per tick of the gaze engine for growing crowds.
+
+Each character runs the full controller (all keys, default parameters) on a target that
+circles in front of it, so every joint keeps moving. Times are medians over repeated ticks
+after a warm-up; `--server` measures the running service instead (server.bench_server).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import math
+import statistics
+import time
+
+import numpy as np
+
+FRAME_MS = 1000.0 / 60.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The bench options (and the service bench's, when that module is installed)."""
+    parser.add_argument(
+        "--sizes",
+        type=int,
+        nargs="+",
+        default=[1, 100, 1000, 10000],
+        help="numbers of characters to measure (default: 1 100 1000 10000)",
+    )
+    parser.add_argument("--skeleton", default="smartbody", help="skeleton preset")
+    parser.add_argument("--warmup", type=int, default=10, help="ticks before timing")
+    parser.add_argument(
+        "--seconds", type=float, default=2.0, help="timing budget per size (at least 15 ticks)"
+    )
+    if importlib.util.find_spec("server.bench_server") is not None:
+        from server import bench_server
+
+        parser.add_argument(
+            "--server", action="store_true", help="measure the running service instead"
+        )
+        bench_server.add_arguments(parser)
+
+
+def measure(n: int, skeleton: str = "smartbody", warmup: int = 10, seconds: float = 2.0) -> float:
+    """Median ms per tick of a rig with `n` characters each gazing at a moving target."""
+    from gaze import quat
+    from gaze.engine import GazeRig
+    from gaze.params import ControllerParams
+    from gaze.skeleton import preset
+
+    sk = preset(skeleton)
+    rig = GazeRig(sk, layers=2, capacity=n)
+    params = ControllerParams()
+    for _ in range(n):
+        rig.add_character()
+    for row in range(n):
+        rig.start(row, 0, params, order=0)
+    c, j = rig.capacity, len(sk.names)
+    root_pos = np.zeros((c, 3))
+    root_rot = quat.identity(c)
+    base = quat.identity((c, j))
+    targets = np.zeros((c, rig.layers, 3))
+    is_dir = np.zeros((c, rig.layers), dtype=bool)
+    phase = np.linspace(0.0, 2.0 * math.pi, c, endpoint=False)
+    dt = 1.0 / 60.0
+    times: list[float] = []
+    tick = 0
+    start = time.perf_counter()
+    while tick < warmup + 15 or (time.perf_counter() - start < seconds and tick < warmup + 2000):
+        a = phase + 2.0 * math.pi * 0.25 * tick * dt
+        targets[:, 0, 0] = 2.0 * np.sin(a)
+        targets[:, 0, 1] = 1.6 + 0.3 * np.sin(2.0 * a)
+        targets[:, 0, 2] = 1.0 + np.cos(a)
+        t0 = time.perf_counter()
+        rig.step(dt, root_pos, root_rot, base, targets, is_dir)
+        if tick >= warmup:
+            times.append((time.perf_counter() - t0) * 1000.0)
+        tick += 1
+    return statistics.median(times)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Print the table and the final `1000 characters: X ms/tick` line."""
+    if getattr(args, "server", False):
+        from server import bench_server
+
+        return bench_server.run(args)
+    sizes = list(args.sizes)
+    if any(n < 1 for n in sizes):
+        print("error: --sizes must all be >= 1")
+        return 2
+    print(f"gaze engine, skeleton {args.skeleton}, all keys, moving target; median of ticks")
+    print(f"{'characters':>10}  {'ms/tick':>9}  {'us/char':>8}  {'60 Hz frame':>11}")
+    results = {}
+    for n in sizes:
+        ms = measure(n, args.skeleton, args.warmup, args.seconds)
+        results[n] = ms
+        print(f"{n:>10}  {ms:>9.3f}  {1000.0 * ms / n:>8.2f}  {100.0 * ms / FRAME_MS:>10.1f}%")
+    ms_1000 = results[1000] if 1000 in results else measure(1000, args.skeleton, args.warmup)
+    print(f"1000 characters: {ms_1000:.3f} ms/tick")
+    return 0

@@ -1,0 +1,129 @@
+"""`gaze-realizer send FILE.xml --character Brad [--wait]`: run one BML block on a server.
+
+Prints the server's reply and, with --wait, every feedback element of the block until its end.
+Exit codes: 0 the block was accepted (and, with --wait, ended complete); 1 an error reply or a
+block that ended interrupted or in error; 2 no server or a file that cannot be read.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any, TextIO
+
+from websockets.asyncio.client import ClientConnection, connect
+from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidURI
+
+DEFAULT_URL = "ws://127.0.0.1:8765"
+
+
+class ClientError(RuntimeError):
+    """The server could not be reached or closed on us; the message says why."""
+
+
+async def open_session(url: str, token: str | None = None) -> ClientConnection:
+    """Connects, reads the hello, and authenticates when the server asks for a token."""
+    try:
+        ws = await connect(url, compression=None, max_size=2**24, open_timeout=5)
+    except (OSError, InvalidHandshake, InvalidURI, TimeoutError) as exc:
+        raise ClientError(f"cannot connect to {url}: {exc}") from None
+    hello = json.loads(await ws.recv())
+    if hello.get("auth_required"):
+        if not token:
+            await ws.close()
+            raise ClientError("the server needs a token: pass --token or set GAZE_REALIZER_TOKEN")
+        await ws.send(json.dumps({"type": "auth", "id": "auth", "token": token}))
+        reply = json.loads(await ws.recv())
+        if reply.get("type") != "ok":
+            await ws.close()
+            raise ClientError(f"authentication failed: {reply.get('message')}")
+    return ws
+
+
+async def send_bml(
+    url: str,
+    bml: str,
+    character: str | None,
+    *,
+    wait: bool,
+    token: str | None = None,
+    out: TextIO = sys.stdout,
+    limit_seconds: float = 600.0,
+) -> int:
+    """Sends one block and prints its feedback; returns the exit code described above."""
+    ws = await open_session(url, token)
+    try:
+        message: dict[str, Any] = {"type": "bml", "id": "send", "bml": bml}
+        if character:
+            message["character"] = character
+        await ws.send(json.dumps(message))
+        async with asyncio.timeout(limit_seconds):
+            return await _follow(ws, wait, out)
+    except ConnectionClosed as exc:
+        raise ClientError(f"the server closed the connection: {exc}") from None
+    except TimeoutError:
+        print(f"no end feedback within {limit_seconds:g} s", file=out)
+        return 1
+    finally:
+        await ws.close()
+
+
+async def _follow(ws: ClientConnection, wait: bool, out: TextIO) -> int:
+    block: str | None = None
+    async for raw in ws:
+        msg = json.loads(raw)
+        kind = msg.get("type")
+        if kind == "error" and msg.get("id") == "send":
+            print(f"error {msg['code']}: {msg['message']}", file=out)
+            return 1
+        if kind == "ok" and msg.get("id") == "send":
+            block = msg.get("block")
+            print(f"queued block {block} on {msg.get('character')}", file=out)
+            if not wait:
+                return 0
+        elif kind == "feedback" and (block is None or msg.get("block") in (block, None)):
+            print(msg["xml"], file=out)
+            if msg.get("kind") == "block_end" and msg.get("block") == block:
+                status = msg.get("status") or "complete"
+                print(f"block {block} ended: {status}", file=out)
+                return 0 if status == "complete" else 1
+    return 1
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of `gaze-realizer send`."""
+    parser.add_argument("file", help="a BML file, or - for standard input")
+    parser.add_argument("--character", help="the character (default: the block's characterId)")
+    parser.add_argument("--wait", action="store_true", help="print feedback until the block ends")
+    parser.add_argument("--url", default=DEFAULT_URL, help=f"server (default {DEFAULT_URL})")
+    parser.add_argument("--token", default=os.environ.get("GAZE_REALIZER_TOKEN"))
+    parser.add_argument("--timeout", type=float, default=600.0, help="seconds to wait at most")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Entry point of `gaze-realizer send`."""
+    try:
+        text = sys.stdin.read() if args.file == "-" else Path(args.file).read_text("utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        print(f"cannot read {args.file}: {exc}", file=sys.stderr)
+        return 2
+    try:
+        return asyncio.run(
+            send_bml(
+                args.url,
+                text,
+                args.character,
+                wait=args.wait,
+                token=args.token,
+                limit_seconds=args.timeout,
+            )
+        )
+    except ClientError as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130

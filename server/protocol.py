@@ -1,0 +1,246 @@
+"""The wire protocol, version 1: every message a client may send, as pydantic models.
+
+A client text frame holding a JSON object is validated here into one of the models of
+`ClientMessage`, discriminated on its "type".  Replies are plain dicts built by the helpers at the
+bottom, so that the hot path (frames) never goes through pydantic.  `schema_document()` is the
+JSON Schema that docs/protocol.md publishes; tests/test_server_protocol.py proves the document
+is up to date.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated, Any, Literal, get_args
+
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, field_validator
+
+PROTOCOL_VERSION = 1
+
+Coords = Literal["gltf", "unity", "unreal", "godot"]
+Vec3 = tuple[float, float, float]
+Quat = tuple[float, float, float, float]
+RequestId = Annotated[str | int | None, Field(description="echoed in the reply")]
+Name = Annotated[str, Field(min_length=1, max_length=128)]
+
+
+class _Message(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+    id: RequestId = None
+
+
+class Hello(_Message):
+    """Optional first message: states the protocol version the client speaks."""
+
+    type: Literal["hello"]
+    protocol: int = PROTOCOL_VERSION
+    client: str | None = Field(None, max_length=200)
+
+
+class Auth(_Message):
+    """The token, when the server requires one and it was not in the URL's `?token=`."""
+
+    type: Literal["auth"]
+    token: str
+
+
+class CharacterCreate(_Message):
+    type: Literal["character.create"]
+    name: Name
+    skeleton: Literal["smartbody", "humanoid"] | dict[str, Any] = "smartbody"
+    position: Vec3 = (0.0, 0.0, 0.0)
+    rotation: Quat = (0.0, 0.0, 0.0, 1.0)
+    coords: Coords = Field("gltf", description="convention of position and rotation")
+
+
+class CharacterRemove(_Message):
+    type: Literal["character.remove"]
+    name: Name
+
+
+class CharacterMove(_Message):
+    type: Literal["character.move"]
+    name: Name
+    position: Vec3 | None = None
+    rotation: Quat | None = None
+    coords: Coords = "gltf"
+
+
+class PawnSet(_Message):
+    """Creates the pawn, or moves it if it exists."""
+
+    type: Literal["pawn.set"]
+    name: Name
+    position: Vec3
+    rotation: Quat = (0.0, 0.0, 0.0, 1.0)
+    coords: Coords = "gltf"
+
+
+class PawnRemove(_Message):
+    type: Literal["pawn.remove"]
+    name: Name
+
+
+class PoseSet(_Message):
+    """The underlying pose of a character: local joint rotations the gaze layers start from."""
+
+    type: Literal["pose.set"]
+    character: Name
+    joints: dict[str, Quat]
+    coords: Coords = "gltf"
+
+
+class Bml(_Message):
+    """A BML block; the character is this field or else the block's characterId."""
+
+    type: Literal["bml"]
+    bml: str
+    character: Name | None = None
+
+
+class Nvbg(_Message):
+    """An abstract NVBG request (or a whole vrExpress line) expanded into concrete BML."""
+
+    type: Literal["nvbg"]
+    xml: str
+    character: Name | None = None
+    run: bool = Field(True, description="also run the produced BML on the character")
+
+
+class Subscribe(_Message):
+    type: Literal["subscribe"]
+    characters: list[Name] | Literal["*"] = "*"
+    frames: Literal["json", "binary", "none"] = "json"
+    feedback: bool = True
+    coords: Coords = "gltf"
+
+    @field_validator("characters")
+    @classmethod
+    def _no_duplicates(cls, value: list[str] | str) -> list[str] | str:
+        if isinstance(value, list) and len(set(value)) != len(value):
+            raise ValueError("characters lists a name twice")
+        return value
+
+
+class Unsubscribe(_Message):
+    type: Literal["unsubscribe"]
+
+
+class SkeletonRequest(_Message):
+    type: Literal["skeleton"]
+    character: Name
+    coords: Coords = "gltf"
+
+
+class SceneRequest(_Message):
+    type: Literal["scene"]
+
+
+MESSAGE_MODELS: tuple[type[_Message], ...] = (
+    Hello,
+    Auth,
+    CharacterCreate,
+    CharacterRemove,
+    CharacterMove,
+    PawnSet,
+    PawnRemove,
+    PoseSet,
+    Bml,
+    Nvbg,
+    Subscribe,
+    Unsubscribe,
+    SkeletonRequest,
+    SceneRequest,
+)
+
+ClientMessage = Annotated[
+    Hello
+    | Auth
+    | CharacterCreate
+    | CharacterRemove
+    | CharacterMove
+    | PawnSet
+    | PawnRemove
+    | PoseSet
+    | Bml
+    | Nvbg
+    | Subscribe
+    | Unsubscribe
+    | SkeletonRequest
+    | SceneRequest,
+    Field(discriminator="type"),
+]
+_ADAPTER: TypeAdapter[Any] = TypeAdapter(ClientMessage)
+MESSAGE_TYPES: tuple[str, ...] = tuple(
+    get_args(m.model_fields["type"].annotation)[0] for m in MESSAGE_MODELS
+)
+
+
+class ProtocolError(ValueError):
+    """A client message that cannot be understood; `code` goes into the error reply."""
+
+    def __init__(self, code: str, message: str, request_id: Any = None) -> None:
+        super().__init__(message)
+        self.code = code
+        self.message = message
+        self.request_id = request_id
+
+
+def parse_message(text: str) -> Any:
+    """One JSON text frame -> a validated message model; ProtocolError saying what was wrong."""
+    try:
+        obj = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ProtocolError(
+            "bad_json", f"not valid JSON ({exc.msg} at line {exc.lineno} column {exc.colno})"
+        ) from None
+    if not isinstance(obj, dict):
+        raise ProtocolError("bad_json", f"expected a JSON object, got {type(obj).__name__}")
+    request_id = obj.get("id")
+    if not isinstance(request_id, str | int) or isinstance(request_id, bool):
+        request_id = None
+    kind = obj.get("type")
+    if kind is None:
+        raise ProtocolError("missing_field", 'the message has no "type" field', request_id)
+    if kind not in MESSAGE_TYPES:
+        raise ProtocolError(
+            "unknown_type",
+            f"unknown message type {kind!r}; expected one of {', '.join(MESSAGE_TYPES)}",
+            request_id,
+        )
+    try:
+        return _ADAPTER.validate_python(obj)
+    except ValidationError as exc:
+        missing = any(e["type"] == "missing" for e in exc.errors())
+        code = "missing_field" if missing else "invalid_message"
+        raise ProtocolError(code, _describe(kind, exc), request_id) from None
+
+
+def _describe(kind: str, exc: ValidationError) -> str:
+    parts = []
+    for err in exc.errors(include_url=False):
+        loc = [str(p) for p in err["loc"][1:]]
+        where = ".".join(loc) or "message"
+        if err["type"] == "missing":
+            parts.append(f"missing field {where!r}")
+        elif err["type"] == "extra_forbidden":
+            parts.append(f"unexpected field {where!r}")
+        else:
+            parts.append(f"{where}: {err['msg']}")
+    return f"{kind}: " + "; ".join(parts)
+
+
+def ok(request_id: Any, **extra: Any) -> dict[str, Any]:
+    """The reply to a request that succeeded."""
+    return {"type": "ok", "id": request_id, **extra}
+
+
+def error(request_id: Any, code: str, message: str) -> dict[str, Any]:
+    """The reply to a request that failed: a stable code and a sentence saying what to change."""
+    return {"type": "error", "id": request_id, "code": code, "message": message}
+
+
+def schema_document() -> dict[str, Any]:
+    """The JSON Schema of every client message (a oneOf discriminated on "type")."""
+    schema = _ADAPTER.json_schema()
+    schema["title"] = f"gaze-realizer client messages, protocol {PROTOCOL_VERSION}"
+    return schema

@@ -1,0 +1,363 @@
+"""Frame encoding and per-client senders.
+
+A tick's snapshot is encoded at most once per (format, coords, character subset), whatever the
+number of subscribers sharing that choice (`FrameEncoder`).  Each client has an `Outbox`: a queue
+of control messages (replies, feedback: never dropped) and a single slot holding only the newest
+frame, drained by the client's own sender task.  A client that stops reading loses frames and
+slows nobody; one whose send stays blocked longer than `stuck_seconds` is aborted.
+
+Binary frame layout (little-endian; docs/protocol.md has the byte table):
+    header  24 bytes  magic b"GZRF", u16 version, u16 coords code, u32 tick, f64 time,
+                      u16 schema, u16 character count
+    record  32 + 16 J bytes per character: u16 character index (into the schema), u16 J,
+                      f32 position[3], f32 rotation[4] (x, y, z, w), f32 joints[J][4]
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import struct
+from collections import deque
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+from websockets.exceptions import ConnectionClosed
+
+from realizer.frames import frame_dict
+from realizer.snapshot import Snapshot
+from server import coords as coords_mod
+
+log = logging.getLogger(__name__)
+
+MAGIC = b"GZRF"
+BINARY_VERSION = 1
+HEADER = struct.Struct("<4sHHIdHH")
+RECORD_FIXED_BYTES = 32
+
+
+class SnapshotLike(Protocol):
+    """What the encoder reads of a realizer.world.Snapshot."""
+
+    tick: int
+    time: float
+    characters: tuple[str, ...]
+    positions: np.ndarray
+    rotations: np.ndarray
+    joints: tuple[np.ndarray, ...]
+    joint_names: tuple[tuple[str, ...], ...]
+
+
+@dataclass(frozen=True)
+class Schema:
+    """Character and joint name tables that binary frames refer to by index."""
+
+    number: int
+    characters: tuple[str, ...]
+    joint_names: tuple[tuple[str, ...], ...]
+
+    def message(self) -> str:
+        """The JSON `schema` message sent to binary subscribers before frames that use it."""
+        sets: dict[tuple[str, ...], int] = {}
+        entries = []
+        for name, joints in zip(self.characters, self.joint_names, strict=True):
+            entries.append({"name": name, "joints": sets.setdefault(joints, len(sets))})
+        return json.dumps(
+            {
+                "type": "schema",
+                "schema": self.number,
+                "joint_sets": [list(s) for s in sets],
+                "characters": entries,
+            },
+            separators=(",", ":"),
+        )
+
+
+class SchemaTracker:
+    """Numbers the successive name tables; a new number whenever characters or skeletons change."""
+
+    def __init__(self) -> None:
+        self.current = Schema(0, (), ())
+
+    def update(self, snapshot: SnapshotLike) -> bool:
+        """Adopts the snapshot's tables; True if they differ from the previous ones."""
+        if (
+            snapshot.characters == self.current.characters
+            and snapshot.joint_names == self.current.joint_names
+        ):
+            return False
+        self.current = Schema(
+            (self.current.number + 1) % 65536, snapshot.characters, snapshot.joint_names
+        )
+        return True
+
+
+@dataclass(frozen=True)
+class _Converted:
+    positions: np.ndarray  # (N, 3)
+    rotations: np.ndarray  # (N, 4)
+    joints: np.ndarray  # (sum of J_i, 4): every character's joints, one after the other
+
+
+class FrameEncoder:
+    """Encodes one snapshot; results are cached per (format, coords, subset)."""
+
+    def __init__(self, snapshot: SnapshotLike, schema: Schema) -> None:
+        self.snapshot = snapshot
+        self.schema = schema
+        self._index: dict[str, int] | None = None
+        self._counts = np.array([len(j) for j in snapshot.joints], dtype=np.intp)
+        self._starts = np.concatenate(([0], np.cumsum(self._counts)[:-1])).astype(np.intp)
+        self._stacked: np.ndarray | None = None
+        self._converted: dict[str, _Converted] = {}
+        self._cache: dict[tuple[Any, ...], str | bytes] = {}
+
+    def indices(self, names: Iterable[str] | None) -> np.ndarray:
+        """Snapshot rows of the named characters that exist (all rows for None), `(K,)` int."""
+        if names is None:
+            return np.arange(len(self.snapshot.characters))
+        if self._index is None:
+            self._index = {name: i for i, name in enumerate(self.snapshot.characters)}
+        index = self._index
+        return np.array(sorted(index[n] for n in names if n in index), dtype=np.intp)
+
+    def _arrays(self, coords: str) -> _Converted:
+        if coords not in self._converted:
+            snap = self.snapshot
+            if self._stacked is None:
+                self._stacked = (
+                    np.concatenate(snap.joints, axis=0) if snap.joints else np.zeros((0, 4))
+                )
+            self._converted[coords] = _Converted(
+                coords_mod.position_to(coords, np.asarray(snap.positions).reshape(-1, 3)),
+                coords_mod.quat_to(coords, np.asarray(snap.rotations).reshape(-1, 4)),
+                coords_mod.quat_to(coords, self._stacked),
+            )
+        return self._converted[coords]
+
+    def json_frame(self, coords: str, names: frozenset[str] | None) -> str:
+        """The JSON `frame` message for the subset `names` (None = every character).
+
+        In glTF coords it is exactly the line `gaze-realizer render` writes for the same tick.
+        """
+        key = ("json", coords, names)
+        cached = self._cache.get(key)
+        if cached is None:
+            snap = self.snapshot
+            if not coords_mod.is_identity(coords):
+                conv = self._arrays(coords)
+                joints = tuple(np.split(conv.joints, np.cumsum(self._counts)[:-1]))
+                snap = Snapshot(
+                    snap.tick,
+                    snap.time,
+                    snap.characters,
+                    conv.positions,
+                    conv.rotations,
+                    joints,
+                    snap.joint_names,
+                )
+            frame = frame_dict(snap, None if names is None else set(names))  # type: ignore[arg-type]
+            cached = json.dumps(frame, separators=(",", ":"))
+            self._cache[key] = cached
+        return cached  # type: ignore[return-value]
+
+    def binary_frame(self, coords: str, names: frozenset[str] | None) -> bytes:
+        """The binary frame for the subset `names`, laid out as in the module docstring."""
+        key = ("binary", coords, names)
+        cached = self._cache.get(key)
+        if cached is None:
+            cached = self._encode_binary(coords, self.indices(names))
+            self._cache[key] = cached
+        return cached  # type: ignore[return-value]
+
+    def _encode_binary(self, coords: str, rows: np.ndarray) -> bytes:
+        conv = self._arrays(coords)
+        snap = self.snapshot
+        header = HEADER.pack(
+            MAGIC,
+            BINARY_VERSION,
+            coords_mod.CODES[coords],
+            snap.tick % 2**32,
+            snap.time,
+            self.schema.number,
+            len(rows),
+        )
+        counts = self._counts[rows]
+        parts = [header]
+        # Characters sharing a joint count are packed together as one structured array.
+        for count in np.unique(counts).tolist():
+            group = rows[counts == count]
+            record = np.dtype(
+                [
+                    ("index", "<u2"),
+                    ("count", "<u2"),
+                    ("position", "<f4", (3,)),
+                    ("rotation", "<f4", (4,)),
+                    ("joints", "<f4", (count, 4)),
+                ]
+            )
+            out = np.empty(len(group), dtype=record)
+            out["index"] = group
+            out["count"] = count
+            out["position"] = conv.positions[group]
+            out["rotation"] = conv.rotations[group]
+            if count:
+                gather = self._starts[group][:, None] + np.arange(count)
+                out["joints"] = conv.joints[gather]
+            parts.append(out.tobytes())
+        return b"".join(parts)
+
+
+@dataclass(frozen=True)
+class DecodedFrame:
+    """A binary frame read back (used by tests, the CLI and the benchmark)."""
+
+    coords: int
+    tick: int
+    time: float
+    schema: int
+    positions: dict[int, np.ndarray]  # character index -> (3,)
+    rotations: dict[int, np.ndarray]  # character index -> (4,)
+    joints: dict[int, np.ndarray]  # character index -> (J, 4)
+
+
+def decode_binary(data: bytes) -> DecodedFrame:
+    """Parses a binary frame; ValueError if it is not one."""
+    if len(data) < HEADER.size:
+        raise ValueError(f"binary frame too short: {len(data)} bytes, header is {HEADER.size}")
+    magic, version, coords_code, tick, time, schema, count = HEADER.unpack_from(data, 0)
+    if magic != MAGIC or version != BINARY_VERSION:
+        raise ValueError(f"not a gaze-realizer binary frame v1 (magic {magic!r}, v{version})")
+    offset = HEADER.size
+    positions, rotations, joints = {}, {}, {}
+    for _ in range(count):
+        index, n = struct.unpack_from("<HH", data, offset)
+        floats = np.frombuffer(data, "<f4", 7 + 4 * n, offset + 4)
+        positions[index] = floats[:3]
+        rotations[index] = floats[3:7]
+        joints[index] = floats[7:].reshape(n, 4)
+        offset += RECORD_FIXED_BYTES + 16 * n
+    if offset != len(data):
+        raise ValueError(f"binary frame has {len(data) - offset} trailing bytes")
+    return DecodedFrame(coords_code, tick, time, schema, positions, rotations, joints)
+
+
+class Connection(Protocol):
+    """The part of a websockets ServerConnection an Outbox uses."""
+
+    async def send(self, message: str | bytes) -> None: ...
+
+    @property
+    def transport(self) -> Any: ...
+
+
+class Outbox:
+    """One client's outgoing messages: control messages in order, plus the newest frame only."""
+
+    def __init__(
+        self,
+        connection: Connection,
+        *,
+        stuck_seconds: float = 5.0,
+        max_pending: int = 10_000,
+        clock: Callable[[], float] | None = None,
+    ) -> None:
+        self._connection = connection
+        self._control: deque[str | bytes] = deque()
+        self._frame: str | bytes | None = None
+        self._wake = asyncio.Event()
+        self._idle = asyncio.Event()
+        self._idle.set()
+        self._stuck_seconds = stuck_seconds
+        self._max_pending = max_pending
+        self._clock = clock or asyncio.get_running_loop().time
+        self._sending_since: float | None = None
+        self.frames_sent = 0
+        self.frames_dropped = 0
+        self.dropped_reason: str | None = None
+        self._task = asyncio.create_task(self._run(), name="outbox")
+
+    @property
+    def closed(self) -> bool:
+        return self.dropped_reason is not None or self._task.done()
+
+    def send(self, message: str | bytes) -> None:
+        """Queues a reply or feedback message; none is ever skipped."""
+        if self.closed:
+            return
+        if len(self._control) >= self._max_pending:
+            self.drop(f"more than {self._max_pending} messages waiting to be sent")
+            return
+        self._control.append(message)
+        self._wake.set()
+        self._idle.clear()
+
+    def offer_frame(self, frame: str | bytes) -> None:
+        """Replaces any frame not yet sent by `frame`."""
+        if self.closed:
+            return
+        if self._frame is not None:
+            self.frames_dropped += 1
+        self._frame = frame
+        self._wake.set()
+        self._idle.clear()
+
+    def check_stuck(self) -> bool:
+        """Drops the client if one send has been blocked too long; True if it was dropped."""
+        if (
+            not self.closed
+            and self._sending_since is not None
+            and self._clock() - self._sending_since > self._stuck_seconds
+        ):
+            self.drop(f"not reading: a send stayed blocked for over {self._stuck_seconds:g} s")
+        return self.dropped_reason is not None
+
+    def drop(self, reason: str) -> None:
+        """Aborts the connection at once: closing politely would wait on its full buffer."""
+        if self.dropped_reason is not None:
+            return
+        self.dropped_reason = reason
+        log.warning("dropping client: %s", reason)
+        transport = self._connection.transport
+        if transport is not None:
+            transport.abort()
+        self._task.cancel()
+        self._idle.set()
+
+    async def flush(self) -> None:
+        """Waits until everything queued is sent (or the client is dropped)."""
+        await self._idle.wait()
+
+    async def close(self) -> None:
+        """Stops the sender task."""
+        self._task.cancel()
+        self._idle.set()
+        with contextlib.suppress(asyncio.CancelledError, ConnectionClosed):
+            await self._task
+
+    async def _run(self) -> None:
+        try:
+            while True:
+                await self._wake.wait()
+                self._wake.clear()
+                while self._control or self._frame is not None:
+                    if self._control:
+                        await self._send(self._control.popleft())
+                    else:
+                        frame, self._frame = self._frame, None
+                        await self._send(frame)
+                        self.frames_sent += 1
+                self._idle.set()
+        except ConnectionClosed:
+            self._idle.set()
+
+    async def _send(self, message: str | bytes) -> None:
+        self._sending_since = self._clock()
+        try:
+            await self._connection.send(message)
+        finally:
+            self._sending_since = None

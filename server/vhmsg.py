@@ -1,0 +1,101 @@
+"""Virtual Human Toolkit text lines: `vrSpeak`, `vrAgentBML ... request`, and their replies.
+
+SmartBody pipelines send `vrSpeak <agent> <addressee> <msgId> <xml>` and
+`vrAgentBML <agent> [<recipient>] <msgId> request <xml>` and expect `vrAgentBML <agent> <msgId>
+start` and `vrAgentBML <agent> <msgId> end complete|interrupted|error <text>` back
+(shared/reference/bml.md §4.2).  The xml may be an `<act>` wrapping the `<bml>`, may start with
+`cache-overwrite` and may be quoted; the `<bml>` is taken out, and given the msgId as its id when
+it has none.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from lxml import etree
+
+_PARSER = etree.XMLParser(
+    resolve_entities=False,
+    no_network=True,
+    load_dtd=False,
+    huge_tree=False,
+    remove_comments=True,
+    remove_pis=True,
+)
+
+PREFIXES = ("vrSpeak ", "vrAgentBML ", "vrExpress ")
+
+
+class VHMessageError(ValueError):
+    """A VH Toolkit line that cannot be read; the message says what was expected."""
+
+
+@dataclass(frozen=True)
+class VHRequest:
+    agent: str
+    msg_id: str
+    bml: str
+
+
+def is_vh_line(text: str) -> bool:
+    """True for a text frame in the VH Toolkit message form."""
+    return text.startswith(PREFIXES)
+
+
+def parse_request(line: str) -> VHRequest:
+    """A `vrSpeak` or `vrAgentBML ... request` line -> the agent, msgId and the BML block text."""
+    kind, _, rest = line.partition(" ")
+    if kind == "vrSpeak":
+        parts = rest.split(None, 3)
+        if len(parts) < 4:
+            raise VHMessageError("expected 'vrSpeak <agent> <addressee> <msgId> <xml>'")
+        agent, _addressee, msg_id, xml = parts
+    elif kind == "vrAgentBML":
+        head, sep, xml = rest.partition(" request ")
+        words = head.split()
+        if not sep or len(words) not in (2, 3):
+            raise VHMessageError(
+                "expected 'vrAgentBML <agent> [<recipient>] <msgId> request <xml>'"
+            )
+        agent, msg_id = words[0], words[-1]
+    else:
+        raise VHMessageError(f"expected a vrSpeak or vrAgentBML line, got {kind!r}")
+    return VHRequest(agent, msg_id, extract_bml(xml, msg_id))
+
+
+def extract_bml(xml: str, block_id: str) -> str:
+    """The `<bml>` element of a VH Toolkit xml payload, as text, with `id` set if missing."""
+    text = xml.strip()
+    if text.startswith("cache-overwrite"):
+        text = text[len("cache-overwrite") :].strip()
+    if len(text) >= 2 and text[0] == text[-1] and text[0] in "\"'":
+        text = text[1:-1].strip()
+    try:
+        root = etree.fromstring(text.encode("utf-8"), _PARSER)
+    except etree.XMLSyntaxError as exc:
+        raise VHMessageError(f"the xml of the message is not well-formed: {exc.msg}") from None
+    bml = root if etree.QName(root).localname == "bml" else _find_bml(root)
+    if bml is None:
+        raise VHMessageError("the xml of the message holds no <bml> element")
+    if not bml.get("id"):
+        bml.set("id", block_id)
+    return etree.tostring(bml, encoding="unicode")
+
+
+def _find_bml(root: etree._Element) -> etree._Element | None:
+    for element in root.iter():
+        if isinstance(element.tag, str) and etree.QName(element).localname == "bml":
+            return element
+    return None
+
+
+def started(agent: str, msg_id: str) -> str:
+    """The reply when the block starts."""
+    return f"vrAgentBML {agent} {msg_id} start"
+
+
+def ended(agent: str, msg_id: str, status: str, text: str = "") -> str:
+    """The reply when the block ends: status is complete, interrupted or error (with text)."""
+    if status == "error":
+        return f"vrAgentBML {agent} {msg_id} end error {' '.join(text.split()) or 'failed'}"
+    return f"vrAgentBML {agent} {msg_id} end {status}"

@@ -1,0 +1,204 @@
+"""Layered controllers, fades, the additive layer (VOR), determinism and batch equivalence."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from test_gaze_engine import Scene, _point
+
+from gaze import quat
+from gaze.keys import Key
+from gaze.params import ControllerParams
+
+Z = np.array([0.0, 0.0, 1.0])
+
+
+def _joint_names(scene: Scene, keys: tuple[Key, ...]) -> list[int]:
+    return [j for k in keys for j in scene.sk.key_joints[k]]
+
+
+def test_glance_overrides_only_its_keys_and_the_base_takes_them_back() -> None:
+    scene = Scene()
+    base_target = _point(-30, 0, 2.0, 1.6)
+    glance_target = _point(40, 10, 2.0, 1.6)
+    scene.rig.start(0, 0, ControllerParams(), order=0)
+    scene.targets[0, 0] = base_target
+    alone = scene.run(3.0)[0].copy()
+    low = _joint_names(scene, (Key.BACK, Key.CHEST))
+    high = _joint_names(scene, (Key.NECK, Key.HEAD, Key.EYES))
+
+    scene.rig.start(0, 1, ControllerParams(low=Key.NECK), order=1)
+    scene.targets[0, 1] = glance_target
+    with_glance = scene.run(3.0)[0].copy()
+    np.testing.assert_allclose(with_glance[low], alone[low], atol=1e-9)  # untouched below
+    assert np.all(np.degrees(quat.angle_between(with_glance[high[:-2]], alone[high[:-2]])) > 1)
+    assert np.all(scene.eye_errors(layer=1) < 0.5)  # the glance owns the eyes
+
+    scene.rig.stop(0, 1)
+    back = scene.run(3.0)[0]
+    assert np.all(np.degrees(quat.angle_between(back, alone)) < 0.5)
+    assert np.all(scene.eye_errors(layer=0) < 0.5)
+
+
+def test_lower_order_does_not_override_higher() -> None:
+    scene = Scene()
+    scene.rig.start(0, 1, ControllerParams(), order=5)
+    scene.rig.start(0, 0, ControllerParams(low=Key.NECK), order=1)
+    scene.targets[0, 1] = _point(-30, 0, 2.0, 1.6)
+    scene.targets[0, 0] = _point(40, 0, 2.0, 1.6)
+    scene.run(3.0)
+    assert np.all(scene.eye_errors(layer=1) < 0.5)
+    assert np.all(scene.eye_errors(layer=0) > 10)
+
+
+def test_two_controllers_on_mutually_exclusive_joints() -> None:
+    scene = Scene()
+    torso = ControllerParams(low=Key.BACK, high=Key.CHEST)
+    head = ControllerParams(low=Key.NECK, high=Key.EYES)
+    scene.rig.start(0, 0, torso, order=0)
+    scene.rig.start(0, 1, head, order=1)
+    scene.targets[0, 0] = _point(50, 0, 2.0, 1.6)  # the chest turns one way
+    scene.targets[0, 1] = _point(-40, 0, 2.0, 1.6)  # the head and eyes the other
+    pose = scene.run(3.0)[0]
+    spine3 = scene.sk.index("spine3")
+    assert float(quat.to_euler(pose[spine3])[1]) > 3.0
+    skull = scene.sk.index("skullbase")
+    assert float(quat.to_euler(scene.rig.world_rot[0, skull])[1]) < -3.0
+    assert np.all(scene.eye_errors(layer=1) < 0.5)
+
+    alone = Scene()
+    alone.rig.start(0, 0, torso, order=0)
+    alone.targets[0, 0] = scene.targets[0, 0]
+    low = _joint_names(scene, (Key.BACK, Key.CHEST))
+    np.testing.assert_allclose(alone.run(3.0)[0][low], pose[low], atol=1e-9)
+
+
+def test_fade_in_ramps_the_weight_over_the_given_time() -> None:
+    scene = Scene()
+    scene.rig.start(0, 0, ControllerParams(), order=0, fade_in=0.5)
+    scene.targets[0, 0] = _point(40, 0, 2.0, 1.6)
+    weights = []
+    for _ in range(60):
+        scene.step(1.0 / 60.0)
+        weights.append(float(scene.rig.weight[0, 0]))
+    assert weights[0] == pytest.approx(1.0 / 30.0)
+    assert weights[14] == pytest.approx(0.5)
+    assert weights[29] == pytest.approx(1.0)
+    assert np.all(np.diff(weights) >= 0)
+
+
+def test_fade_is_rate_independent_and_fades_out_to_the_base_pose() -> None:
+    final = {}
+    for rate in (30.0, 120.0):
+        scene = Scene()
+        scene.rig.start(0, 0, ControllerParams(), order=0)
+        scene.targets[0, 0] = _point(40, 0, 2.0, 1.6)
+        scene.run(2.0, rate)
+        scene.rig.fade(0, 0, to=0.0, seconds=1.0)
+        scene.run(0.5, rate)
+        final[rate] = float(scene.rig.weight[0, 0])
+        pose = scene.run(0.6, rate)[0]
+        assert scene.rig.weight[0, 0] == 0.0
+        np.testing.assert_allclose(pose, scene.base[0], atol=1e-12)
+    assert final[30.0] == pytest.approx(0.5) and final[120.0] == pytest.approx(0.5)
+
+
+def test_fade_to_partial_weight_blends_halfway() -> None:
+    scene = Scene()
+    scene.rig.start(0, 0, ControllerParams(low=Key.HEAD, high=Key.HEAD), order=0)
+    scene.targets[0, 0] = _point(40, 0, 2.0, 1.6)
+    head = scene.sk.index("skullbase")
+    full = quat.angle(scene.run(2.0)[0, head])
+    scene.rig.fade(0, 0, to=0.5, seconds=0.0)
+    half = quat.angle(scene.run(0.1)[0, head])
+    assert half == pytest.approx(0.5 * full, rel=0.02)
+
+
+def test_eyes_hold_their_target_through_an_additive_nod() -> None:
+    """VOR: a nod added over the gaze moves the head; the eyes stay on target every tick."""
+    scene = Scene()
+    scene.rig.start(0, 0, ControllerParams(), order=0)
+    scene.targets[0, 0] = _point(15, 5, 2.0, 1.6)
+    scene.run(3.0)
+    head = scene.sk.index("skullbase")
+    j = len(scene.sk.names)
+    worst, moved = 0.0, 0.0
+    before = scene.rig.world_rot[0, head].copy()
+    for tick in range(60):
+        nod = quat.from_euler(15.0 * math.sin(2 * math.pi * tick / 30.0), 0.0, 0.0)
+        scene.additive = quat.identity((1, j))
+        scene.additive[0, head] = nod
+        scene.step(1.0 / 60.0)
+        moved = max(moved, math.degrees(quat.angle_between(before, scene.rig.world_rot[0, head])))
+        worst = max(worst, float(np.max(scene.eye_errors())))
+    assert moved > 10.0  # the nod really moves the head
+    assert worst < 0.5
+
+
+def test_same_inputs_give_the_same_outputs() -> None:
+    runs = []
+    for _ in range(2):
+        scene = Scene(n=3)
+        for r in range(3):
+            scene.rig.start(r, 0, ControllerParams(time_hint=0.8), order=0)
+        scene.targets[:, 0] = [_point(10 * r - 20, 5, 2.0, 1.6) for r in range(3)]
+        runs.append(scene.run(1.0))
+    assert np.array_equal(runs[0], runs[1])
+
+
+def test_a_character_in_a_batch_of_100_moves_exactly_as_alone() -> None:
+    rng = np.random.default_rng(7)
+
+    def configure(scene: Scene, row: int, seed: int) -> None:
+        local = np.random.default_rng(seed)
+        scene.rig.start(row, 0, ControllerParams(), order=0)
+        scene.targets[row, 0] = _point(local.uniform(-90, 90), local.uniform(-20, 20), 2.0, 1.6)
+        if seed % 3 == 0:
+            scene.rig.start(row, 1, ControllerParams(low=Key.NECK), order=1, fade_in=0.3)
+            scene.targets[row, 1] = _point(local.uniform(-90, 90), 0, 1.0, 1.6)
+
+    batch = Scene(n=100)
+    seeds = rng.integers(0, 1000, 100)
+    for row in range(100):
+        configure(batch, row, int(seeds[row]))
+    pose_batch = batch.run(1.0)
+    for row in (0, 3, 42, 99):
+        alone = Scene(n=1)
+        configure(alone, 0, int(seeds[row]))
+        pose_alone = alone.run(1.0)
+        assert np.array_equal(pose_alone[0], pose_batch[row])
+        assert np.array_equal(alone.rig.world_rot[0], batch.rig.world_rot[row])
+
+
+def test_rows_grow_and_are_reused() -> None:
+    scene = Scene(n=1)
+    scene.rig.start(0, 0, ControllerParams(), order=0)
+    scene.targets[0, 0] = _point(30, 0, 2.0, 1.6)
+    scene.run(1.0)
+    held = scene.rig.world_rot[0].copy()
+    rows = [scene.rig.add_character() for _ in range(5)]
+    assert scene.rig.capacity >= 6 and rows == [1, 2, 3, 4, 5]
+    np.testing.assert_array_equal(scene.rig.world_rot[0], held)
+    scene.rig.remove_character(3)
+    assert not scene.rig.alive[3] and scene.rig.add_character() == 3
+    with pytest.raises(ValueError, match="row"):
+        scene.rig.start(scene.rig.capacity, 0, ControllerParams(), order=0)
+
+
+def test_update_keeps_the_motion_state() -> None:
+    scene = Scene()
+    scene.rig.start(0, 0, ControllerParams(low=Key.EYES), order=0)
+    scene.targets[0, 0] = _point(30, 0, 2.0, 1.6)
+    scene.run(1.0)
+    eyes_before = scene.rig.world_rot[0, list(scene.sk.eyes)].copy()
+    scene.rig.update(0, 0, ControllerParams(low=Key.HEAD, head_speed=50.0))
+    scene.step(1.0 / 60.0)
+    eyes_after = scene.rig.world_rot[0, list(scene.sk.eyes)]
+    assert np.all(np.degrees(quat.angle_between(eyes_before, eyes_after)) < 1.0)  # no jump
+    head = scene.sk.index("skullbase")
+    first = quat.angle(scene.rig._local[0, head])
+    assert 0.0 < first <= math.radians(50.0 / 60.0) + 1e-9  # the head starts at its new speed
+    with pytest.raises(ValueError, match="not running"):
+        scene.rig.update(0, 1, ControllerParams())

@@ -1,0 +1,114 @@
+"""Quaternion math against scipy's Rotation as the oracle."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+from scipy.spatial.transform import Rotation
+
+from gaze import quat
+
+unit = arrays(np.float64, 4, elements=st.floats(-1, 1)).filter(lambda q: np.linalg.norm(q) > 0.1)
+vec = arrays(np.float64, 3, elements=st.floats(-10, 10))
+
+
+def _same_rotation(a: np.ndarray, b: np.ndarray, tol: float = 1e-9) -> bool:
+    return abs(abs(float(np.dot(a, b))) - 1.0) < tol
+
+
+@settings(max_examples=60, deadline=None)
+@given(unit, unit)
+def test_mul_matches_scipy(a: np.ndarray, b: np.ndarray) -> None:
+    a, b = quat.normalize(a), quat.normalize(b)
+    expected = (Rotation.from_quat(a) * Rotation.from_quat(b)).as_quat()
+    assert _same_rotation(quat.mul(a, b), expected)
+
+
+@settings(max_examples=60, deadline=None)
+@given(unit, vec)
+def test_rotate_matches_scipy(q: np.ndarray, v: np.ndarray) -> None:
+    q = quat.normalize(q)
+    np.testing.assert_allclose(quat.rotate(q, v), Rotation.from_quat(q).apply(v), atol=1e-9)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.floats(-89, 89), st.floats(-179, 179), st.floats(-179, 179))
+def test_euler_order_and_round_trip(p: float, h: float, r: float) -> None:
+    q = quat.from_euler(p, h, r)
+    expected = Rotation.from_euler("YXZ", [h, p, r], degrees=True).as_quat()
+    assert _same_rotation(q, expected)
+    back = quat.to_euler(q)
+    np.testing.assert_allclose([float(x) for x in back], [p, h, r], atol=1e-7)
+
+
+def test_sign_conventions() -> None:
+    forward = np.array([0.0, 0.0, 1.0])
+    down = quat.rotate(quat.from_euler(30, 0, 0), forward)
+    assert down[1] < -0.4  # positive pitch looks down
+    left = quat.rotate(quat.from_euler(0, 30, 0), forward)
+    assert left[0] > 0.4  # positive heading turns to +X, the character's left
+    top = quat.rotate(quat.from_euler(0, 0, 30), np.array([0.0, 1.0, 0.0]))
+    assert top[0] < -0.4  # positive roll tips the top toward -X
+
+
+@settings(max_examples=60, deadline=None)
+@given(unit, unit, st.floats(0, 1))
+def test_slerp_matches_scipy(a: np.ndarray, b: np.ndarray, t: float) -> None:
+    from scipy.spatial.transform import Slerp
+
+    a, b = quat.normalize(a), quat.normalize(b)
+    if np.dot(a, b) < 0:
+        b = -b
+    expected = Slerp([0, 1], Rotation.from_quat([a, b]))([t]).as_quat()[0]
+    assert _same_rotation(quat.slerp(a, b, t), expected, tol=1e-7)
+
+
+@settings(max_examples=60, deadline=None)
+@given(unit, unit)
+def test_angles_match_scipy(a: np.ndarray, b: np.ndarray) -> None:
+    a, b = quat.normalize(a), quat.normalize(b)
+    assert quat.angle(a) == pytest.approx(Rotation.from_quat(a).magnitude(), abs=1e-7)
+    expected = (Rotation.from_quat(a).inv() * Rotation.from_quat(b)).magnitude()
+    assert quat.angle_between(a, b) == pytest.approx(expected, abs=1e-7)
+
+
+@settings(max_examples=60, deadline=None)
+@given(vec, st.floats(-6, 6))
+def test_axis_angle_and_power(axis: np.ndarray, ang: float) -> None:
+    if np.linalg.norm(axis) < 1e-3:
+        assert _same_rotation(quat.from_axis_angle(axis, ang), quat.identity())
+        return
+    q = quat.from_axis_angle(axis, ang)
+    expected = Rotation.from_rotvec(axis / np.linalg.norm(axis) * ang)
+    assert _same_rotation(q, expected.as_quat())
+    half = quat.power(q, 0.5)
+    assert _same_rotation(quat.mul(half, half), q)
+
+
+@settings(max_examples=60, deadline=None)
+@given(vec, vec)
+def test_between_takes_u_to_v(u: np.ndarray, v: np.ndarray) -> None:
+    if np.linalg.norm(u) < 1e-3 or np.linalg.norm(v) < 1e-3:
+        return
+    q = quat.between(u, v)
+    got = quat.rotate(q, u / np.linalg.norm(u))
+    np.testing.assert_allclose(got, v / np.linalg.norm(v), atol=1e-7)
+
+
+def test_between_opposite_turns_about_vertical() -> None:
+    q = quat.between([0.0, 0.0, 1.0], [0.0, 0.0, -1.0])
+    assert np.all(np.isfinite(q))
+    np.testing.assert_allclose(quat.rotate(q, [0.0, 0.0, 1.0]), [0.0, 0.0, -1.0], atol=1e-9)
+    assert abs(q[1]) == pytest.approx(1.0)
+
+
+def test_degenerate_inputs_are_finite() -> None:
+    assert np.all(quat.normalize(np.zeros(4)) == quat.identity())
+    assert np.all(np.isfinite(quat.from_axis_angle(np.zeros(3), 1.0)))
+    assert np.all(np.isfinite(quat.between(np.zeros(3), [0.0, 0.0, 1.0])))
+    assert np.all(np.isfinite(quat.power(quat.identity(), 0.3)))
+    assert np.all(np.isfinite(quat.slerp(quat.identity(), quat.identity(), 0.5)))
+    assert np.all(np.isfinite(quat.to_euler(quat.from_euler(90, 10, 5))))

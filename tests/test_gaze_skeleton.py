@@ -1,0 +1,199 @@
+"""Skeletons: presets, JSON loading and its errors, keys over 2- and 7-joint spines, FK."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from gaze import quat
+from gaze.engine import GazeRig
+from gaze.keys import Key, parse_key
+from gaze.limits import swing_twist
+from gaze.params import ControllerParams, Limits
+from gaze.skeleton import Skeleton, SkeletonError, forward_kinematics, preset
+
+Z = np.array([0.0, 0.0, 1.0])
+
+
+def test_parse_key_aliases_and_errors() -> None:
+    assert parse_key("lumbar") is Key.BACK
+    assert parse_key("Thorax") is Key.CHEST
+    assert parse_key("CERVICAL") is Key.NECK
+    assert parse_key("cranial") is Key.HEAD
+    assert parse_key("optical") is Key.EYES
+    with pytest.raises(ValueError, match=r"'SHOULDER'.*BACK"):
+        parse_key("SHOULDER")
+
+
+def test_presets_have_the_documented_geometry() -> None:
+    sb = preset("smartbody")
+    assert sb.names[:7] == ("base", "spine1", "spine2", "spine3", "spine4", "spine5", "skullbase")
+    assert [sb.names[j] for j in sb.key_joints[Key.BACK]] == ["spine1", "spine2"]
+    assert [sb.names[j] for j in sb.key_joints[Key.NECK]] == ["spine4", "spine5"]
+    assert [sb.names[j] for j in sb.key_joints[Key.EYES]] == ["eyeball_left", "eyeball_right"]
+    np.testing.assert_allclose(sb.offsets[sb.index("spine4")], [0.0, 0.2712006, 0.0])
+    hu = preset("humanoid")
+    pos, _ = forward_kinematics(hu, np.zeros((1, 3)), quat.identity(1), quat.identity((1, 8)))
+    left, right = pos[0, hu.index("LeftEye")], pos[0, hu.index("RightEye")]
+    assert left[0] > 0 > right[0]  # the left eye is at +X
+    assert np.linalg.norm(left - right) == pytest.approx(0.063)
+    assert 1.55 < left[1] < 1.7 and pos[0, hu.index("Hips")][1] == pytest.approx(1.0)
+    with pytest.raises(SkeletonError, match="humanoid"):
+        preset("robot")
+
+
+def test_json_round_trip() -> None:
+    sk = preset("humanoid")
+    again = Skeleton.from_json(sk.to_json())
+    assert again.names == sk.names
+    np.testing.assert_array_equal(again.offsets, sk.offsets)
+    assert dict(again.key_joints) == dict(sk.key_joints)
+
+
+def _chain(n_spine: int) -> dict[str, Any]:
+    joints: list[dict[str, Any]] = [{"name": "root", "parent": None, "offset": [0, 1.0, 0]}]
+    parent = "root"
+    for i in range(n_spine):
+        joints.append({"name": f"s{i}", "parent": parent, "offset": [0, 0.4 / n_spine, 0]})
+        parent = f"s{i}"
+    joints += [
+        {"name": "neck", "parent": parent, "offset": [0, 0.1, 0]},
+        {"name": "head", "parent": "neck", "offset": [0, 0.08, 0]},
+        {"name": "eyeL", "parent": "head", "offset": [0.032, 0.06, 0.08]},
+        {"name": "eyeR", "parent": "head", "offset": [-0.032, 0.06, 0.08]},
+    ]
+    half = n_spine // 2
+    return {
+        "joints": joints,
+        "keys": {
+            "back": [f"s{i}" for i in range(half)],
+            "CHEST": [f"s{i}" for i in range(half, n_spine)],
+            "NECK": ["neck"],
+            "HEAD": ["head"],
+            "EYES": ["eyeL", "eyeR"],
+        },
+    }
+
+
+def _run(
+    sk: Skeleton,
+    params: ControllerParams,
+    target: np.ndarray,
+    seconds: float = 3.0,
+    direction: bool = False,
+):
+    rig = GazeRig(sk, layers=1, capacity=1)
+    rig.add_character()
+    rig.start(0, 0, params, order=0)
+    j = len(sk.names)
+    targets = np.broadcast_to(target, (1, 1, 3))
+    root_pos, root_rot, base = np.zeros((1, 3)), quat.identity(1), quat.identity((1, j))
+    is_dir = np.full((1, 1), direction)
+    for _ in range(int(seconds * 60)):
+        pose = rig.step(1 / 60, root_pos, root_rot, base, targets, is_dir)
+    return rig, pose
+
+
+@pytest.mark.parametrize("n_spine", [2, 7])
+def test_spines_of_2_and_7_joints_work_through_the_keys(n_spine: int) -> None:
+    sk = Skeleton.from_json(_chain(n_spine))
+    target = np.array([1.0, 0.0, -2.0])  # far to the left, behind: every joint at its limit
+    params = ControllerParams(limits={Key.BACK: Limits(heading=24.0)})
+    rig, pose = _run(sk, params, target, direction=True)
+    back = sk.key_joints[Key.BACK]
+    chest = sk.key_joints[Key.CHEST]
+    headings = {j: math.degrees(float(swing_twist(pose[0, j])[1])) for j in back + chest}
+    # The key's limit is shared out so that its joints add up to it.
+    assert sum(headings[j] for j in back) == pytest.approx(24.0, abs=0.05)
+    assert sum(headings[j] for j in chest) == pytest.approx(15.0, abs=0.05)
+    assert len({round(headings[j], 3) for j in back}) == 1
+    # A reachable target is acquired by the eyes.
+    rig, _ = _run(sk, ControllerParams(), np.array([0.5, 1.5, 2.0]))
+    for e in sk.eyes:
+        fwd = quat.rotate(rig.world_rot[0, e], Z)
+        way = np.array([0.5, 1.5, 2.0]) - rig.world_pos[0, e]
+        assert math.degrees(math.acos(fwd @ way / np.linalg.norm(way))) < 0.5
+
+
+def test_rest_rotations_do_not_change_the_motion() -> None:
+    """A rig whose joints carry rest rotations gazes like the same rig without them."""
+    plain = _chain(3)
+    rotated = _chain(3)
+    turn = Rotation.from_euler("xyz", [20, -70, 35], degrees=True)
+    by_name = {j["name"]: j for j in rotated["joints"]}
+    for name in ("s1", "neck"):  # give two joints a rest rotation, compensate their children
+        by_name[name]["rotation"] = list(turn.as_quat())
+        for child in rotated["joints"]:
+            if child["parent"] == name:
+                child["offset"] = list(turn.inv().apply(child["offset"]))
+                child["rotation"] = list(turn.inv().as_quat())
+    target = np.array([1.0, 1.9, 1.5])
+    a_sk, b_sk = Skeleton.from_json(plain), Skeleton.from_json(rotated)
+    a, _ = _run(a_sk, ControllerParams(), target)
+    b, _ = _run(b_sk, ControllerParams(), target)
+    np.testing.assert_allclose(a.world_pos, b.world_pos, atol=1e-9)
+    _, zero_b = forward_kinematics(b_sk, np.zeros((1, 3)), quat.identity(1), b_sk.rest[None])
+    aligned_b = quat.mul(b.world_rot, quat.conj(zero_b))
+    assert np.all(quat.angle_between(a.world_rot, aligned_b) < 1e-9)
+
+
+BAD: list[tuple[Any, str]] = [
+    ([], "JSON object"),
+    ({"joints": []}, "non-empty list 'joints'"),
+    ({"joints": [{"name": "a"}], "keys": {}}, "EYES must name exactly two"),
+    ({"joints": [{"name": "a", "parent": "zz"}]}, "parent 'zz'"),
+    ({"joints": [{"name": "a"}, {"name": "a", "parent": "a"}]}, "used twice"),
+    ({"joints": [{"name": "a", "offset": [0, 1]}]}, "a.offset must be a list of 3"),
+    ({"joints": [{"name": "a", "offset": [0, float("nan"), 1]}]}, "finite"),
+    ({"joints": [{"name": "a", "rotation": [0, 0, 0, 0]}]}, "unit quaternion"),
+    ({"joints": [{"name": "a"}]}, "object 'keys'"),
+    ({"joints": [{"name": "a"}], "keys": {"SHOULDER": ["a"]}}, "unknown gaze key"),
+    ({"joints": [{"name": "a"}], "keys": {"EYES": ["a", "b"]}}, "unknown joint"),
+]
+
+
+@pytest.mark.parametrize(("obj", "message"), BAD)
+def test_invalid_json_skeletons_are_rejected_by_name(obj: Any, message: str) -> None:
+    with pytest.raises(SkeletonError, match=message):
+        Skeleton.from_json(obj)
+
+
+def test_structural_errors_name_the_joints() -> None:
+    obj = _chain(2)
+    obj["keys"]["NECK"] = ["s0"]  # s0 also in BACK
+    with pytest.raises(SkeletonError, match="'s0' belongs to both BACK and NECK"):
+        Skeleton.from_json(obj)
+    obj = _chain(2)
+    obj["keys"]["HEAD"], obj["keys"]["NECK"] = ["neck"], ["head"]  # order broken
+    with pytest.raises(SkeletonError, match="not an ancestor"):
+        Skeleton.from_json(obj)
+    obj = _chain(2)
+    obj["keys"]["EYES"] = ["eyeL", "root"]
+    with pytest.raises(SkeletonError, match="descendant of the top gaze joint"):
+        Skeleton.from_json(obj)
+    with pytest.raises(SkeletonError, match="unknown joint 'nose'"):
+        preset("smartbody").index("nose")
+
+
+def test_forward_kinematics_matches_scipy() -> None:
+    sk = preset("smartbody")
+    rng = np.random.default_rng(2)
+    n, j = 4, len(sk.names)
+    local = Rotation.random(n * j, random_state=3).as_quat().reshape(n, j, 4)
+    root_pos = rng.normal(size=(n, 3))
+    root_rot = Rotation.random(n, random_state=4).as_quat()
+    pos, rot = forward_kinematics(sk, root_pos, root_rot, local)
+    for c in range(n):
+        world = [None] * j
+        wpos = [None] * j
+        for k, p in enumerate(sk.parents):
+            pr = Rotation.from_quat(root_rot[c]) if p < 0 else world[p]
+            pp = root_pos[c] if p < 0 else wpos[p]
+            wpos[k] = pp + pr.apply(sk.offsets[k].copy())
+            world[k] = pr * Rotation.from_quat(local[c, k])
+            np.testing.assert_allclose(pos[c, k], wpos[k], atol=1e-12)
+            assert abs(abs(np.dot(rot[c, k], world[k].as_quat())) - 1) < 1e-12

@@ -1,0 +1,121 @@
+"""The command-line clients against a real server, every example file, and a real
+`gaze-realizer serve` process stopped by SIGTERM."""
+
+from __future__ import annotations
+
+import asyncio
+import io
+import os
+import signal
+import subprocess
+import sys
+from collections.abc import AsyncIterator
+from pathlib import Path
+
+import pytest
+from test_integration_harness import PATIENCE, Peer, running_server, url_of
+
+from server.app import RealizerServer
+from server.client import ClientError, send_bml
+from server.watch import watch
+
+EXAMPLES = sorted((Path(__file__).resolve().parents[1] / "examples").glob("*.xml"))
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+async def server() -> AsyncIterator[RealizerServer]:
+    async with running_server() as srv:
+        yield srv
+
+
+def _text(path: Path) -> str:
+    return path.read_text("utf-8")
+
+
+def test_there_are_examples() -> None:
+    assert len(EXAMPLES) >= 4
+
+
+@pytest.mark.parametrize("path", EXAMPLES, ids=[p.name for p in EXAMPLES])
+async def test_each_example_ends_complete_without_warnings(
+    server: RealizerServer, path: Path
+) -> None:
+    out = io.StringIO()
+    code = await send_bml(url_of(server), _text(path), None, wait=True, out=out)
+    printed = out.getvalue()
+    assert code == 0, printed
+    assert "warningFeedback" not in printed, printed
+    assert "ended: complete" in printed and ":end" in printed
+
+
+async def test_send_without_wait_returns_once_queued(server: RealizerServer) -> None:
+    out = io.StringIO()
+    bml = '<bml id="quick"><gaze id="g" target="bluebox" start="0" end="1"/></bml>'
+    assert await send_bml(url_of(server), bml, "Rachel", wait=False, out=out) == 0
+    assert out.getvalue().strip() == "queued block quick on Rachel"
+
+
+async def test_send_exits_non_zero_on_an_error(server: RealizerServer) -> None:
+    out = io.StringIO()
+    bml = '<bml id="b"><gaze id="g" target="bluebox"/></bml>'
+    assert await send_bml(url_of(server), bml, "Nobody", wait=True, out=out) == 1
+    assert "error unknown_character" in out.getvalue()
+
+
+async def test_send_reports_an_unreachable_server() -> None:
+    with pytest.raises(ClientError, match="cannot connect"):
+        await send_bml("ws://127.0.0.1:9/", "<bml id='b'/>", "Brad", wait=True)
+
+
+async def test_watch_prints_feedback_and_joint_angles(server: RealizerServer) -> None:
+    out = io.StringIO()
+    watcher = asyncio.create_task(watch(url_of(server), "Brad", seconds=1.5, interval=0.1, out=out))
+    await asyncio.sleep(0.3)
+    peer = await Peer.connect(url_of(server))
+    await peer.ok(
+        type="bml",
+        character="Brad",
+        bml='<bml id="watched"><gaze id="g" target="Rachel" influence="HEAD"/></bml>',
+    )
+    assert await watcher == 0
+    await peer.close()
+    lines = out.getvalue().splitlines()
+    assert any("watched:start" in line for line in lines)
+    angle_lines = [line for line in lines if "EYES p=" in line]
+    assert len(angle_lines) >= 2 and "HEAD p=" in angle_lines[-1]
+
+
+async def test_sigterm_ends_running_blocks_then_the_process_exits() -> None:
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable,
+        "-m",
+        "server.cli",
+        "serve",
+        "--port",
+        "0",
+        cwd=REPO,
+        env=env,
+        stderr=subprocess.PIPE,
+    )
+    assert proc.stderr is not None
+    port = None
+    async with asyncio.timeout(PATIENCE):
+        while port is None:
+            line = (await proc.stderr.readline()).decode()
+            assert line, "server exited before serving"
+            if "serving on ws://" in line:
+                port = int(line.split("serving on ws://")[1].split()[0].rsplit(":", 1)[1])
+    peer = await Peer.connect(f"ws://127.0.0.1:{port}/")
+    await peer.ok(
+        type="bml",
+        character="Brad",
+        bml='<bml id="forever"><gaze id="g" target="bluebox" start="0" end="600"/></bml>',
+    )
+    await peer.wait(lambda m: isinstance(m, dict) and m.get("kind") == "block_start")
+    proc.send_signal(signal.SIGTERM)
+    end = await peer.block_ended("Brad", "forever")
+    assert end.message["status"] == "interrupted"
+    assert await asyncio.wait_for(proc.wait(), PATIENCE) == 0
+    await peer.close()

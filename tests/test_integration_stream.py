@@ -1,0 +1,161 @@
+"""The joint stream itself: eye rays rebuilt from streamed rotations and the skeleton message
+point at the pawn, in every engine's coords; binary frames; a client that never reads."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections.abc import AsyncIterator
+from typing import Any
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+from test_integration_harness import PATIENCE, Peer, running_server, url_of
+from websockets.asyncio.client import connect
+
+from server import coords
+from server.app import RealizerServer
+from server.streams import DecodedFrame
+
+# Forward of a character (and of its eyes at rest) in each engine's own axes.
+FORWARD = {"gltf": (0, 0, 1), "godot": (0, 0, 1), "unity": (0, 0, 1), "unreal": (1, 0, 0)}
+PAWN = (0.6, 1.3, 2.0)  # ours: left of, slightly below eye level of and ahead of "Gazer"
+
+
+@pytest.fixture(scope="module")
+async def server() -> AsyncIterator[RealizerServer]:
+    async with running_server(stuck_seconds=1.0) as srv:
+        yield srv
+
+
+def eye_rays(
+    skeleton: dict[str, Any],
+    position: Any,
+    rotation: Any,
+    local: dict[str, Any],
+    forward: tuple[int, int, int],
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(origin, direction) of both eyes by forward kinematics over the skeleton message."""
+    world: dict[str, tuple[np.ndarray, Rotation]] = {}
+    for joint in skeleton["joints"]:
+        parent = joint["parent"]
+        p_pos, p_rot = (
+            (np.asarray(position, float), Rotation.from_quat(rotation))
+            if parent is None
+            else world[parent]
+        )
+        pos = p_pos + p_rot.apply(np.asarray(joint["offset"], float))
+        world[joint["name"]] = (pos, p_rot * Rotation.from_quat(local[joint["name"]]))
+    rays = []
+    for eye in skeleton["keys"]["EYES"]:
+        pos, rot = world[eye]
+        rays.append((pos, rot.apply(np.asarray(forward, float))))
+    return rays
+
+
+def angle_to_deg(origin: np.ndarray, direction: np.ndarray, point: np.ndarray) -> float:
+    to = point - origin
+    cos = np.dot(direction, to) / (np.linalg.norm(direction) * np.linalg.norm(to))
+    return math.degrees(math.acos(min(1.0, max(-1.0, cos))))
+
+
+@pytest.fixture(scope="module")
+async def gazer(server: RealizerServer) -> AsyncIterator[Peer]:
+    """A character that has shifted its gaze to a pawn for good, and a peer that drove it."""
+    peer = await Peer.connect(url_of(server))
+    await peer.ok(type="character.create", name="Gazer", position=[0, 0, 0])
+    await peer.ok(type="pawn.set", name="target", position=list(PAWN))
+    await peer.ok(
+        type="bml",
+        character="Gazer",
+        bml='<bml id="look"><gazeShift id="g" target="target" influence="NECK"/></bml>',
+    )
+    await peer.block_ended("Gazer", "look")
+    yield peer
+    await peer.close()
+
+
+@pytest.mark.parametrize("engine", ["gltf", "unity", "unreal", "godot"])
+async def test_streamed_eye_rays_point_at_the_pawn(
+    server: RealizerServer, gazer: Peer, engine: str
+) -> None:
+    peer = await Peer.connect(url_of(server))
+    skeleton = await peer.ok(type="skeleton", character="Gazer", coords=engine)
+    names = [j["name"] for j in skeleton["joints"]]
+    parents = [j["parent"] for j in skeleton["joints"]]
+    assert all(p is None or names.index(p) < i for i, p in enumerate(parents))
+    await peer.ok(type="subscribe", characters=["Gazer"], frames="json", coords=engine)
+    frame = (await peer.wait_frame(lambda f: "Gazer" in f["characters"]))["characters"]["Gazer"]
+    rays = eye_rays(
+        skeleton, frame["position"], frame["rotation"], frame["joints"], FORWARD[engine]
+    )
+    pawn = coords.position_to(engine, np.asarray(PAWN))
+    for origin, direction in rays:
+        assert angle_to_deg(origin, direction, pawn) < 1.0
+    # the head really turned left (toward the pawn), not only the eyes
+    head = skeleton["keys"]["HEAD"][-1]
+    assert Rotation.from_quat(frame["joints"][head]).magnitude() > math.radians(2)
+    await peer.close()
+
+
+async def test_binary_frames_match_json_frames(server: RealizerServer, gazer: Peer) -> None:
+    binary = await Peer.connect(url_of(server))
+    await binary.ok(type="subscribe", characters=["Gazer"], frames="binary", coords="unity")
+    schema = await binary.wait(lambda m: isinstance(m, dict) and m.get("type") == "schema")
+    index = [c["name"] for c in schema["characters"]].index("Gazer")
+    joints = schema["joint_sets"][schema["characters"][index]["joints"]]
+    frame: DecodedFrame = await binary.wait_frame(lambda f: index in f.joints)
+    assert frame.schema == schema["schema"] and frame.coords == coords.CODES["unity"]
+    assert list(frame.joints) == [index]  # only the subscribed character
+    js = await Peer.connect(url_of(server))
+    await js.ok(type="subscribe", characters=["Gazer"], frames="json", coords="unity")
+    state = (await js.wait_frame(lambda f: True))["characters"]["Gazer"]
+    # the gaze has settled: frames a few ticks apart carry the same pose
+    for k, name in enumerate(joints):
+        assert np.allclose(frame.joints[index][k], state["joints"][name], atol=1e-3)
+    assert np.allclose(frame.positions[index], state["position"], atol=1e-6)
+    await binary.close()
+    await js.close()
+
+
+async def test_schema_follows_characters_coming_and_going(server: RealizerServer) -> None:
+    peer = await Peer.connect(url_of(server))
+    await peer.ok(type="subscribe", frames="binary")
+    first = await peer.wait(lambda m: isinstance(m, dict) and m.get("type") == "schema")
+    start = len(peer.messages)
+    await peer.ok(type="character.create", name="Passerby", position=[5, 0, 5])
+    second = await peer.wait(lambda m: isinstance(m, dict) and m.get("type") == "schema", start)
+    assert second["schema"] != first["schema"]
+    assert "Passerby" in [c["name"] for c in second["characters"]]
+    frame = await peer.wait_frame(lambda f: f.schema == second["schema"])
+    assert len(frame.joints) == len(second["characters"])
+    await peer.ok(type="character.remove", name="Passerby")
+    await peer.close()
+
+
+async def test_a_client_that_never_reads_slows_nobody_and_is_dropped() -> None:
+    async with running_server(stuck_seconds=0.5, demo=True) as srv:
+        driver = await Peer.connect(url_of(srv))
+        for k in range(60):  # ~12 kB binary frames: a stalled socket fills within a second
+            await driver.ok(type="character.create", name=f"crowd{k}", position=[k, 0, 9])
+        stalled = await connect(url_of(srv), compression=None, max_queue=1)
+        await stalled.send('{"type":"subscribe","frames":"binary"}')
+        fast = await Peer.connect(url_of(srv))
+        await fast.ok(type="subscribe", frames="binary")
+        ticks = []
+        async with asyncio.timeout(PATIENCE):
+            while srv.frames_dropped_clients == 0 or len(ticks) < 50:
+                seen = fast.frames_seen
+                frame = await fast.wait_frame(lambda f, s=seen: fast.frames_seen > s)
+                ticks.append(frame.tick)
+                await asyncio.sleep(0.01)
+        assert (
+            ticks == sorted(ticks) and len(set(ticks)) > 25
+        )  # the fast client kept getting frames
+        assert srv.frames_dropped_clients >= 1
+        await asyncio.wait_for(stalled.wait_closed(), PATIENCE)
+        health = srv.health()
+        assert health["dropped_clients"] >= 1 and health["clients"] == 2
+        await fast.close()
+        await driver.close()

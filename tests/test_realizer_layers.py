@@ -1,0 +1,87 @@
+"""Head movements as pure functions of time."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gaze import quat
+from realizer import layers
+
+
+def _angles(lexeme, t, begin=0.0, cycle=0.5, reps=1, amount=1.0, weight=1.0):
+    code = np.array([layers.lexeme_code(lexeme)])
+    peak = layers.amplitude_deg(code, np.array([amount]))
+    return layers.head_angles(
+        t, code, np.array([begin]), np.array([cycle]), np.array([reps]), peak, np.array([weight])
+    )[0]
+
+
+def test_a_nod_dips_down_and_comes_back_each_cycle():
+    peak = layers.FULL_AMOUNT_SHARE * layers.NECK_RANGE_DEG[0]
+    assert _angles("NOD", 0.25)[0] == pytest.approx(peak)  # mid-cycle: lowest point
+    assert _angles("NOD", 0.5, reps=2)[0] == pytest.approx(0.0, abs=1e-9)  # between cycles
+    assert _angles("NOD", 0.75, reps=2)[0] == pytest.approx(peak)
+    assert np.all(_angles("NOD", 1.2, reps=2) == 0.0)  # after the movement
+    assert np.all(_angles("NOD", -0.1) == 0.0)  # before it
+    assert _angles("NOD", 0.25)[1:] == pytest.approx([0.0, 0.0])
+
+
+def test_amount_scales_and_is_clamped():
+    assert _angles("NOD", 0.25, amount=0.5)[0] == pytest.approx(_angles("NOD", 0.25)[0] / 2)
+    assert _angles("NOD", 0.25, amount=3.0)[0] == pytest.approx(_angles("NOD", 0.25)[0])
+
+
+def test_a_shake_swings_both_ways_and_a_tilt_leans_right():
+    left = _angles("SHAKE", 0.1, cycle=0.5, reps=2)[1]
+    right = _angles("SHAKE", 0.4, cycle=0.5, reps=2)[1]
+    assert left > 1.0 and right < -1.0
+    tilt = _angles("TILT", 0.5, cycle=0.5, reps=2)
+    assert tilt[2] == pytest.approx(layers.FULL_AMOUNT_SHARE * layers.NECK_RANGE_DEG[2])
+    assert tilt[:2] == pytest.approx([0.0, 0.0])
+
+
+def test_profiles_start_and_end_at_rest_smoothly():
+    for lexeme in layers.LEXEMES:
+        for t in (1e-4, 1.0 - 1e-4):
+            assert np.abs(_angles(lexeme, t, cycle=0.5, reps=2)).max() < 0.01
+
+
+def test_cycles_keep_a_human_pace():
+    # A 5 s single nod is one natural cycle, not a 5 s crawl; 20 nods in 1 s are slowed down.
+    assert layers.cycle_seconds(5.0, 1) == pytest.approx(layers.SLOWEST_CYCLE_S)
+    assert layers.cycle_seconds(1.0, 20) == pytest.approx(1.0 / 20)
+    assert layers.cycle_seconds(2.0, 4) == pytest.approx(0.5)
+    assert layers.cycle_seconds(1e-5, 1) == pytest.approx(1e-5)
+    assert layers.cycle_seconds(0.0, 1) == 0.0
+
+
+def test_the_window_is_centred_on_the_stroke_and_kept_inside():
+    assert layers.window_start(0.0, 5.0, 2.5, 1.0) == pytest.approx(2.0)
+    assert layers.window_start(0.0, 5.0, 0.1, 1.0) == pytest.approx(0.0)
+    assert layers.window_start(0.0, 5.0, 4.9, 1.0) == pytest.approx(4.0)
+
+
+def test_interrupted_movements_fade_out():
+    stop = np.array([1.0, np.inf])
+    assert layers.fade_weight(1.0, stop) == pytest.approx([1.0, 1.0])
+    assert layers.fade_weight(1.0 + layers.INTERRUPT_FADE_S / 2, stop) == pytest.approx([0.5, 1.0])
+    assert layers.fade_weight(2.0, stop) == pytest.approx([0.0, 1.0])
+
+
+def test_the_additive_layer_spreads_angles_over_the_chain():
+    angles = np.array([[20.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    chain = np.array([4, 5, 6])
+    out = layers.head_additive(angles, chain, joints=10)
+    assert out.shape == (2, 10, 4)
+    assert np.allclose(out[:, [0, 1, 2, 3, 7, 8, 9]], [0, 0, 0, 1])
+    assert np.allclose(out[1], [0, 0, 0, 1])
+    total = quat.mul(quat.mul(out[0, 4], out[0, 5]), out[0, 6])
+    pitch, heading, _ = quat.to_euler(total)
+    assert float(pitch) == pytest.approx(20.0)
+    assert float(heading) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_unknown_lexeme_is_named():
+    with pytest.raises(ValueError, match=r"WAVE.*NOD"):
+        layers.lexeme_code("WAVE")

@@ -1,0 +1,97 @@
+"""Offline render: deterministic, the same frames as stepping a World, and the CLI."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import pytest
+
+from realizer import offline
+from realizer.errors import WorldError
+from realizer.frames import frame_dict
+from realizer.scene import DEMO_SCENE, populate
+from realizer.world import World
+
+GAZE = (
+    '<bml xmlns="http://www.bml-initiative.org/bml/bml-1.0" id="b1">'
+    '<gaze id="g1" start="0.2" end="1.5" target="bluebox"/></bml>'
+)
+NOD = '<bml id="b2" characterId="Rachel"><head id="h1" lexeme="NOD" start="0" end="1"/></bml>'
+
+
+def test_two_renders_are_equal_and_show_motion():
+    first = offline.render(DEMO_SCENE, [("Brad", GAZE), (None, NOD)], 2.0, 30.0)
+    second = offline.render(DEMO_SCENE, [("Brad", GAZE), (None, NOD)], 2.0, 30.0)
+    assert len(first) == 60
+    assert json.dumps(first) == json.dumps(second)
+    assert first[0]["tick"] == 1 and first[-1]["time"] == pytest.approx(2.0)
+    skull = [f["characters"]["Brad"]["joints"]["skullbase"] for f in first]
+    assert skull[0] == [0.0, 0.0, 0.0, 1.0] and skull[20] != skull[0]  # Brad turned
+
+
+def test_render_matches_stepping_a_world():
+    frames = offline.render(DEMO_SCENE, [("Brad", GAZE)], 1.0, 60.0)
+    w = World(rate=60.0)
+    populate(w, DEMO_SCENE)
+    w.submit_bml(GAZE, "Brad")
+    stepped = []
+    for _ in range(60):
+        w.tick()
+        stepped.append(frame_dict(w.snapshot()))
+    assert frames == stepped
+
+
+def test_render_collects_feedback():
+    feedback = []
+    offline.render(DEMO_SCENE, [("Brad", GAZE)], 2.0, 60.0, feedback)
+    kinds = [f.kind for f in feedback]
+    assert kinds[0] == "block_start" and kinds[-1] == "block_end"
+    assert feedback[-1].status == "complete"
+
+
+def test_the_render_command_writes_json_lines(tmp_path):
+    scene = tmp_path / "scene.json"
+    scene.write_text(json.dumps({**DEMO_SCENE, "rate": 20}))
+    bml = tmp_path / "gaze.xml"
+    bml.write_text(GAZE)
+    out = tmp_path / "frames.jsonl"
+    parser = argparse.ArgumentParser()
+    offline.add_arguments(parser)
+    args = parser.parse_args(
+        [str(scene), "--bml", str(bml), "--character", "Brad", "--seconds", "1", "--out", str(out)]
+    )
+    assert offline.run(args) == 0
+    lines = out.read_text().splitlines()
+    assert len(lines) == 20  # the scene's rate
+    assert json.loads(lines[-1]) == offline.render(DEMO_SCENE, [("Brad", GAZE)], 1.0, 20.0)[-1]
+
+
+def test_the_render_command_reports_bad_input(tmp_path, capsys):
+    scene = tmp_path / "scene.json"
+    scene.write_text(json.dumps({"characters": [{"name": "Brad", "skeleton": "robot"}]}))
+    parser = argparse.ArgumentParser()
+    offline.add_arguments(parser)
+    args = parser.parse_args([str(scene), "--seconds", "1", "--out", str(tmp_path / "f")])
+    assert offline.run(args) == 2
+    assert "robot" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("scene", "words"),
+    [
+        ([], "JSON object"),
+        ({"characters": [{"name": "Brad"}], "extra": 1}, "extra"),
+        ({"characters": {"name": "Brad"}}, "list"),
+        ({"characters": [{"skeleton": "smartbody"}]}, "'name'"),
+        ({"pawns": [{"name": "box", "colour": "red"}]}, "colour"),
+    ],
+)
+def test_bad_scenes_are_named(scene, words):
+    with pytest.raises(WorldError, match=words):
+        offline.render(scene, [], 1.0)
+
+
+def test_bad_durations_are_named():
+    with pytest.raises(WorldError, match="seconds"):
+        offline.render(DEMO_SCENE, [], float("nan"))

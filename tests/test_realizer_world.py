@@ -1,0 +1,316 @@
+"""The world: characters, pawns, targets, layering, rest gaze, handles, removal, bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_realizer_support import (
+    BLUEBOX,
+    block,
+    eye_errors,
+    gaze,
+    mid_eye,
+    nod,
+    run,
+    syncs,
+    world,
+    world_joints,
+)
+
+from gaze import quat
+from realizer.world import World, WorldError
+
+LEFTBOX = (1.5, 1.6, 1.0)  # far to Brad's left: needs the body
+RIGHTBOX = (-0.8, 1.2, 1.5)
+
+
+def test_eye_rays_from_the_snapshot_point_at_the_pawn():
+    w = world()
+    w.submit_block(block("b1", gaze("g1", 0.0, 5.0)), "Brad")
+    feedback = run(w, 1.5)
+    assert ("ready", pytest.approx(0.0, abs=1.0)) in syncs(feedback, "b1:g1")
+    assert np.all(eye_errors(w, "Brad", BLUEBOX) < 1.0)
+    # Brad's head turned toward the box: left (+X) and down.
+    _, rot = world_joints(w, "Brad")
+    forward = quat.rotate(rot[w.skeleton("Brad").index("skullbase")], [0.0, 0.0, 1.0])
+    assert forward[0] > 0.1 and forward[1] < 0.0
+
+
+def test_a_moving_pawn_is_tracked():
+    w = world()
+    w.submit_block(block("b1", gaze("g1", 0.0, 30.0)), "Brad")
+    run(w, 1.0)
+    worst = 0.0
+    for k in range(120):
+        angle = k / 60.0
+        point = (0.6 * np.cos(angle), 1.4 + 0.2 * np.sin(angle), 1.0 + 0.5 * np.sin(angle))
+        w.set_pawn("bluebox", point)
+        w.tick()
+        worst = max(worst, float(eye_errors(w, "Brad", point).max()))
+    assert worst < 1.0
+
+
+def test_a_character_target_means_the_point_between_its_eyes():
+    w = world()
+    w.submit_block(block("b1", gaze("g1", 0.0, 5.0, target="Brad")), "Rachel")
+    run(w, 1.5)
+    assert np.all(eye_errors(w, "Rachel", mid_eye(w, "Brad")) < 1.0)
+
+
+def test_a_joint_of_another_character_and_a_world_point_are_targets():
+    w = world()
+    w.submit_block(block("b1", gaze("g1", 0.0, 5.0, target="Rachel", joint="spine1")), "Brad")
+    w.submit_block(
+        block("b2", gaze("g2", 0.0, 5.0, target=None, position=(0.3, 0.5, 0.0))), "Rachel"
+    )
+    run(w, 1.5)
+    pos, _ = world_joints(w, "Rachel")
+    assert np.all(eye_errors(w, "Brad", pos[w.skeleton("Rachel").index("spine1")]) < 1.0)
+    assert np.all(eye_errors(w, "Rachel", (0.3, 0.5, 0.0)) < 1.0)
+
+
+def test_an_unknown_target_drops_that_behaviour_only():
+    w = world()
+    w.submit_block(block("b1", gaze("g1", 0.0, 2.0, target="nobody"), nod("n1", 0.5, 1.5)), "Brad")
+    feedback = run(w, 2.5)
+    warnings = [p for p in feedback if p.tag == "warningFeedback"]
+    assert [(p.type, p.id) for p in warnings] == [("NO_SUCH_TARGET", "b1:g1")]
+    assert syncs(feedback, "b1:g1") == []
+    assert next(s for s, _ in syncs(feedback, "b1:n1")) == "start"
+    assert [p.id for p in feedback if p.tag == "blockProgress"] == ["b1:start", "b1:end"]
+
+
+def test_a_partial_gaze_overrides_only_its_keys_and_gives_them_back():
+    w = world()
+    skel = w.skeleton("Brad")
+    spine = skel.index("spine1")
+    w.set_pawn("left", LEFTBOX)
+    w.set_pawn("right", RIGHTBOX)
+    w.submit_block(block("base", gaze("g1", 0.0, 20.0, target="left")), "Brad")
+    run(w, 3.0)
+    assert np.all(eye_errors(w, "Brad", LEFTBOX) < 1.0)
+    body_before = w.snapshot().joints[0][spine].copy()
+    w.submit_block(
+        block("over", gaze("g2", 0.0, 3.0, target="right", low="NECK", relax=2.0)), "Brad"
+    )
+    run(w, 1.8)
+    assert np.all(eye_errors(w, "Brad", RIGHTBOX) < 1.0)
+    # The back stays with the older gaze at the left box.
+    assert quat.angle_between(w.snapshot().joints[0][spine], body_before) < np.radians(1.0)
+    run(w, 2.5)  # the newer gaze relaxed, ended: the older one takes the neck and eyes back
+    assert np.all(eye_errors(w, "Brad", LEFTBOX) < 1.0)
+
+
+def test_a_gaze_returns_to_the_rest_pose_and_a_gaze_shift_changes_it():
+    w = world()
+    w.submit_block(block("b1", gaze("g1", 0.0, 2.0, relax=1.5)), "Brad")
+    run(w, 2.5)
+    assert np.allclose(
+        w.snapshot().joints[0], quat.identity(len(w.skeleton("Brad").names)), atol=1e-6
+    )
+    w.submit_block(block("b2", gaze("s1", 0.0, 1.0, kind="gazeShift")), "Brad")
+    feedback = run(w, 3.0)
+    assert [s for s, _ in syncs(feedback, "b2:s1")] == ["start", "end"]
+    assert np.all(eye_errors(w, "Brad", BLUEBOX) < 1.0)  # still, 2 s after the shift ended
+    w.set_pawn("right", RIGHTBOX)
+    w.submit_block(block("b3", gaze("g3", 0.0, 2.0, target="right", relax=1.0)), "Brad")
+    run(w, 0.9)
+    assert np.all(eye_errors(w, "Brad", RIGHTBOX) < 1.0)
+    run(w, 1.5)  # relaxed and ended: back to the rest gaze, not the rest pose
+    assert np.all(eye_errors(w, "Brad", BLUEBOX) < 1.0)
+
+
+def test_a_new_gaze_shift_that_covers_the_old_one_replaces_it():
+    w = world()
+    w.set_pawn("right", RIGHTBOX)
+    w.submit_block(block("b1", gaze("s1", 0.0, 0.5, kind="gazeShift")), "Brad")
+    run(w, 1.0)
+    w.submit_block(block("b2", gaze("s2", 0.0, 0.5, target="right", kind="gazeShift")), "Brad")
+    run(w, 1.5)
+    assert np.all(eye_errors(w, "Brad", RIGHTBOX) < 1.0)
+    assert int(w._chars["Brad"].group.rig.active[w._chars["Brad"].row].sum()) == 1
+
+
+def test_a_handle_retargets_the_running_gaze_and_keeps_its_offset():
+    w = world()
+    w.set_pawn("right", RIGHTBOX)
+    first = gaze("g1", 0.0, 20.0, handle="look", offset_direction=90.0, offset_angle=10.0)
+    w.submit_block(block("b1", first), "Brad")
+    run(w, 2.0)
+    averted = eye_errors(w, "Brad", BLUEBOX)
+    assert np.all(averted > 5.0)
+    w.submit_block(block("b2", gaze("g2", 0.0, 5.0, target="right", handle="look")), "Brad")
+    feedback = run(w, 2.0)
+    row = w._chars["Brad"].row
+    assert int(w._chars["Brad"].group.rig.active[row].sum()) == 1  # no second controller
+    assert [s for s, _ in syncs(feedback, "b2:g2")][:2] == ["start", "ready"]
+    # The same aversion, now off the new target.
+    assert np.allclose(eye_errors(w, "Brad", RIGHTBOX), averted, atol=1.5)
+
+
+def test_a_handle_fades_the_running_gaze_out():
+    w = world()
+    w.submit_block(block("b1", gaze("g1", 0.0, 20.0, handle="look")), "Brad")
+    run(w, 1.5)
+    w.submit_block(
+        block("b2", gaze("g2", 0.0, 10.0, target=None, handle="look", fade_out=0.5)), "Brad"
+    )
+    run(w, 1.5)
+    rig, row = w._chars["Brad"].group.rig, w._chars["Brad"].row
+    assert float(rig.weight[row].max()) == 0.0
+    assert np.allclose(
+        w.snapshot().joints[0], quat.identity(len(w.skeleton("Brad").names)), atol=1e-6
+    )
+
+
+def test_a_nod_moves_the_head_while_the_eyes_keep_their_target():
+    w = world()
+    skull = w.skeleton("Brad").index("skullbase")
+    w.submit_block(block("b1", gaze("g1", 0.0, 10.0), nod("n1", 2.0, 3.0)), "Brad")
+    run(w, 2.0)
+    still = quat.to_euler(world_joints(w, "Brad")[1][skull])[0]
+    worst, deepest = 0.0, 0.0
+    for _ in range(60):
+        w.tick()
+        deepest = max(deepest, float(quat.to_euler(world_joints(w, "Brad")[1][skull])[0]) - still)
+        worst = max(worst, float(eye_errors(w, "Brad", BLUEBOX).max()))
+    assert deepest > 5.0  # the head dipped
+    assert worst < 2.0  # the eyes counter-rotated (VOR)
+
+
+def test_the_underlying_pose_shows_where_no_gaze_drives():
+    w = world()
+    bent = quat.from_euler(10.0, 0.0, 0.0)
+    w.set_pose("Brad", {"spine1": bent.tolist()})
+    w.tick()
+    assert (
+        quat.angle_between(w.snapshot().joints[0][w.skeleton("Brad").index("spine1")], bent) < 1e-6
+    )
+
+
+def test_more_gazes_than_controllers_are_refused_with_a_warning():
+    w = world(max_controllers=2)
+    w.submit_block(
+        block(
+            "b1",
+            gaze("g1", 0.0, 3.0),
+            gaze("g2", 0.1, 3.0, low="NECK"),
+            gaze("g3", 0.2, 3.0, low="HEAD"),
+        ),
+        "Brad",
+    )
+    feedback = run(w, 1.0)
+    warnings = [(p.type, p.id) for p in feedback if p.tag == "warningFeedback"]
+    assert warnings == [("CANNOT_CREATE_BEHAVIOR", "b1:g3")]
+
+
+def test_removing_a_character_ends_its_blocks_and_freezes_gazes_at_it():
+    w = world()
+    w.submit_block(block("b1", gaze("g1", 0.0, 10.0, target="Rachel")), "Brad")
+    w.submit_block(block("b2", gaze("g2", 0.0, 10.0, target="Brad")), "Rachel")
+    run(w, 1.5)
+    rachel_eyes = mid_eye(w, "Rachel")
+    ended = w.remove_character("Rachel")
+    assert [(f.kind, f.block_id, f.status) for f in ended] == [("block_end", "b2", "interrupted")]
+    later = run(w, 1.0)
+    assert all(p.id.startswith("b1") for p in later)
+    assert np.all(eye_errors(w, "Brad", rachel_eyes) < 1.0)
+    assert w.snapshot().characters == ("Brad",)
+
+
+def test_shutdown_ends_running_and_pending_blocks():
+    w = world()
+    w.submit_block(block("b1", gaze("g1", 0.0, 10.0)), "Brad")
+    run(w, 0.5)
+    w.submit_block(block("b2", gaze("g2", 0.0, 1.0), composition="APPEND"), "Brad")
+    w.submit_block(block("b3", gaze("g3", 0.0, 1.0)), "Rachel")
+    ended = w.shutdown()
+    assert sorted((f.block_id, f.status) for f in ended) == [
+        ("b1", "interrupted"),
+        ("b2", "interrupted"),
+        ("b3", "interrupted"),
+    ]
+    assert all(f.kind == "block_end" for f in ended)
+    assert [p for p in run(w, 1.0) if p.tag != "syncPointProgress"] == []
+
+
+def test_characters_sharing_a_skeleton_share_one_rig():
+    w = world()
+    w.add_character("Ann", "humanoid")
+    w.add_character("Bob", "humanoid", position=(1.0, 0.0, 0.0))
+    assert len(w._groups) == 2
+    snap = (w.tick(), w.snapshot())[1]
+    assert snap.characters == ("Brad", "Rachel", "Ann", "Bob")
+    assert snap.positions.shape == (4, 3) and snap.rotations.shape == (4, 4)
+    assert snap.joint_names[2][0] == "Hips"
+    assert snap.joints[3].shape == (len(w.skeleton("Bob").names), 4)
+
+
+def test_scene_lists_characters_and_pawns():
+    w = world()
+    scene = w.scene()
+    assert [c["name"] for c in scene["characters"]] == ["Brad", "Rachel"]
+    assert scene["characters"][1]["position"] == [0.0, 0.0, 2.0]
+    assert scene["pawns"] == [
+        {"name": "bluebox", "position": list(BLUEBOX), "rotation": [0.0, 0.0, 0.0, 1.0]}
+    ]
+    w.remove_pawn("bluebox")
+    assert w.scene()["pawns"] == []
+
+
+@pytest.mark.parametrize(
+    ("action", "code", "words"),
+    [
+        (lambda w: w.move_character("Zed", (0, 0, 0)), "unknown_character", "Zed"),
+        (lambda w: w.remove_character("Zed"), "unknown_character", "Brad, Rachel"),
+        (lambda w: w.submit_bml("<bml id='x'/>", "Zed"), "unknown_character", "Zed"),
+        (lambda w: w.add_character("Brad"), "duplicate_character", "Brad"),
+        (lambda w: w.add_character("bluebox"), "duplicate_character", "pawn"),
+        (lambda w: w.set_pawn("Rachel", (0, 0, 0)), "duplicate_character", "character"),
+        (lambda w: w.add_character("Ann", "robot"), "bad_skeleton", "humanoid"),
+        (lambda w: w.add_character("Ann", {"joints": []}), "bad_skeleton", "skeleton"),
+        (lambda w: w.add_character("Ann", 42), "bad_skeleton", "preset name"),
+        (lambda w: w.add_character("Ann", position=(0, float("nan"), 0)), "bad_value", "finite"),
+        (lambda w: w.add_character("Ann", position=(0, 0)), "bad_value", "3 numbers"),
+        (lambda w: w.add_character("Ann", rotation=(0, 0, 0, 0)), "bad_value", "unit"),
+        (lambda w: w.add_character("a:b"), "bad_value", "':'"),
+        (lambda w: w.add_character(""), "bad_value", "non-empty"),
+        (lambda w: w.set_pawn("box", (0, 0, float("inf"))), "bad_value", "finite"),
+        (lambda w: w.remove_pawn("nothing"), "unknown_pawn", "bluebox"),
+        (lambda w: w.set_pose("Brad", {"tail": (0, 0, 0, 1)}), "bad_value", "tail"),
+        (lambda w: w.move_character("Brad", rotation="up"), "bad_value", "quaternion"),
+    ],
+)
+def test_bad_input_raises_world_error_naming_the_problem(action, code, words):
+    w = world()
+    with pytest.raises(WorldError) as info:
+        action(w)
+    assert info.value.code == code
+    assert words in str(info.value)
+
+
+def test_world_limits_are_enforced_and_named():
+    w = World(max_characters=1)
+    w.add_character("Brad")
+    with pytest.raises(WorldError, match="max_characters=1") as info:
+        w.add_character("Rachel")
+    assert info.value.code == "limit"
+    with pytest.raises(WorldError, match="rate"):
+        World(rate=0)
+    with pytest.raises(WorldError, match="max_controllers"):
+        World(max_controllers=0)
+
+
+def test_a_handle_retargets_to_a_joint_of_another_skeleton():
+    # SmartBody looked the joint up in the gazer's own skeleton; Brad has no joint "Head".
+    w = world()
+    w.add_character("Ann", "humanoid", position=(-1.0, 0.0, 1.5))
+    w.submit_block(block("b1", gaze("g1", 0.0, 20.0, handle="look")), "Brad")
+    run(w, 1.0)
+    w.submit_block(
+        block("b2", gaze("g2", 0.0, 5.0, target="Ann", joint="Head", handle="look")), "Brad"
+    )
+    feedback = run(w, 1.5)
+    assert [p for p in feedback if p.tag == "warningFeedback"] == []
+    pos, _ = world_joints(w, "Ann")
+    assert np.all(eye_errors(w, "Brad", pos[w.skeleton("Ann").index("Head")]) < 1.0)

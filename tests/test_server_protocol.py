@@ -1,0 +1,126 @@
+"""Client message validation, error wording, the published schema, and VH Toolkit lines."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from server import protocol, protocol_doc, vhmsg
+
+
+def _error(text: str) -> protocol.ProtocolError:
+    with pytest.raises(protocol.ProtocolError) as info:
+        protocol.parse_message(text)
+    return info.value
+
+
+def test_every_message_type_validates_with_its_defaults() -> None:
+    minimal = {
+        "hello": {},
+        "auth": {"token": "t"},
+        "character.create": {"name": "Brad"},
+        "character.remove": {"name": "Brad"},
+        "character.move": {"name": "Brad", "position": [1, 0, 0]},
+        "pawn.set": {"name": "bluebox", "position": [0, 1, 2]},
+        "pawn.remove": {"name": "bluebox"},
+        "pose.set": {"character": "Brad", "joints": {"spine1": [0, 0, 0, 1]}},
+        "bml": {"bml": "<bml id='b'/>"},
+        "nvbg": {"xml": "<gaze/>", "character": "Brad"},
+        "subscribe": {},
+        "unsubscribe": {},
+        "skeleton": {"character": "Brad"},
+        "scene": {},
+    }
+    assert set(minimal) == set(protocol.MESSAGE_TYPES)
+    for kind, fields in minimal.items():
+        msg = protocol.parse_message(json.dumps({"type": kind, "id": 9, **fields}))
+        assert msg.type == kind and msg.id == 9
+    sub = protocol.parse_message('{"type":"subscribe"}')
+    assert (sub.characters, sub.frames, sub.feedback, sub.coords) == ("*", "json", True, "gltf")
+
+
+def test_bad_json_says_where() -> None:
+    err = _error('{"type": "bml", ')
+    assert err.code == "bad_json" and "line 1" in err.message
+
+
+def test_not_an_object() -> None:
+    err = _error("[1, 2]")
+    assert err.code == "bad_json" and "expected a JSON object, got list" in err.message
+
+
+def test_unknown_type_lists_the_known_ones_and_keeps_the_id() -> None:
+    err = _error('{"type": "gaze", "id": "r1"}')
+    assert err.code == "unknown_type" and err.request_id == "r1"
+    assert "'gaze'" in err.message and "character.create" in err.message
+
+
+def test_missing_type_and_missing_field() -> None:
+    assert _error('{"id": 1}').code == "missing_field"
+    err = _error('{"type": "pawn.set", "id": 4, "name": "box"}')
+    assert err.code == "missing_field" and err.request_id == 4
+    assert "missing field 'position'" in err.message
+
+
+def test_wrong_values_are_named() -> None:
+    err = _error('{"type":"subscribe","frames":"xml","coords":"maya","extra":1}')
+    assert err.code == "invalid_message"
+    assert "frames" in err.message and "coords" in err.message
+    assert "unexpected field 'extra'" in err.message
+    err = _error('{"type":"character.create","name":"B","position":[1,2]}')
+    assert "position" in err.message
+    err = _error('{"type":"subscribe","characters":["Brad","Brad"]}')
+    assert "lists a name twice" in err.message
+
+
+def test_non_finite_numbers_are_refused() -> None:
+    err = _error('{"type":"pawn.set","name":"b","position":[0, NaN, 1]}')
+    assert err.code == "invalid_message" and "finite" in err.message
+
+
+def test_protocol_doc_schema_is_up_to_date() -> None:
+    text = protocol_doc.DOC.read_text("utf-8")
+    assert protocol_doc.updated(text) == text, "run: python -m server.protocol_doc"
+    for kind in protocol.MESSAGE_TYPES:
+        assert f'"{kind}"' in text
+
+
+def test_vrspeak_line_takes_the_bml_out_of_its_act() -> None:
+    line = (
+        "vrSpeak Brad user sp1 <?xml version='1.0'?><act><participant id='Brad' role='actor'/>"
+        '<bml><gaze target="bluebox"/></bml></act>'
+    )
+    req = vhmsg.parse_request(line)
+    assert (req.agent, req.msg_id) == ("Brad", "sp1")
+    assert req.bml.startswith("<bml") and 'id="sp1"' in req.bml and "bluebox" in req.bml
+
+
+def test_vragentbml_request_keeps_an_existing_id() -> None:
+    line = 'vrAgentBML Rachel all m7 request <bml id="b2"><gaze target="Brad"/></bml>'
+    req = vhmsg.parse_request(line)
+    assert (req.agent, req.msg_id) == ("Rachel", "m7") and 'id="b2"' in req.bml
+    quoted = "vrSpeak Brad all m8 cache-overwrite \"<bml><gaze target='x'/></bml>\""
+    assert 'id="m8"' in vhmsg.parse_request(quoted).bml
+
+
+@pytest.mark.parametrize(
+    ("line", "expected"),
+    [
+        ("vrSpeak Brad", "vrSpeak <agent> <addressee> <msgId> <xml>"),
+        ("vrAgentBML Brad m1 <bml/>", "request <xml>"),
+        ("vrSpeak Brad all m1 <bml>", "not well-formed"),
+        ("vrSpeak Brad all m1 <act><fml/></act>", "no <bml> element"),
+    ],
+)
+def test_bad_vh_lines_say_what_was_expected(line: str, expected: str) -> None:
+    with pytest.raises(vhmsg.VHMessageError, match=expected):
+        vhmsg.parse_request(line)
+
+
+def test_vh_replies() -> None:
+    assert vhmsg.started("Brad", "m1") == "vrAgentBML Brad m1 start"
+    assert vhmsg.ended("Brad", "m1", "complete") == "vrAgentBML Brad m1 end complete"
+    assert vhmsg.ended("Brad", "m1", "error", "no\nsuch  target") == (
+        "vrAgentBML Brad m1 end error no such target"
+    )

@@ -1,0 +1,176 @@
+"""Frame encoding (JSON and binary, per coords and subset) and the per-client outbox."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from realizer.frames import frame_dict
+from realizer.snapshot import Snapshot
+from server import coords, streams
+
+
+def _snapshot(tick: int = 7) -> Snapshot:
+    rng = np.random.default_rng(tick)
+    joints = (
+        Rotation.random(3, random_state=rng).as_quat(),
+        Rotation.random(5, random_state=rng).as_quat(),
+        Rotation.random(3, random_state=rng).as_quat(),
+    )
+    return Snapshot(
+        tick=tick,
+        time=tick / 60,
+        characters=("Brad", "Rachel", "Utah"),
+        positions=rng.normal(size=(3, 3)),
+        rotations=Rotation.random(3, random_state=rng).as_quat(),
+        joints=joints,
+        joint_names=(("a", "b", "c"), ("a", "b", "c", "d", "e"), ("a", "b", "c")),
+    )
+
+
+def _encoder(snap: Snapshot) -> streams.FrameEncoder:
+    tracker = streams.SchemaTracker()
+    assert tracker.update(snap)
+    return streams.FrameEncoder(snap, tracker.current)
+
+
+@pytest.mark.parametrize("engine", ["gltf", "unity", "unreal", "godot"])
+def test_binary_frame_round_trips_every_character(engine: str) -> None:
+    snap = _snapshot()
+    data = _encoder(snap).binary_frame(engine, None)
+    frame = streams.decode_binary(data)
+    assert (frame.tick, frame.schema, frame.coords) == (7, 1, coords.CODES[engine])
+    assert frame.time == pytest.approx(7 / 60)
+    assert sorted(frame.joints) == [0, 1, 2]
+    expected_size = streams.HEADER.size + sum(32 + 16 * len(j) for j in snap.joints)
+    assert len(data) == expected_size
+    for i in range(3):
+        want = coords.quat_to(engine, snap.joints[i])
+        assert np.allclose(frame.joints[i], want, atol=1e-6)
+        assert np.allclose(frame.positions[i], coords.position_to(engine, snap.positions[i]))
+        assert np.allclose(frame.rotations[i], coords.quat_to(engine, snap.rotations[i]))
+
+
+def test_binary_header_is_byte_exact() -> None:
+    data = _encoder(_snapshot(tick=300)).binary_frame("unreal", frozenset({"Rachel"}))
+    assert data[:4] == b"GZRF"
+    assert int.from_bytes(data[4:6], "little") == 1  # version
+    assert int.from_bytes(data[6:8], "little") == 2  # coords code of unreal
+    assert int.from_bytes(data[8:12], "little") == 300
+    assert np.frombuffer(data[12:20], "<f8")[0] == pytest.approx(5.0)
+    assert int.from_bytes(data[22:24], "little") == 1  # one character
+    assert int.from_bytes(data[24:26], "little") == 1  # Rachel's index in the schema
+    assert int.from_bytes(data[26:28], "little") == 5  # her joint count
+    assert len(data) == 24 + 32 + 16 * 5
+
+
+def test_json_frame_holds_local_rotations_by_joint_name() -> None:
+    snap = _snapshot()
+    frame = json.loads(_encoder(snap).json_frame("unity", frozenset({"Utah", "Nobody"})))
+    assert frame["type"] == "frame" and frame["tick"] == 7
+    assert list(frame["characters"]) == ["Utah"]
+    utah = frame["characters"]["Utah"]
+    assert list(utah["joints"]) == ["a", "b", "c"]
+    assert np.allclose(utah["joints"]["b"], coords.quat_to("unity", snap.joints[2][1]), atol=1e-6)
+    assert np.allclose(utah["position"], coords.position_to("unity", snap.positions[2]), atol=1e-6)
+
+
+def test_gltf_json_frame_is_the_offline_renderer_line() -> None:
+    snap = _snapshot()
+    line = json.dumps(frame_dict(snap), separators=(",", ":"))
+    assert _encoder(snap).json_frame("gltf", None) == line
+
+
+def test_each_encoding_is_built_once_per_tick() -> None:
+    enc = _encoder(_snapshot())
+    assert enc.binary_frame("gltf", None) is enc.binary_frame("gltf", None)
+    assert enc.json_frame("gltf", None) is enc.json_frame("gltf", None)
+    assert enc.binary_frame("gltf", None) != enc.binary_frame("unity", None)
+
+
+def test_schema_changes_only_when_tables_change() -> None:
+    tracker = streams.SchemaTracker()
+    assert tracker.update(_snapshot(1))
+    assert not tracker.update(_snapshot(2))
+    message = json.loads(tracker.current.message())
+    assert message["schema"] == 1
+    assert message["joint_sets"] == [["a", "b", "c"], ["a", "b", "c", "d", "e"]]
+    assert [c["joints"] for c in message["characters"]] == [0, 1, 0]
+    fewer = _snapshot(3)
+    object.__setattr__(fewer, "characters", ("Brad", "Rachel", "Zed"))
+    assert tracker.update(fewer) and tracker.current.number == 2
+
+
+def test_decode_rejects_what_is_not_a_frame() -> None:
+    with pytest.raises(ValueError, match="too short"):
+        streams.decode_binary(b"GZRF")
+    with pytest.raises(ValueError, match="not a gaze-realizer binary frame"):
+        streams.decode_binary(b"XXXX" + bytes(20))
+
+
+class _Transport:
+    def __init__(self) -> None:
+        self.aborted = False
+
+    def abort(self) -> None:
+        self.aborted = True
+
+
+class _SlowConnection:
+    """A client whose sends block until the test releases them."""
+
+    def __init__(self) -> None:
+        self.sent: list[str | bytes] = []
+        self.gate = asyncio.Event()
+        self.transport = _Transport()
+
+    async def send(self, message: str | bytes) -> None:
+        await self.gate.wait()
+        self.sent.append(message)
+
+
+async def test_a_slow_client_loses_frames_but_no_control_message() -> None:
+    conn = _SlowConnection()
+    box = streams.Outbox(conn, stuck_seconds=60)
+    box.send("reply-1")
+    for k in range(50):
+        box.offer_frame(f"frame-{k}")
+        if k == 10:
+            box.send("feedback-1")
+    await asyncio.sleep(0)
+    conn.gate.set()
+    await asyncio.wait_for(box.flush(), 2)
+    assert conn.sent == ["reply-1", "feedback-1", "frame-49"]
+    assert box.frames_dropped == 49 and box.frames_sent == 1
+    await box.close()
+
+
+async def test_a_stuck_client_is_aborted() -> None:
+    now = [0.0]
+    conn = _SlowConnection()
+    box = streams.Outbox(conn, stuck_seconds=2.0, clock=lambda: now[0])
+    box.offer_frame("frame-0")
+    await asyncio.sleep(0)  # the sender is now blocked in send
+    now[0] = 1.0
+    assert not box.check_stuck()
+    now[0] = 2.5
+    assert box.check_stuck()
+    assert conn.transport.aborted and box.closed
+    assert "blocked for over 2 s" in (box.dropped_reason or "")
+    box.send("ignored after the drop")
+    await box.close()
+    assert conn.sent == []
+
+
+async def test_too_many_waiting_messages_drop_the_client() -> None:
+    conn = _SlowConnection()
+    box = streams.Outbox(conn, max_pending=3)
+    for k in range(5):
+        box.send(f"m{k}")
+    assert box.closed and conn.transport.aborted
+    assert "more than 3 messages" in (box.dropped_reason or "")
+    await box.close()
