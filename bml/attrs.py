@@ -10,6 +10,7 @@ from lxml import etree
 
 from bml.errors import CUSTOM_ATTRIBUTE_NOT_SUPPORTED, PARSING_FAILURE
 from bml.names import attribute_name
+from bml.quote import quote
 from bml.syncref import parse_number
 
 Warn = Callable[[str, str], None]
@@ -82,7 +83,7 @@ class Attrs:
     def bad(self, name: str, raw: str, expected: str, default: str = "the default") -> None:
         self.warn(
             PARSING_FAILURE,
-            f"{self.what}: {name}={raw!r} is not valid; expected {expected}; using {default}",
+            f"{self.what}: {name}={quote(raw)} is not valid; expected {expected}; using {default}",
         )
 
     def finish(self) -> None:
@@ -91,7 +92,7 @@ class Attrs:
             if name not in self.used and not name.startswith("{http://www.w3.org/"):
                 self.warn(
                     CUSTOM_ATTRIBUTE_NOT_SUPPORTED,
-                    f"{self.what}: attribute {name!r} is not supported and was ignored",
+                    f"{self.what}: attribute {quote(name)} is not supported and was ignored",
                 )
 
 

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
+from dataclasses import dataclass
 
 from lxml import etree
 
@@ -14,8 +16,9 @@ from bml.errors import (
     PARSING_FAILURE,
 )
 from bml.gazespec import read_gaze
-from bml.names import CORE_NAMESPACES, element_namespace, local_name
+from bml.names import CORE_NAMESPACES, element_namespace, local_name, usable_id
 from bml.plan import HeadSpec, SaccadeSpec, SpeechSpec
+from bml.quote import quote
 from bml.schedule import Draft
 from bml.syncref import SyncRef, SyncRefError, parse_number, parse_syncref
 from bml.timing import (
@@ -59,7 +62,7 @@ def read_behaviour(
     """A Draft for one behaviour element, or None when it cannot be scheduled at all (after a
     warning). Unsupported behaviours give a warning and a Draft with supported=False."""
     tag = local_name(element.tag)
-    what = f"<{tag} id={beh_id!r}>"
+    what = f"<{tag} id={quote(beh_id)}>"
     ns = element_namespace(element.tag)
     if ns not in CORE_NAMESPACES or tag not in _READERS:
         custom = ns not in CORE_NAMESPACES
@@ -75,7 +78,7 @@ def read_behaviour(
         return draft if draft.refs is not None else None
     attrs = Attrs(element, what, warn)
     attrs.ignore("id")
-    draft = _READERS[tag](element, beh_id, attrs, smartbody, words_per_minute, warn)
+    draft = _READERS[tag](element, beh_id, attrs, _Context(smartbody, words_per_minute, warn))
     if draft is None:
         return None
     refs = _sync_refs(attrs, draft.syncs, warn)
@@ -84,6 +87,13 @@ def read_behaviour(
     draft.refs = refs
     attrs.finish()
     return draft
+
+
+@dataclass(frozen=True)
+class _Context:
+    smartbody: bool  # SmartBody dialect: a gaze without relax/end persists
+    words_per_minute: float
+    warn: Warn
 
 
 def _sync_refs(attrs: Attrs, syncs: tuple[str, ...], warn: Warn) -> dict[str, SyncRef] | None:
@@ -113,10 +123,10 @@ def _quiet_refs(element: etree._Element, syncs: tuple[str, ...]) -> dict[str, Sy
     return refs
 
 
-def _gaze(element, beh_id, attrs: Attrs, smartbody, wpm, warn) -> Draft | None:
+def _gaze(element: etree._Element, beh_id: str, attrs: Attrs, ctx: _Context) -> Draft | None:
     # SmartBody gazes persist until replaced: so does a SmartBody-dialect gaze with no relax/end.
-    permanent = smartbody and not attrs.has("end") and not attrs.has("relax")
-    spec = read_gaze(element, attrs, permanent=permanent, warn=warn)
+    permanent = ctx.smartbody and not attrs.has("end") and not attrs.has("relax")
+    spec = read_gaze(element, attrs, permanent=permanent, warn=ctx.warn)
     if spec is None:
         return None
     shift = _shift_time(spec)
@@ -125,8 +135,8 @@ def _gaze(element, beh_id, attrs: Attrs, smartbody, wpm, warn) -> Draft | None:
     return Draft(beh_id, "gaze", _GAZE_SYNCS, segments, output=_GAZE_SYNCS, spec=spec)
 
 
-def _gaze_shift(element, beh_id, attrs: Attrs, smartbody, wpm, warn) -> Draft | None:
-    spec = read_gaze(element, attrs, permanent=True, warn=warn)
+def _gaze_shift(element: etree._Element, beh_id: str, attrs: Attrs, ctx: _Context) -> Draft | None:
+    spec = read_gaze(element, attrs, permanent=True, warn=ctx.warn)
     if spec is None:
         return None
     syncs = ("start", "end")
@@ -143,7 +153,7 @@ def _shift_time(spec) -> float:
     )
 
 
-def _head(element, beh_id, attrs: Attrs, smartbody, wpm, warn) -> Draft | None:
+def _head(element: etree._Element, beh_id: str, attrs: Attrs, ctx: _Context) -> Draft | None:
     raw = attrs.text("lexeme")
     if raw is None:
         raw = attrs.text("type")
@@ -151,9 +161,9 @@ def _head(element, beh_id, attrs: Attrs, smartbody, wpm, warn) -> Draft | None:
         attrs.ignore("type")
     lexeme = (raw or "").strip().upper()
     if lexeme not in ("NOD", "SHAKE", "TILT"):
-        warn(
+        ctx.warn(
             CANNOT_CREATE_BEHAVIOR,
-            f"{attrs.what}: lexeme={raw!r} is not supported; expected NOD, SHAKE or TILT; "
+            f"{attrs.what}: lexeme={quote(raw)} is not supported; expected NOD, SHAKE or TILT; "
             "the behaviour is dropped",
         )
         return None
@@ -173,79 +183,106 @@ def _head(element, beh_id, attrs: Attrs, smartbody, wpm, warn) -> Draft | None:
     return Draft(beh_id, "head", syncs, head_segments(lexeme, repetition), output=output, spec=spec)
 
 
-def _speech(element, beh_id, attrs: Attrs, smartbody, wpm, warn) -> Draft | None:
+def _speech(element: etree._Element, beh_id: str, attrs: Attrs, ctx: _Context) -> Draft | None:
     # SmartBody's speech carries a sound reference and a MIME type; timing comes from the text.
     attrs.ignore("ref", "type")
     text_el = next(
         (c for c in element if isinstance(c.tag, str) and local_name(c.tag) == "text"), element
     )
-    per_word = seconds_per_word(wpm)
-    state = {"t": 0.0, "words": []}
-    marks: dict[str, float] = {}
-    _walk_speech(text_el, state, marks, per_word, attrs.what, warn, top=True)
-    end = max(state["t"], per_word if not state["words"] else 0.0)
-    syncs = ("start", *marks, "end")
-    rigid = {**marks, "end": end}
-    spec = SpeechSpec(text=" ".join(state["words"]), marks=marks)
+    clock = _SpeechClock(seconds_per_word(ctx.words_per_minute), attrs.what, ctx.warn)
+    clock.walk(text_el)
+    end = max(clock.t, clock.per_word if not clock.words else 0.0)
+    syncs = ("start", *clock.marks, "end")
+    spec = SpeechSpec(text=" ".join(clock.words), marks=clock.marks)
     segments = [Segment(0.0) for _ in syncs[1:]]
+    rigid = {**clock.marks, "end": end}
     return Draft(beh_id, "speech", syncs, segments, rigid=rigid, output=syncs, spec=spec)
 
 
-def _walk_speech(el, state, marks, per_word, what, warn, *, top: bool) -> None:
-    def words(text: str | None) -> None:
+class _SpeechClock:
+    """Walks speech text: each word takes `per_word` seconds; marks get the time they sit at."""
+
+    def __init__(self, per_word: float, what: str, warn: Warn) -> None:
+        self.per_word = per_word
+        self.what = what
+        self.warn = warn
+        self.t = 0.0
+        self.words: list[str] = []
+        self.marks: dict[str, float] = {}
+
+    def walk(self, el: etree._Element) -> None:
+        self._words(el.text)
+        for child in el:
+            if isinstance(child.tag, str):
+                name = local_name(child.tag)
+                if name in ("sync", "mark"):
+                    self._mark(child, name)
+                elif name == "break":
+                    self._pause(child)
+                else:
+                    self.walk(child)
+            self._words(child.tail)
+
+    def _words(self, text: str | None) -> None:
         for word in _WORD.findall(text or ""):
-            state["words"].append(word)
-            state["t"] += per_word
+            self.words.append(word)
+            self.t += self.per_word
 
-    if not top:
-        name = local_name(el.tag)
-        if name in ("sync", "mark"):
-            _mark(el, name, state, marks, what, warn)
-            words(el.tail)
+    def _pause(self, el: etree._Element) -> None:
+        # SSML <break time="500ms"/> (or "0.5s"); a break with only a strength adds nothing.
+        raw = el.get("time")
+        if raw is None:
             return
-    words(el.text)
-    for child in el:
-        if isinstance(child.tag, str):
-            _walk_speech(child, state, marks, per_word, what, warn, top=False)
-            if local_name(child.tag) not in ("sync", "mark"):
-                words(child.tail)
-        else:
-            words(child.tail)
-
-
-def _mark(el, name, state, marks, what, warn) -> None:
-    mark_id = (el.get("id") if name == "sync" else el.get("name")) or el.get("id")
-    if not mark_id or ":" in mark_id or mark_id in ("start", "end") or mark_id in marks:
-        warn(
-            PARSING_FAILURE,
-            f"{what}: <{name}> needs a unique id other than start/end and without ':', "
-            f"got {mark_id!r}; ignored",
-        )
-        return
-    raw_time = el.get("time")
-    if raw_time is not None:
+        text = raw.strip().lower()
+        scale, number = (0.001, text[:-2]) if text.endswith("ms") else (1.0, text.rstrip("s"))
         try:
-            given = parse_number(raw_time, "time")
-            if given < 0:
-                raise ValueError
-            state["t"] = given
+            value = parse_number(number, "time") * scale
         except ValueError:
-            warn(
+            value = -1.0
+        if not 0.0 <= value <= 60.0:
+            self.warn(
                 PARSING_FAILURE,
-                f"{what}: <{name} id={mark_id!r}> time={raw_time!r} is not valid; expected "
-                "seconds >= 0 from the speech start; using the time from the text",
+                f"{self.what}: <break time={quote(raw)}> is not valid; expected e.g. '500ms' or "
+                "'0.5s' (at most 60 s); no pause",
             )
-    marks[mark_id] = state["t"]
+            return
+        self.t += value
+
+    def _mark(self, el: etree._Element, name: str) -> None:
+        mark_id = (el.get("id") if name == "sync" else el.get("name")) or el.get("id")
+        if not usable_id(mark_id or "") or mark_id in ("start", "end") or mark_id in self.marks:
+            self.warn(
+                PARSING_FAILURE,
+                f"{self.what}: <{name}> needs a unique id other than start/end, without ':' or "
+                f"spaces, got {quote(mark_id)}; ignored",
+            )
+            return
+        raw_time = el.get("time")
+        if raw_time is not None:
+            try:
+                given = parse_number(raw_time, "time")
+            except ValueError:
+                given = -1.0
+            if given < 0:
+                self.warn(
+                    PARSING_FAILURE,
+                    f"{self.what}: <{name} id={quote(mark_id)}> time={quote(raw_time)} is not "
+                    "valid; "
+                    "expected seconds >= 0 from the speech start; using the time from the text",
+                )
+            else:
+                self.t = given
+        self.marks[mark_id] = self.t
 
 
-def _wait(element, beh_id, attrs: Attrs, smartbody, wpm, warn) -> Draft | None:
+def _wait(element: etree._Element, beh_id: str, attrs: Attrs, ctx: _Context) -> Draft | None:
     duration = attrs.number("duration", minimum=0.0)
     syncs = ("start", "end")
     rigid = {} if duration is None else {"end": duration}
     return Draft(beh_id, "wait", syncs, [Segment(0.0)], rigid=rigid, output=syncs, spec=None)
 
 
-def _saccade(element, beh_id, attrs: Attrs, smartbody, wpm, warn) -> Draft | None:
+def _saccade(element: etree._Element, beh_id: str, attrs: Attrs, ctx: _Context) -> Draft | None:
     raw = attrs.text("mode")
     mode = None
     if raw is not None:
@@ -259,7 +296,7 @@ def _saccade(element, beh_id, attrs: Attrs, smartbody, wpm, warn) -> Draft | Non
     return Draft(beh_id, "saccade", syncs, [Segment(length)], output=syncs, spec=spec)
 
 
-_READERS = {
+_READERS: dict[str, Callable[[etree._Element, str, Attrs, _Context], Draft | None]] = {
     "gaze": _gaze,
     "gazeShift": _gaze_shift,
     "head": _head,

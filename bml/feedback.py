@@ -85,8 +85,9 @@ def warning_feedback(type: str, id: str, text: str, character_id: str | None = N
 
 
 def prediction_feedback(block: Block, global_start: float, character_id: str | None = None) -> str:
-    """`<predictionFeedback>` with the block's `globalStart`/`globalEnd` and one element per
-    behaviour carrying its predicted sync times, in global seconds (block start + local time)."""
+    """`<predictionFeedback>`: the block's `globalStart`/`globalEnd`, then one element per
+    behaviour with its predicted sync times, block-local as in OpenBMLParser (sync references
+    from the block start); a speech's marks are `<sync id=".." ref="t"/>` in its `<text>`."""
     root = _element("predictionFeedback", {}, character_id)
     start = format_time(global_start, name="global_start")
     end = format_time(global_start + block.end, name="global_start")
@@ -100,15 +101,15 @@ def prediction_feedback(block: Block, global_start: float, character_id: str | N
             el.set("lexeme", beh.head.lexeme)
         if beh.gaze is not None and beh.gaze.target is not None and beh.gaze.target.name:
             el.set("target", _clean(beh.gaze.target.name))
+        marks = beh.speech.marks if beh.speech is not None else {}
         for sync, local in beh.sync.items():
-            if _is_attribute_name(sync):
-                el.set(sync, format_time(global_start + local, name="global_start"))
+            if sync not in marks:
+                el.set(sync, format_time(local))
+        if beh.speech is not None:
+            text = etree.SubElement(el, f"{{{BML_NS}}}text")
+            text.text = _clean(beh.speech.text)
+            for mark, local in marks.items():
+                etree.SubElement(
+                    text, f"{{{BML_NS}}}sync", {"id": _clean(mark), "ref": format_time(local)}
+                )
     return _string(root)
-
-
-_ATTR_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_.-]*$")
-
-
-def _is_attribute_name(name: str) -> bool:
-    # Speech mark ids are free text; only those that are valid XML names can become attributes.
-    return bool(_ATTR_NAME.match(name)) and name not in ("id", "lexeme", "target")

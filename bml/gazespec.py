@@ -17,6 +17,7 @@ from bml.names import (
     parse_key,
 )
 from bml.plan import KEY_ORDER, GazeSpec, KeyName, KeySettings, TargetSpec
+from bml.quote import quote
 
 # SmartBody's default aversion size when `direction` is given without `angle` (bml_gaze.cpp).
 SBM_DEFAULT_ANGLE = 30.0
@@ -140,7 +141,7 @@ def _priority(attrs: Attrs, low: KeyName, high: KeyName) -> KeyName | None:
     if clamped != key:
         attrs.warn(
             PARSING_FAILURE,
-            f"{attrs.what}: sbm:priority-joint={raw!r} is outside the joint range "
+            f"{attrs.what}: sbm:priority-joint={quote(raw)} is outside the joint range "
             f"{low}..{high}; using {clamped}",
         )
     return clamped
@@ -183,7 +184,9 @@ def _smoothing(attrs: Attrs) -> dict[KeyName, float]:
 def _offset(attrs: Attrs) -> tuple[float, float, float]:
     direction = angle = roll = 0.0
     raw_dir = attrs.text("offsetDirection")
-    if raw_dir is not None and raw_dir.strip().upper() != "NONE":
+    if raw_dir is not None and raw_dir.strip().upper() == "NONE":
+        attrs.ignore("offsetAngle")
+    elif raw_dir is not None:
         try:
             direction = parse_direction(raw_dir)
             angle = attrs.number("offsetAngle") or 0.0
@@ -194,8 +197,6 @@ def _offset(attrs: Attrs) -> tuple[float, float, float]:
         # BML 1.0's offsetDirection defaults to RIGHT (RAGE BMLGaze.cs).
         direction = 90.0
         angle = attrs.number("offsetAngle") or 0.0
-    else:
-        attrs.ignore("offsetAngle")
     raw_sbm = attrs.text("direction")
     if raw_sbm is not None:
         try:
@@ -234,7 +235,8 @@ def _key_elements(element: etree._Element, what: str, warn: Warn) -> dict[KeyNam
             except ValueError:
                 warn(
                     PARSING_FAILURE,
-                    f"{what}: description level={child.get('level')!r} is not an integer; using 0",
+                    f"{what}: description level={quote(child.get('level'))} is not an integer; "
+                    "using 0",
                 )
                 level = 0
             if best_level is None or level > best_level:

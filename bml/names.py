@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 from bml.plan import KEY_ORDER, KeyName
+from bml.quote import quote
+from bml.syncref import parse_number
 
 BML_NS = "http://www.bml-initiative.org/bml/bml-1.0"
 MINDMAKERS_NS = "http://www.mindmakers.org/projects/BML"
@@ -57,6 +59,16 @@ DIRECTIONS: dict[str, float] = {
 }
 
 
+# Ids end up in every message and feedback id; longer ones are refused.
+MAX_ID_LENGTH = 200
+
+
+def usable_id(text: str) -> bool:
+    """A block, behaviour or mark id: non-empty, short, no ':' (the sync-reference separator),
+    no whitespace."""
+    return 0 < len(text) <= MAX_ID_LENGTH and ":" not in text and not any(c.isspace() for c in text)
+
+
 def key_index(key: KeyName) -> int:
     """Position of a key from the bottom (BACK = 0) to the top (EYES = 4)."""
     return KEY_ORDER.index(key)
@@ -67,7 +79,7 @@ def parse_key(token: str) -> KeyName:
     key = KEY_ALIASES.get(token.strip().upper())
     if key is None:
         valid = ", ".join(KEY_ALIASES)
-        raise ValueError(f"unknown gaze key {token!r}; expected one of {valid}")
+        raise ValueError(f"unknown gaze key {quote(token)}; expected one of {valid}")
     return key
 
 
@@ -76,19 +88,16 @@ def parse_direction(text: str) -> float:
     'POLAR <degrees>', as polar degrees in [0, 360); ValueError saying what was expected."""
     cleaned = text.strip().upper()
     if cleaned.startswith("POLAR"):
-        number = cleaned[5:].strip()
         try:
-            value = float(number)
+            value = parse_number(cleaned[5:], "POLAR")
         except ValueError:
-            raise ValueError(f"expected 'POLAR <degrees>', got {text!r}") from None
-        if value != value or value in (float("inf"), float("-inf")):
-            raise ValueError(f"expected 'POLAR <degrees>' with a finite angle, got {text!r}")
+            raise ValueError(f"expected 'POLAR <degrees>', got {quote(text)}") from None
         return value % 360.0
     name = cleaned.replace("_", "").replace("-", "").replace(" ", "")
     if name not in DIRECTIONS:
         valid = ", ".join(DIRECTIONS)
         raise ValueError(
-            f"unknown direction {text!r}; expected one of {valid} or 'POLAR <degrees>'"
+            f"unknown direction {quote(text)}; expected one of {valid} or 'POLAR <degrees>'"
         )
     return DIRECTIONS[name]
 

@@ -11,6 +11,7 @@ templates take precedence (import precedence) and can add styles of their own.
 
 from __future__ import annotations
 
+import copy
 import itertools
 import re
 from pathlib import Path
@@ -123,7 +124,8 @@ class NVBG:
         params = {"character": character or "", "block-id": block_id, **extra}
         quoted = {k.replace("_", "-"): etree.XSLT.strparam(v) for k, v in params.items()}
         try:
-            result = self._transform(doc.getroottree(), **quoted)
+            # a copy, so that a wrapper xmlsafe may have added (undeclared sbm:) is not seen
+            result = self._transform(etree.ElementTree(copy.deepcopy(doc)), **quoted)
         except etree.XSLTApplyError as exc:
             raise NVBGError(_first_error(exc, self._transform.error_log)) from None
         root = result.getroot()
@@ -137,4 +139,5 @@ def _first_error(exc: Exception, log: etree._ListErrorLog | None = None) -> str:
     nvbg = [m for m in entries if m.startswith("NVBG: ")]
     if nvbg:
         return nvbg[0][len("NVBG: ") :]
-    return entries[0] if entries else str(exc)
+    # lxml's exception text is the last, most specific entry ("read rights ... denied")
+    return str(exc) or (entries[-1] if entries else type(exc).__name__)

@@ -19,8 +19,9 @@ def covers(later: Draft, earlier: Draft, times: dict[str, dict[str, float]]) -> 
     """True if `later` drives every key of `earlier` at full weight for all of its time."""
     a, b = later.spec, earlier.spec
     assert isinstance(a, GazeSpec) and isinstance(b, GazeSpec)
-    if b.handle is not None or a.fade_in is not None:
-        # A handled gaze can be faded back in later; a fading-in gaze lets the earlier one show.
+    if a.handle is not None or b.handle is not None or a.fade_in is not None:
+        # A handled gaze can be faded back in later, and a later one may retarget a controller
+        # whose keys only the realizer knows; a fading-in gaze lets the earlier one show.
         return False
     if any(k.blend is not None and k.blend < 1.0 for k in a.keys.values()):
         return False

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 from lxml import etree
 
-from bml.attrs import Attrs
+from bml.attrs import Attrs, Warn
 from bml.behaviours import read_behaviour
 from bml.errors import (
     CUSTOM_ATTRIBUTE_NOT_SUPPORTED,
@@ -21,15 +21,25 @@ from bml.errors import (
     PARSING_FAILURE,
     BMLError,
 )
-from bml.names import CORE_NAMESPACES, SBM_NS_PREFIX, element_namespace, local_name
+from bml.names import (
+    CORE_NAMESPACES,
+    MAX_ID_LENGTH,
+    SBM_NS_PREFIX,
+    element_namespace,
+    local_name,
+    usable_id,
+)
 from bml.overlap import covered_gazes
 from bml.plan import Behaviour, Block, PlanWarning
-from bml.schedule import Constraint, Draft, Unsolvable, solve
+from bml.quote import quote
+from bml.schedule import Constraint, Draft, Unsettled, solve
 from bml.syncref import SyncRefError, parse_syncref
 from bml.timing import Segment
 from bml.xmlsafe import decode, load
 
 _auto_ids = itertools.count(1)
+# No real block comes near this; it bounds the work one message can cause.
+MAX_BEHAVIOURS = 1000
 _COMPOSITIONS = ("MERGE", "APPEND", "REPLACE")
 
 
@@ -41,7 +51,7 @@ class _Warnings:
     def add(self, type: str, id: str, text: str) -> None:
         self.items.append(PlanWarning(type=type, id=id, text=text))
 
-    def bound(self, beh_id: str | None):
+    def bound(self, beh_id: str | None) -> Warn:
         target = self.block_id if beh_id is None else f"{self.block_id}:{beh_id}"
         return lambda type, text: self.add(type, target, text)
 
@@ -75,8 +85,8 @@ def parse_block(
         warnings.add(
             IMPOSSIBLE_TO_SCHEDULE,
             f"{block_id}:{d.id}",
-            f"<{d.kind} id={d.id!r}> is fully covered by the later {by.id!r} (the same keys for "
-            "all of its time), so it could never be seen; it is dropped",
+            f"<{d.kind} id={quote(d.id)}> is fully covered by the later {quote(by.id)} (the same "
+            "keys for all of its time), so it could never be seen; it is dropped",
         )
         kept.remove(d)
     behaviours = [_behaviour(d, times[d.id]) for d in kept]
@@ -114,7 +124,14 @@ def _envelope(root: etree._Element) -> _Envelope:
             if is_actor and (child.get("role") or "actor") == "actor" and child.get("id"):
                 character = child.get("id")
         return _Envelope(blocks[0], None, character, True, blocks[0].get("id") is None)
-    if name == "bml" and element_namespace(root.tag) in CORE_NAMESPACES:
+    if name == "bml":
+        ns = element_namespace(root.tag)
+        if ns not in CORE_NAMESPACES:
+            raise BMLError(
+                PARSING_FAILURE,
+                f"<bml> is in namespace {quote(ns)}; expected http://www.bml-initiative.org/bml/bml-1.0,"
+                " the mindmakers namespace or none",
+            )
         return _Envelope(root, None, None, False, False)
     return _Envelope(None, root, None, True, True)
 
@@ -126,16 +143,19 @@ def _block_id(env: _Envelope) -> str:
     if raw is None:
         raise BMLError(PARSING_FAILURE, 'the <bml> block has no id; expected <bml id="...">')
     block_id = raw.strip()
-    if not block_id or ":" in block_id or any(c.isspace() for c in block_id):
+    if not usable_id(block_id):
         raise BMLError(
             PARSING_FAILURE,
-            f"block id {raw!r} is not usable; expected a non-empty id without ':' or spaces",
+            f"block id {quote(raw)} is not usable; expected a non-empty id of at most "
+            f"{MAX_ID_LENGTH} characters without ':' or spaces",
         )
     return block_id
 
 
-def _block_attrs(block_el, block_id, character, warnings: _Warnings):
-    attrs = Attrs(block_el, f"<bml id={block_id!r}>", warnings.bound(None))
+def _block_attrs(
+    block_el: etree._Element, block_id: str, character: str | None, warnings: _Warnings
+) -> tuple[str | None, str]:
+    attrs = Attrs(block_el, f"<bml id={quote(block_id)}>", warnings.bound(None))
     attrs.ignore("id")
     raw_char = attrs.text("characterId")
     if raw_char is not None and raw_char.strip():
@@ -151,7 +171,7 @@ def _block_attrs(block_el, block_id, character, warnings: _Warnings):
             warnings.add(
                 CUSTOM_ATTRIBUTE_NOT_SUPPORTED,
                 block_id,
-                f"composition={raw!r} is not supported; expected MERGE, APPEND or REPLACE; "
+                f"composition={quote(raw)} is not supported; expected MERGE, APPEND or REPLACE; "
                 f"using {fallback}",
             )
             composition = fallback
@@ -170,7 +190,13 @@ def _uses_sbm(root: etree._Element) -> bool:
     return False
 
 
-def _read_children(children, block_id, smartbody, wpm, warnings: _Warnings):
+def _read_children(
+    children: list[etree._Element],
+    block_id: str,
+    smartbody: bool,
+    wpm: float,
+    warnings: _Warnings,
+) -> tuple[list[Draft], list[Constraint]]:
     elements: list[tuple[etree._Element, bool]] = []
     constraint_els: list[tuple[etree._Element, bool]] = []
     for child in children:
@@ -187,6 +213,12 @@ def _read_children(children, block_id, smartbody, wpm, warnings: _Warnings):
             constraint_els.append((child, False))
         else:
             elements.append((child, False))
+    if len(elements) > MAX_BEHAVIOURS:
+        raise BMLError(
+            PARSING_FAILURE,
+            f"the block has {len(elements)} behaviours; the limit is {MAX_BEHAVIOURS}",
+            block_id=block_id,
+        )
     ids = _behaviour_ids(elements, block_id, smartbody, warnings)
     drafts: list[Draft] = []
     seen: set[str] = set()
@@ -197,11 +229,12 @@ def _read_children(children, block_id, smartbody, wpm, warnings: _Warnings):
             warnings.add(
                 PARSING_FAILURE,
                 f"{block_id}:{beh_id}",
-                f"behaviour id {beh_id!r} is used twice; the second <{local_name(el.tag)}> "
+                f"behaviour id {quote(beh_id)} is used twice; the second <{local_name(el.tag)}> "
                 "is dropped",
             )
             continue
         seen.add(beh_id)
+        before = len(warnings.items)
         draft = read_behaviour(
             el,
             beh_id,
@@ -212,33 +245,34 @@ def _read_children(children, block_id, smartbody, wpm, warnings: _Warnings):
         )
         if draft is None:
             if required:
+                reasons = "; ".join(w.text for w in warnings.items[before:]) or "it is invalid"
                 raise BMLError(
                     IMPOSSIBLE_TO_SCHEDULE,
-                    f"required behaviour {beh_id!r} cannot run: "
-                    + (warnings.items[-1].text if warnings.items else "it is invalid"),
+                    f"required behaviour {quote(beh_id)} cannot run: {reasons}",
                     block_id=block_id,
                 )
             continue
+        if required and not draft.supported:
+            raise BMLError(
+                IMPOSSIBLE_TO_SCHEDULE,
+                f"required behaviour {quote(beh_id)} is a <{local_name(el.tag)}>, which this "
+                "realizer does not perform",
+                block_id=block_id,
+            )
         draft.required = required
         drafts.append(draft)
     constraints = []
     for n, (el, required) in enumerate(constraint_els, start=1):
         constraints.extend(_constraints(el, required, f"c{n}", block_id, warnings))
-    _retime_speech(drafts, constraints)
+    _retime_speech(drafts)
     return drafts, constraints
 
 
-def _retime_speech(drafts: list[Draft], constraints: list[Constraint]) -> None:
-    """Speech timed from its text alone is only an estimate: where the block fixes two or more
-    of its sync points (attributes or <synchronize>), the text timing stretches to fit them."""
-    pinned: dict[str, set[str]] = {}
-    for c in constraints:
-        if c.kind == "synchronize":
-            for m in c.members:
-                if m.behaviour is not None and m.sync is not None:
-                    pinned.setdefault(m.behaviour, set()).add(m.sync)
+def _retime_speech(drafts: list[Draft]) -> None:
+    """A speech given both `start` and `end` is stretched to that span (the text timing is only
+    an estimate without audio); otherwise its timing is fixed by the text, as a TTS would."""
     for d in drafts:
-        if d.kind != "speech" or len(set(d.refs) | pinned.get(d.id, set())) < 2:
+        if d.kind != "speech" or not {"start", "end"} <= set(d.refs):
             continue
         offsets = [0.0] + [d.rigid[s] for s in d.syncs[1:]]
         d.segments = [Segment(max(b - a, 0.0)) for a, b in itertools.pairwise(offsets)]
@@ -265,18 +299,19 @@ def _behaviour_ids(elements, block_id, smartbody, warnings: _Warnings) -> list[s
                 warnings.add(
                     PARSING_FAILURE,
                     f"{block_id}:{candidate}",
-                    f"a <{name}> has no id; it is called {candidate!r}",
+                    f"a <{name}> has no id; it is called {quote(candidate)}",
                 )
             ids.append(candidate)
             continue
         beh_id = raw.strip()
         if beh_id.startswith(f"{block_id}:"):
             beh_id = beh_id[len(block_id) + 1 :]
-        if ":" in beh_id or any(c.isspace() for c in beh_id):
+        if not usable_id(beh_id):
             warnings.add(
                 PARSING_FAILURE,
                 block_id,
-                f"<{name}> id {raw!r} is not usable (':' and spaces are not allowed); dropped",
+                f"<{name}> id {quote(raw)} is not usable (at most {MAX_ID_LENGTH} characters, "
+                "no ':' or spaces); dropped",
             )
             ids.append(None)
             continue
@@ -314,7 +349,7 @@ def _constraints(el, required, default_id, block_id, warnings: _Warnings) -> lis
             elif not members:
                 raise SyncRefError(f"<{kind}> needs at least one <sync ref=…/>")
         except SyncRefError as exc:
-            text = f"constraint {cid!r}: {exc}"
+            text = f"constraint {quote(cid)}: {exc}"
             if required:
                 raise BMLError(PARSING_FAILURE, text, block_id=block_id) from None
             warnings.add(PARSING_FAILURE, block_id, f"{text}; the constraint is ignored")
@@ -327,35 +362,32 @@ def _schedule(
     drafts: list[Draft], constraints: list[Constraint], block_id: str, warnings: _Warnings
 ) -> tuple[list[Draft], dict[str, dict[str, float]]]:
     """The drafts that could be scheduled and their times; the others are warned about."""
-    drafts = list(drafts)
-    constraints = list(constraints)
-    dropped: dict[str, str] = {}
-    while True:
-        try:
-            return drafts, solve(drafts, constraints, block_id, dropped=dropped)
-        except Unsolvable as exc:
-            if exc.constraint:
-                c = next(c for c in constraints if c.id == exc.owner)
-                if c.required:
-                    raise BMLError(IMPOSSIBLE_TO_SCHEDULE, exc.reason, block_id=block_id) from None
-                warnings.add(IMPOSSIBLE_TO_SCHEDULE, block_id, f"{exc.reason}; it is ignored")
-                constraints.remove(c)
-                continue
-            d = next(d for d in drafts if d.id == exc.owner)
-            if d.required:
-                raise BMLError(
-                    IMPOSSIBLE_TO_SCHEDULE,
-                    f"required behaviour {d.id!r}: {exc.reason}",
-                    block_id=block_id,
-                ) from None
-            if d.supported:
-                warnings.add(
-                    IMPOSSIBLE_TO_SCHEDULE,
-                    f"{block_id}:{d.id}",
-                    f"{exc.reason}; the behaviour is dropped",
-                )
-            dropped[d.id] = exc.reason
-            drafts.remove(d)
+    try:
+        times, failures = solve(drafts, constraints, block_id)
+    except Unsettled as exc:
+        raise BMLError(IMPOSSIBLE_TO_SCHEDULE, str(exc), block_id=block_id) from None
+    by_id = {d.id: d for d in drafts}
+    required_c = {c.id for c in constraints if c.required}
+    for f in failures:
+        if f.constraint:
+            if f.owner in required_c:
+                raise BMLError(IMPOSSIBLE_TO_SCHEDULE, f.reason, block_id=block_id)
+            warnings.add(IMPOSSIBLE_TO_SCHEDULE, block_id, f"{f.reason}; it is ignored")
+            continue
+        d = by_id[f.owner]
+        if d.required:
+            raise BMLError(
+                IMPOSSIBLE_TO_SCHEDULE,
+                f"required behaviour {quote(d.id)}: {f.reason}",
+                block_id=block_id,
+            )
+        if d.supported:
+            warnings.add(
+                IMPOSSIBLE_TO_SCHEDULE,
+                f"{block_id}:{d.id}",
+                f"{f.reason}; the behaviour is dropped",
+            )
+    return [d for d in drafts if d.id in times], times
 
 
 def _behaviour(d: Draft, times: dict[str, float]) -> Behaviour:

@@ -6,17 +6,17 @@ speech. Rigid relations are merged into groups with a union-find that keeps each
 from its group's root, so a contradiction (two different offsets) is found the moment it is
 added. Behaviours are then completed from their default timings (bml.timing), most anchored
 first; groups still floating after that are placed so that they start at the block start (or
-later, where an <after>/<before> asks). What cannot be solved is reported per behaviour (it is
-dropped) or per constraint; the caller retries without it.
+later, where an <after>/<before> asks). What cannot be held is dropped, with what depends on
+it, and the rest solved again.
 """
 
 from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 
+from bml.quote import quote
 from bml.syncref import SyncRef
 from bml.timing import MAX_TIME_S, Segment, complete
 
@@ -58,14 +58,17 @@ class Constraint:
     required: bool = False
 
 
-class Unsolvable(Exception):
-    """The schedule cannot hold `owner` (a behaviour id or a constraint id): drop it and retry."""
+@dataclass(frozen=True)
+class Failure:
+    """A behaviour (or, with constraint=True, a constraint) the schedule cannot hold."""
 
-    def __init__(self, owner: str, reason: str, *, constraint: bool = False) -> None:
-        super().__init__(reason)
-        self.owner = owner
-        self.reason = reason
-        self.constraint = constraint
+    owner: str
+    reason: str
+    constraint: bool = False
+
+
+class Unsettled(Exception):
+    """Dropping what failed kept uncovering new failures; the block cannot be scheduled."""
 
 
 class _Groups:
@@ -74,11 +77,13 @@ class _Groups:
     def __init__(self) -> None:
         self.parent: dict[tuple[str, str], tuple[str, str]] = {}
         self.offset: dict[tuple[str, str], float] = {}
+        self.size: dict[tuple[str, str], int] = {}
 
     def add(self, node: tuple[str, str]) -> None:
         if node not in self.parent:
             self.parent[node] = node
             self.offset[node] = 0.0
+            self.size[node] = 1
 
     def rel(self, node: tuple[str, str]) -> tuple[tuple[str, str], float]:
         """(root, time(node) - time(root))."""
@@ -107,9 +112,11 @@ class _Groups:
         if ra == BLOCK:
             self.parent[rb] = ra
             self.offset[rb] = oa - ob - delta
+            self.size[ra] += self.size.pop(rb)
         else:
             self.parent[ra] = rb
             self.offset[ra] = ob + delta - oa
+            self.size[rb] += self.size.pop(ra)
         return None
 
     def by_root(self) -> dict[tuple[str, str], list[tuple[str, str]]]:
@@ -133,68 +140,146 @@ def resolve_sync(draft: Draft, name: str, stroke: int | None) -> str | None:
     return None
 
 
-def solve(
-    drafts: list[Draft],
-    constraints: list[Constraint],
-    block_id: str,
-    *,
-    dropped: Mapping[str, str] | None = None,
-) -> dict[str, dict[str, float]]:
-    """Times of every sync point of every draft, {behaviour: {sync: seconds}} in default order.
+def _names(ids) -> str:
+    ids = sorted(ids)
+    listed = ", ".join(quote(i, 40) for i in ids[:10])
+    return listed + (f" and {len(ids) - 10} more" if len(ids) > 10 else "") or "none"
 
-    Raises Unsolvable naming the behaviour or constraint that cannot be held. `dropped` names
-    behaviours already dropped, with the reason, for the messages of those that refer to them.
-    """
-    dropped = dropped or {}
+
+def solve(
+    drafts: list[Draft], constraints: list[Constraint], block_id: str
+) -> tuple[dict[str, dict[str, float]], list[Failure]]:
+    """Times of the sync points of every draft that can be scheduled, {behaviour: {sync: s}} in
+    default order, and the failures: behaviours and constraints that had to be left out (with
+    those depending on them). Raises Unsettled if that does not settle within a few passes."""
+    failures: list[Failure] = []
+    all_ids = {d.id for d in drafts}
+    active, cons = list(drafts), list(constraints)
+    for _ in range(_MAX_PASSES):
+        active, cons = _prune(active, cons, all_ids, failures, block_id)
+        times, found = _solve_once(active, cons, block_id)
+        if not found:
+            return times, failures
+        failures.extend(found)
+        gone = {f.owner for f in found if not f.constraint}
+        gone_c = {f.owner for f in found if f.constraint}
+        active = [d for d in active if d.id not in gone]
+        cons = [c for c in cons if c.id not in gone_c]
+    raise Unsettled(f"the schedule did not settle after dropping {len(failures)} items")
+
+
+_MAX_PASSES = 20
+
+
+def _refs(d: Draft | Constraint) -> list[SyncRef]:
+    if isinstance(d, Draft):
+        return list(d.refs.values())
+    return d.members + ([d.ref] if d.ref is not None else [])
+
+
+def _prune(
+    active: list[Draft],
+    cons: list[Constraint],
+    all_ids: set[str],
+    failures: list[Failure],
+    block_id: str,
+) -> tuple[list[Draft], list[Constraint]]:
+    """Drop what refers to another block, an unknown behaviour or sync point, or something
+    already dropped, following dependants transitively."""
+    by_id = {d.id: d for d in active}
+    reasons = {f.owner: f.reason for f in failures if not f.constraint}
+    dependants: dict[str, list[Draft]] = {}
+    queue: list[tuple[Draft, str]] = []
+    for d in active:
+        for sync, ref in d.refs.items():
+            problem = _ref_problem(ref, by_id, all_ids, reasons, block_id)
+            if problem:
+                queue.append((d, f"{d.id}:{sync} {problem}"))
+                break
+            if ref.behaviour is not None and ref.behaviour in by_id:
+                dependants.setdefault(ref.behaviour, []).append(d)
+    dropped: set[str] = set()
+    while queue:
+        d, reason = queue.pop()
+        if d.id in dropped:
+            continue
+        dropped.add(d.id)
+        failures.append(Failure(d.id, reason))
+        reasons[d.id] = reason
+        # Name the dropped behaviour, not its own reason: chains would nest the texts.
+        for dep in dependants.get(d.id, []):
+            queue.append((dep, f"{dep.id} refers to {quote(d.id)}, which was dropped"))
+    active = [d for d in active if d.id not in dropped]
+    by_id = {d.id: d for d in active}
+    kept_c = []
+    for c in cons:
+        problem = next(
+            (p for r in _refs(c) if (p := _ref_problem(r, by_id, all_ids, reasons, block_id))),
+            None,
+        )
+        if problem:
+            failures.append(Failure(c.id, f"constraint {c.id} {problem}", constraint=True))
+        else:
+            kept_c.append(c)
+    return active, kept_c
+
+
+def _ref_problem(ref: SyncRef, by_id, all_ids, reasons, block_id) -> str | None:
+    if ref.block is not None and ref.block != block_id:
+        return (
+            f"refers to block {quote(ref.block)}; only references inside block {quote(block_id)} "
+            "are supported"
+        )
+    if ref.behaviour is None or (ref.behaviour == block_id and ref.sync == "start"):
+        return None
+    target = by_id.get(ref.behaviour)
+    if target is None and ref.behaviour in reasons:
+        return f"refers to {quote(ref.behaviour)}, which was dropped"
+    if target is None:
+        state = "unknown" if ref.behaviour not in all_ids else "unscheduled"
+        return f"refers to {state} behaviour {quote(ref.behaviour)} (behaviours: {_names(by_id)})"
+    if resolve_sync(target, ref.sync or "", ref.stroke) is None:
+        name = ref.sync if ref.stroke is None else f"{ref.sync}:{ref.stroke}"
+        return (
+            f"refers to unknown sync point {ref.behaviour}:{name} "
+            f"(it has: {', '.join(target.syncs)})"
+        )
+    return None
+
+
+def _solve_once(
+    drafts: list[Draft], constraints: list[Constraint], block_id: str
+) -> tuple[dict[str, dict[str, float]], list[Failure]]:
     by_id = {d.id: d for d in drafts}
     groups = _Groups()
     groups.add(BLOCK)
     for d in drafts:
         for s in d.syncs:
             groups.add((d.id, s))
+    found: list[Failure] = []
+    failed: set[str] = set()
 
-    def node_of(ref: SyncRef, owner: str, what: str, is_constraint: bool) -> tuple[str, str]:
-        if ref.block is not None and ref.block != block_id:
-            raise Unsolvable(
-                owner,
-                f"{what} refers to block {ref.block!r}; only references inside block "
-                f"{block_id!r} are supported",
-                constraint=is_constraint,
-            )
-        if ref.behaviour is None or (ref.behaviour == block_id and ref.sync == "start"):
+    def node_of(ref: SyncRef) -> tuple[str, str]:
+        if ref.behaviour is None or ref.behaviour not in by_id:
             return BLOCK
-        target = by_id.get(ref.behaviour)
-        if target is None and ref.behaviour in dropped:
-            raise Unsolvable(
-                owner,
-                f"{what} refers to {ref.behaviour!r}, which was dropped ({dropped[ref.behaviour]})",
-                constraint=is_constraint,
-            )
-        if target is None:
-            known = ", ".join(sorted(by_id)) or "none"
-            raise Unsolvable(
-                owner,
-                f"{what} refers to unknown behaviour {ref.behaviour!r} (behaviours: {known})",
-                constraint=is_constraint,
-            )
+        target = by_id[ref.behaviour]
         sync = resolve_sync(target, ref.sync or "", ref.stroke)
-        if sync is None:
-            raise Unsolvable(
-                owner,
-                f"{what} refers to unknown sync point {ref.behaviour}:{ref.sync} "
-                f"(it has: {', '.join(target.syncs)})",
-                constraint=is_constraint,
-            )
+        assert sync is not None
         return (target.id, sync)
 
     def link(a, b, delta, owner, what, is_constraint=False) -> None:
+        if owner in failed:
+            return
         implied = groups.union(a, b, delta)
         if implied is not None:
-            raise Unsolvable(
-                owner,
-                f"{what} contradicts the rest of the block: it asks for an offset of "
-                f"{delta:g} s where the other references give {implied:g} s",
-                constraint=is_constraint,
+            failed.add(owner)
+            found.append(
+                Failure(
+                    owner,
+                    f"{what} contradicts the rest of the block: it asks for an offset of "
+                    f"{delta:g} s where the other references give {implied:g} s",
+                    is_constraint,
+                )
             )
 
     for d in drafts:
@@ -202,20 +287,23 @@ def solve(
         for sync, offset in d.rigid.items():
             link((d.id, sync), first, offset, d.id, f"{d.id}:{sync}")
         for sync, ref in d.refs.items():
-            what = f"{d.id}:{sync}"
-            link((d.id, sync), node_of(ref, d.id, what, False), ref.offset, d.id, what)
+            link((d.id, sync), node_of(ref), ref.offset, d.id, f"{d.id}:{sync}")
     ordered: list[tuple[Constraint, tuple[str, str], float, tuple[str, str], float]] = []
     for c in constraints:
         if c.kind == "synchronize":
-            nodes = [(node_of(m, c.id, f"constraint {c.id}", True), m.offset) for m in c.members]
-            for (n, off), (n0, off0) in itertools.pairwise(nodes):
-                link(n, n0, off0 - off, c.id, f"constraint {c.id}", True)
+            nodes = [(node_of(m), m.offset) for m in c.members]
+            for (n0, off0), (n, off) in itertools.pairwise(nodes):
+                # As OpenBMLParser does, an optional constraint that cannot hold drops the
+                # behaviour it would move; a required one rejects the block.
+                owner = n[0] if n != BLOCK else n0[0]
+                blame = c.required or not owner
+                link(n, n0, off0 - off, c.id if blame else owner, f"constraint {c.id}", blame)
         else:
             assert c.ref is not None
-            r = node_of(c.ref, c.id, f"constraint {c.id}", True)
-            for m in c.members:
-                n = node_of(m, c.id, f"constraint {c.id}", True)
-                ordered.append((c, n, m.offset, r, c.ref.offset))
+            r = node_of(c.ref)
+            ordered.extend((c, node_of(m), m.offset, r, c.ref.offset) for m in c.members)
+    if found:
+        return {}, found
 
     pending = list(drafts)
     progress = True
@@ -235,8 +323,7 @@ def solve(
 
     _place_floating(groups, ordered)
     times = {d.id: {s: _time(groups, (d.id, s)) for s in d.syncs} for d in drafts}
-    _check(drafts, times, ordered, groups)
-    return times
+    return times, _check(drafts, times, ordered, groups)
 
 
 def _time(groups: _Groups, node: tuple[str, str]) -> float:
@@ -250,6 +337,8 @@ def _anchored(groups: _Groups, d: Draft) -> bool:
 
 
 def _complete(groups: _Groups, d: Draft) -> None:
+    """Give every sync point of `d` a time relative to its most anchored group, from the
+    default timing; a sync point in another group brings that whole group along."""
     nodes = [(d.id, s) for s in d.syncs]
     while True:
         roots = [groups.rel(n) for n in nodes]
@@ -258,51 +347,81 @@ def _complete(groups: _Groups, d: Draft) -> None:
             return
         known = [off if r == main else None for r, off in roots]
         filled = complete(known, d.segments, 0.0 if main == BLOCK else None)
-        missing = next(i for i, (r, _) in enumerate(roots) if r != main)
         anchor = next(i for i, k in enumerate(known) if k is not None)
-        groups.union(nodes[missing], nodes[anchor], filled[missing] - filled[anchor])
+        for i, (root, _) in enumerate(roots):
+            if root == main:
+                continue
+            alone = root == nodes[i] and groups.size[root] == 1
+            groups.union(nodes[i], nodes[anchor], filled[i] - filled[anchor])
+            if not alone:
+                # A larger group joined: the known times changed, so fill again.
+                break
 
 
 def _place_floating(groups: _Groups, ordered) -> None:
     """Start each floating group at the block start, or later where an <after> or <before>
-    against an already placed time asks for it."""
-    for root, members in sorted(groups.by_root().items()):
-        if root == BLOCK:
-            continue
-        shift = -min(groups.rel(n)[1] for n in members)
-        for c, n, n_off, r, r_off in ordered:
-            rn, on = groups.rel(n)
-            rr, orr = groups.rel(r)
-            if rn == root and rr == BLOCK and c.kind == "after":
-                shift = max(shift, orr + r_off - on - n_off)
-            elif rr == root and rn == BLOCK and c.kind == "before":
-                shift = max(shift, on + n_off - orr - r_off)
-        groups.union(root, BLOCK, shift)
+    asks for it; a group waits until the groups it must follow are placed."""
+    waiting = {root: members for root, members in groups.by_root().items() if root != BLOCK}
+    while waiting:
+        ready = [root for root in sorted(waiting) if not _follows_unplaced(groups, root, ordered)]
+        for root in ready or [min(waiting)]:
+            _place(groups, root, waiting.pop(root), ordered)
 
 
-def _check(drafts: list[Draft], times, ordered, groups: _Groups) -> None:
+def _follows_unplaced(groups: _Groups, root, ordered) -> bool:
+    for c, n, _n_off, r, _r_off in ordered:
+        rn, rr = groups.rel(n)[0], groups.rel(r)[0]
+        if c.kind == "after" and rn == root and rr not in (BLOCK, root):
+            return True
+        if c.kind == "before" and rr == root and rn not in (BLOCK, root):
+            return True
+    return False
+
+
+def _place(groups: _Groups, root, members, ordered) -> None:
+    shift = -min(groups.rel(n)[1] for n in members)
+    for c, n, n_off, r, r_off in ordered:
+        rn, on = groups.rel(n)
+        rr, orr = groups.rel(r)
+        if rn == root and rr == BLOCK and c.kind == "after":
+            shift = max(shift, orr + r_off - on - n_off)
+        elif rr == root and rn == BLOCK and c.kind == "before":
+            shift = max(shift, on + n_off - orr - r_off)
+    groups.union(root, BLOCK, shift)
+
+
+def _check(drafts: list[Draft], times, ordered, groups: _Groups) -> list[Failure]:
+    found: list[Failure] = []
     for d in drafts:
-        values = times[d.id]
-        for s, t in values.items():
-            if t < -_EPS:
-                raise Unsolvable(d.id, f"{d.id}:{s} would be at {t:g} s, before the block start")
-            if not math.isfinite(t) or t > MAX_TIME_S:
-                raise Unsolvable(d.id, f"{d.id}:{s} would be at {t:g} s, beyond {MAX_TIME_S:g} s")
-        seq = [(s, values[s]) for s in d.syncs]
-        for (s1, t1), (s2, t2) in itertools.pairwise(seq):
-            if t2 < t1 - 1e-6:
-                raise Unsolvable(
-                    d.id,
-                    f"sync points out of order: {d.id}:{s1} at {t1:g} s comes after "
-                    f"{d.id}:{s2} at {t2:g} s; the order is {', '.join(d.syncs)}",
-                )
+        problem = _order_problem(d, times[d.id])
+        if problem:
+            found.append(Failure(d.id, problem))
     for c, n, n_off, r, r_off in ordered:
         tn = _time(groups, n) + n_off
         tr = _time(groups, r) + r_off
         if (c.kind == "before" and tn > tr + 1e-6) or (c.kind == "after" and tn < tr - 1e-6):
-            raise Unsolvable(
-                c.id,
-                f"constraint {c.id}: {n[0]}:{n[1]} at {tn:g} s must be {c.kind} "
-                f"{r[0] or 'block'}:{r[1]} at {tr:g} s",
-                constraint=True,
+            found.append(
+                Failure(
+                    c.id,
+                    f"constraint {c.id}: {n[0]}:{n[1]} at {tn:g} s must be {c.kind} "
+                    f"{r[0] or 'block'}:{r[1]} at {tr:g} s",
+                    constraint=True,
+                )
             )
+    return found
+
+
+def _order_problem(d: Draft, values: dict[str, float]) -> str | None:
+    for s, t in values.items():
+        if t < -_EPS:
+            return f"{d.id}:{s} would be at {t:g} s, before the block start"
+        if not math.isfinite(t) or t > MAX_TIME_S:
+            return f"{d.id}:{s} would be at {t:g} s, beyond {MAX_TIME_S:g} s"
+    seq = [(s, values[s]) for s in d.syncs]
+    for (s1, t1), (s2, t2) in itertools.pairwise(seq):
+        if t2 < t1 - 1e-6:
+            return (
+                f"sync points out of order: {d.id}:{s1} at {t1:g} s comes after "
+                f"{d.id}:{s2} at {t2:g} s; the order is {', '.join(d.syncs)}"
+            )
+    return None

@@ -12,13 +12,15 @@ import re
 from lxml import etree
 
 from bml.errors import PARSING_FAILURE, BMLError
+from bml.quote import quote
 
 SBM_NS = "http://ict.usc.edu"
 
 _DECL_TEXT = re.compile(r"^\ufeff?\s*<\?xml[^>]*\?>", re.IGNORECASE)
 _ENCODING = re.compile(rb"^\s*<\?xml[^>]*encoding\s*=\s*[\"']([A-Za-z0-9._-]+)[\"']")
 _PROLOG_DOCTYPE = re.compile(r"^(?:\s|<\?.*?\?>|<!--.*?-->)*<!DOCTYPE", re.DOTALL | re.IGNORECASE)
-_SBM_PREFIX = re.compile(r"<[^>]*\bsbm:", re.DOTALL)
+# Wrapping is harmless where "sbm:" only occurs in text, so a plain search is enough.
+_SBM_PREFIX = re.compile(r"\bsbm:")
 _SBM_DECLARED = re.compile(r"xmlns:sbm\s*=")
 _WRAPPER = f'<sbm-wrapper xmlns:sbm="{SBM_NS}">'
 
@@ -69,7 +71,7 @@ def _decode_bytes(data: bytes) -> str:
         return data.decode(encoding)
     except LookupError:
         raise BMLError(
-            PARSING_FAILURE, f"unknown encoding {encoding!r} in the XML declaration"
+            PARSING_FAILURE, f"unknown encoding {quote(encoding)} in the XML declaration"
         ) from None
     except UnicodeDecodeError as exc:
         raise BMLError(

@@ -20,16 +20,18 @@ skeleton's rest rotations are.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from gaze import defaults, quat
 from gaze.keys import Key
-from gaze.layering import blend_layers
-from gaze.motion import pursue, weighted_goal
+from gaze.layering import LayerPlan, blend_layers, layer_plan
+from gaze.limits import ROLL, twist_bound
+from gaze.motion import pursue, smoothing_step, step_bound, weighted_goal
 from gaze.params import ControllerParams
-from gaze.skeleton import Skeleton, forward_kinematics
+from gaze.skeleton import Skeleton, cheap_index, forward_kinematics
 from gaze.solver import aim
 from gaze.timing import hint_head_speed
 
@@ -73,6 +75,8 @@ class GazeRig:
         self.capacity = 0
         self._setup_skeleton()
         self._params: dict[tuple[int, int], ControllerParams] = {}
+        self._batch: _Batch | None = None
+        self._compiled_params: dict[str, dict[str, Any]] = {}
         self._grow(capacity)
 
     # -- skeleton constants -------------------------------------------------------------
@@ -119,10 +123,18 @@ class GazeRig:
             for lvl in sk.levels
         )
         self._eye_parent = sk.parents[eyes]
+        # Cheapest indices (slices where possible) of the (joints, parents) of each phase.
+        self._sel = {
+            name: (cheap_index(self._gj[g]), cheap_index(parents[g]))
+            for name, g in (("body", slice(0, nb)), ("eyes", slice(nb, nb + 2)))
+        }
+        self._not_eyes = np.ones(self._nj, dtype=bool)
+        self._not_eyes[eyes] = False
 
     # -- storage ------------------------------------------------------------------------
 
     def _grow(self, capacity: int) -> None:
+        self._flush()
         old = self.capacity
         nj, ng, nl = self._nj, len(self._gj), self.layers
         rest = self.skeleton.rest
@@ -134,10 +146,10 @@ class GazeRig:
             "weight": np.zeros((capacity, nl)),
             "error_deg": np.zeros((capacity, nl)),
             "acquired": np.zeros((capacity, nl), dtype=bool),
+            "_root_pos": np.zeros((capacity, 3)),
+            "_root_rot": quat.identity(capacity),
             "world_pos": zp.copy(),
             "world_rot": zr.copy(),
-            "_cpos": zp.copy(),
-            "_crot": zr.copy(),
             "_local": np.broadcast_to(rest, (capacity, nj, 4)).copy(),
             "_order": np.zeros((capacity, nl), dtype=np.int64),
             "_fade_to": np.zeros((capacity, nl)),
@@ -181,6 +193,7 @@ class GazeRig:
         self._reset_row(row)
 
     def _reset_row(self, row: int) -> None:
+        self._flush()
         self.alive[row] = False
         self.active[row] = False
         self.weight[row] = 0.0
@@ -188,10 +201,10 @@ class GazeRig:
         self.acquired[row] = False
         self._hint_pending[row] = False
         self._local[row] = self.skeleton.rest
-        self._cpos[row] = self._zero_pos
-        self._crot[row] = self._zero_rot
         self.world_pos[row] = self._zero_pos
         self.world_rot[row] = self._zero_rot
+        self._root_pos[row] = 0.0
+        self._root_rot[row] = quat.identity()
         for layer in range(self.layers):
             self._params.pop((row, layer), None)
 
@@ -212,6 +225,32 @@ class GazeRig:
         """The parameters of a slot, or None when it is off."""
         return self._params.get((row, layer)) if self.active[row, layer] else None
 
+    def key_values(self, row: int, layer: int) -> dict[Key, dict[str, Any]]:
+        """A running slot's per-key values read back from its joints (paper 3.2).
+
+        Limits (degrees: pitch_up, pitch_down, heading, roll) add up over a key's serial joints,
+        as they were shared out; blend, smoothing, task weight and speed (deg/s) are averaged.
+        Keys without joints in this skeleton are left out.
+        """
+        self._check_slot(row, layer)
+        if not self.active[row, layer]:
+            raise ValueError(f"slot ({row}, {layer}) is not running; start it first")
+        self._flush()
+        out: dict[Key, dict[str, Any]] = {}
+        for key in Key:
+            g = np.flatnonzero(self._gkey == int(key))
+            if len(g) == 0:
+                continue
+            serial = self._serial[g][:, None]
+            out[key] = {
+                "limits": tuple(np.degrees(np.mean(self._lim[row, layer, g] * serial, axis=0))),
+                "blend": float(np.mean(self._blend[row, layer, g])),
+                "smoothing": float(np.mean(self._keep[row, layer, g])),
+                "task_weight": float(np.mean(self._tw[row, layer, g])),
+                "speed": float(np.degrees(np.mean(self._speed[row, layer, g]))),
+            }
+        return out
+
     def start(
         self, row: int, layer: int, params: ControllerParams, *, order: int, fade_in: float = 0.0
     ) -> None:
@@ -224,6 +263,7 @@ class GazeRig:
         fade_in = self._seconds("fade_in", fade_in)
         if isinstance(order, bool) or not isinstance(order, int | np.integer):
             raise ValueError(f"order must be an integer, got {order!r}")
+        self._flush()
         self._configure(row, layer, params)
         self._m[row, layer] = self._aligned_current(row)
         self._y[row, layer] = self._m[row, layer]
@@ -243,6 +283,7 @@ class GazeRig:
         self._check_slot(row, layer)
         if not self.active[row, layer]:
             raise ValueError(f"slot ({row}, {layer}) is not running; start it first")
+        self._flush()
         old = self._params[(row, layer)]
         self._configure(row, layer, params)
         added = (self._in_range(params)) & ~self._in_range(old)
@@ -267,6 +308,7 @@ class GazeRig:
     def stop(self, row: int, layer: int) -> None:
         """Turn the slot off now."""
         self._check_slot(row, layer)
+        self._flush()
         self.active[row, layer] = False
         self.weight[row, layer] = 0.0
         self.acquired[row, layer] = False
@@ -296,6 +338,20 @@ class GazeRig:
     def _configure(self, row: int, layer: int, params: ControllerParams) -> None:
         if not isinstance(params, ControllerParams):
             raise ValueError(f"params must be a ControllerParams, got {type(params).__name__}")
+        # Crowds share a few parameter sets: compile each once (repr covers every field).
+        key = repr(params)
+        compiled = self._compiled_params.get(key)
+        if compiled is None:
+            if len(self._compiled_params) >= 256:
+                self._compiled_params.clear()
+            compiled = self._compile_params(params)
+            self._compiled_params[key] = compiled
+        for name, value in compiled.items():
+            getattr(self, name)[row, layer] = value
+        self._params[(row, layer)] = params
+
+    def _compile_params(self, params: ControllerParams) -> dict[str, Any]:
+        """The per-joint arrays of one parameter set, by storage attribute name."""
         keys = [Key(int(k)) for k in self._gkey]
         in_range = self._in_range(params)
         chain = self._chain
@@ -341,19 +397,20 @@ class GazeRig:
             bias[g] = quat.power(bq, 1.0 / self._serial[g])
             if in_range[g] and (o.keys is None or k in o.keys):
                 off[g] = offset_q
-        self._blend[row, layer] = np.where(in_range, blend, 0.0)
-        self._tw[row, layer] = weights
-        self._speed[row, layer] = speed
-        self._keep[row, layer] = np.minimum(smooth, MAX_KEEP)
-        self._lim[row, layer] = lim
-        self._bias[row, layer] = bias
-        self._off[row, layer] = off
-        self._origin[row, layer] = quat.rotate(quat.mul(off, bias), self._fo)
-        self._prio[row, layer] = prio
-        self._head_speed[row, layer] = math.radians(head_speed)
-        self._hint[row, layer] = 0.0 if params.time_hint is None else params.time_hint
-        self._hint_pending[row, layer] = params.time_hint is not None
-        self._params[(row, layer)] = params
+        return {
+            "_blend": np.where(in_range, blend, 0.0),
+            "_tw": weights,
+            "_speed": speed,
+            "_keep": np.minimum(smooth, MAX_KEEP),
+            "_lim": lim,
+            "_bias": bias,
+            "_off": off,
+            "_origin": quat.rotate(quat.mul(off, bias), self._fo),
+            "_prio": prio,
+            "_head_speed": math.radians(head_speed),
+            "_hint": 0.0 if params.time_hint is None else params.time_hint,
+            "_hint_pending": params.time_hint is not None,
+        }
 
     # -- the tick -----------------------------------------------------------------------
 
@@ -402,48 +459,57 @@ class GazeRig:
         base_pose = quat.normalize(base_pose)
 
         self._advance_fades(dt)
-        sc, sl = np.nonzero(self.active)
-        inv_root = quat.conj(root_rot[sc])
-        tdir = is_dir[sc, sl]
-        world_t = targets[sc, sl]
-        rel = np.where(tdir[:, None], world_t, world_t - root_pos[sc])
-        t_char = quat.rotate(inv_root, rel)
-        norm = np.maximum(np.linalg.norm(t_char, axis=-1, keepdims=True), quat.EPS)
-        t_char = np.where(tdir[:, None], t_char / norm * FAR, t_char)
-
-        pending = self._hint_pending[sc, sl]
-        if np.any(pending):
-            self._apply_time_hints(sc[pending], sl[pending], t_char[pending], tdir[pending])
+        self._follow_roots(root_pos, root_rot)
+        batch = self._compiled()
+        sc, tdir = batch.sc, batch.tdir
+        tdir[:] = is_dir[sc, batch.sl]
+        world_t = targets[sc, batch.sl]
+        norm = np.sqrt(np.sum(world_t * world_t, axis=-1, keepdims=True))
+        world_t = np.where(tdir[:, None], world_t * (FAR / np.maximum(norm, quat.EPS)), world_t)
+        if np.any(batch.hint_pending):
+            self._apply_time_hints(batch, world_t)
 
         local = base_pose.copy()
-        nb = self._nb
-        body_g = np.arange(nb)
-        self._solve(sc, sl, body_g, t_char, tdir, self._cpos, self._crot, dt)
-        self._layer(sc, sl, body_g, self._body, base_pose, local)
+        nb, sk = self._nb, self.skeleton
+        body, eyes = slice(0, nb), slice(nb, nb + 2)
+        # The body solves against last tick's pose (SmartBody's frame-to-frame relaxation).
+        self._solve(batch, body, world_t, self.world_pos, self.world_rot, dt)
+        self._layer(batch, body, self._body, base_pose, local)
         if additive is not None:
-            not_eyes = np.ones(nj, dtype=bool)
-            not_eyes[self._eyes] = False
-            local[:, not_eyes] = quat.mul(local[:, not_eyes], additive[:, not_eyes])
-        ident_pos = np.zeros((c, 3))
-        ident_rot = quat.identity(c)
-        cpos, crot = forward_kinematics(self.skeleton, ident_pos, ident_rot, local)
-
-        eye_g = np.arange(nb, nb + 2)
-        self._solve(sc, sl, eye_g, t_char, tdir, cpos, crot, dt)
-        self._layer(sc, sl, eye_g, self._eyes, base_pose, local)
+            local[:, self._not_eyes] = quat.mul(
+                local[:, self._not_eyes], additive[:, self._not_eyes]
+            )
+        world_pos, world_rot = forward_kinematics(sk, root_pos, root_rot, local)
+        # The eyes solve against this tick's head: they hold the target as it moves (VOR).
+        self._solve(batch, eyes, world_t, world_pos, world_rot, dt)
+        self._layer(batch, eyes, self._eyes, base_pose, local)
         if additive is not None:
             local[:, self._eyes] = quat.mul(local[:, self._eyes], additive[:, self._eyes])
         if self._below_eyes:
-            cpos, crot = forward_kinematics(self.skeleton, ident_pos, ident_rot, local)
+            world_pos, world_rot = forward_kinematics(sk, root_pos, root_rot, local)
         else:
-            crot[:, self._eyes] = quat.mul(crot[:, self._eye_parent], local[:, self._eyes])
-
+            world_rot[:, self._eyes] = quat.mul(
+                world_rot[:, self._eye_parent], local[:, self._eyes]
+            )
         self._local = local
-        self._cpos, self._crot = cpos, crot
-        self.world_pos = root_pos[:, None, :] + quat.rotate(root_rot[:, None, :], cpos)
-        self.world_rot = quat.mul(root_rot[:, None, :], crot)
-        self._measure(sc, sl, t_char, tdir)
+        self.world_pos, self.world_rot = world_pos, world_rot
+        self._measure(batch, world_t)
         return local.copy()
+
+    def _follow_roots(self, root_pos: np.ndarray, root_rot: np.ndarray) -> None:
+        """Carry last tick's pose along with characters whose root moved (or who are new), so
+        the body solves against where the character is now."""
+        moved = np.flatnonzero(
+            np.any(root_pos != self._root_pos, axis=1) | np.any(root_rot != self._root_rot, axis=1)
+        )
+        if len(moved) == 0:
+            return
+        delta = quat.mul(root_rot[moved], quat.conj(self._root_rot[moved]))[:, None, :]
+        rel = self.world_pos[moved] - self._root_pos[moved][:, None, :]
+        self.world_pos[moved] = root_pos[moved][:, None, :] + quat.rotate(delta, rel)
+        self.world_rot[moved] = quat.mul(delta, self.world_rot[moved])
+        self._root_pos[moved] = root_pos[moved]
+        self._root_rot[moved] = root_rot[moved]
 
     def _advance_fades(self, dt: float) -> None:
         w, to = self.weight, self._fade_to
@@ -452,117 +518,192 @@ class GazeRig:
         new = np.where(w < to, np.minimum(w + step, to), np.maximum(w - step, to))
         self.weight = np.where(moving, new, w)
 
+    def _compiled(self) -> _Batch:
+        """The active slots' parameters and motion state, gathered once until they change."""
+        if self._batch is None:
+            sc, sl = np.nonzero(self.active)
+            idx = (sc, sl)
+            prio = self._prio[idx]
+            aim_q = quat.conj(quat.mul(self._off[sc, sl, prio], self._bias[sc, sl, prio]))
+            off = self._off[idx]
+            bias = self._bias[idx]
+            ident = np.array([0.0, 0.0, 0.0, 1.0])
+            self._batch = _Batch(
+                has_off=not np.all(off == ident),
+                has_bias=not np.all(bias == ident),
+                twist=twist_bound(self._lim[idx][..., ROLL]),
+                sc=sc,
+                sl=sl,
+                all_rows=len(sc) == self.capacity and bool(np.all(sc == np.arange(len(sc)))),
+                tdir=np.zeros(len(sc), dtype=bool),
+                plan=layer_plan(sc, self._order[idx], sl),
+                origin=self._origin[idx],
+                off=off,
+                bias=bias,
+                tw=self._tw[idx],
+                speed=self._speed[idx],
+                keep=self._keep[idx],
+                lim=self._lim[idx],
+                blend=self._blend[idx],
+                m=self._m[idx],
+                y=self._y[idx],
+                hint_pending=self._hint_pending[idx],
+                prio_joint=self._gj[prio],
+                prio_fo=self._fo[prio],
+                prio_zero=quat.conj(self._zj[prio]),
+                aim=aim_q,
+            )
+        return self._batch
+
+    def _flush(self) -> None:
+        """Write the compiled motion state back to the per-slot arrays and drop the batch."""
+        b = self._batch
+        if b is None:
+            return
+        idx = (b.sc, b.sl)
+        self._m[idx] = b.m
+        self._y[idx] = b.y
+        self._speed[idx] = b.speed
+        self._hint_pending[idx] = b.hint_pending
+        self._batch = None
+
     def _solve(
         self,
-        sc: np.ndarray,
-        sl: np.ndarray,
-        g: np.ndarray,
-        t_char: np.ndarray,
-        tdir: np.ndarray,
-        cpos: np.ndarray,
-        crot: np.ndarray,
+        b: _Batch,
+        g: slice,
+        world_t: np.ndarray,
+        world_pos: np.ndarray,
+        world_rot: np.ndarray,
         dt: float,
     ) -> None:
-        """Advance the motion state of gaze joints `g` of the slots (sc, sl) by one tick."""
+        """Advance the motion state of the gaze joints `g` of every active slot by one tick."""
+        if len(b.sc) == 0:
+            return
         joints = self._gj[g]
-        parents = self._gparent[g]
-        parent_rot = crot[sc[:, None], parents[None, :]]
+        if b.all_rows:
+            joint_sel, parent_sel = self._sel["body" if g.start == 0 else "eyes"]
+            parent_rot, centre = world_rot[:, parent_sel], world_pos[:, joint_sel]
+        else:
+            parent_rot = world_rot[b.sc[:, None], self._gparent[g][None, :]]
+            centre = world_pos[b.sc[:, None], joints[None, :]]
         if not self._aligned_rest:
             parent_rot = quat.mul(parent_rot, quat.conj(self._zp[g]))
-        centre = cpos[sc[:, None], joints[None, :]]
-        rel = t_char[:, None, :] - np.where(tdir[:, None, None], 0.0, centre)
+        rel = world_t[:, None, :] - centre
+        if np.any(b.tdir):
+            rel = np.where(b.tdir[:, None, None], world_t[:, None, :], rel)
         local_t = quat.rotate(quat.conj(parent_rot), rel)
-        idx = (sc[:, None], sl[:, None], g[None, :])
-        ray = aim(local_t, self._origin[idx])
-        goal = weighted_goal(ray, self._off[idx], self._tw[idx], self._bias[idx], self._lim[idx])
-        m, y = pursue(goal, self._m[idx], self._y[idx], self._speed[idx], self._keep[idx], dt)
-        self._m[idx] = m
-        self._y[idx] = y
+        ray = aim(local_t, b.origin[:, g])
+        off = b.off[:, g] if b.has_off else None
+        bias = b.bias[:, g] if b.has_bias else None
+        goal = weighted_goal(ray, off, b.tw[:, g], bias, b.lim[:, g], b.twist[:, g])
+        if b.dt != dt:
+            b.step = step_bound(b.speed, dt)
+            b.smooth = smoothing_step(b.keep, dt)
+            b.dt = dt
+        b.m[:, g], b.y[:, g] = pursue(goal, b.m[:, g], b.y[:, g], b.step[:, g], b.smooth[:, g])
 
     def _layer(
-        self,
-        sc: np.ndarray,
-        sl: np.ndarray,
-        g: np.ndarray,
-        joints: np.ndarray,
-        base_pose: np.ndarray,
-        local: np.ndarray,
+        self, b: _Batch, g: slice, joints: np.ndarray, base_pose: np.ndarray, local: np.ndarray
     ) -> None:
-        """Blend the slots' outputs for gaze joints `g` over the base pose, into `local`."""
-        if len(sc) == 0:
+        """Blend the slots' outputs for the gaze joints `g` over the base pose, into `local`."""
+        if len(b.sc) == 0:
             return
-        idx = (sc[:, None], sl[:, None], g[None, :])
-        alpha = self._blend[idx] * self.weight[sc, sl][:, None]
-        rows, blended = blend_layers(
-            sc,
-            self._order[sc, sl],
-            sl,
-            alpha,
-            self._y[idx],
-            self._to_aligned_g(base_pose[:, joints], g),
-        )
-        local[rows[:, None], joints[None, :]] = self._from_aligned_g(blended, g)
+        alpha = b.blend[:, g] * self.weight[b.sc, b.sl][:, None]
+        joint_sel = self._sel["body" if g.start == 0 else "eyes"][0]
+        base = self._to_aligned_g(base_pose[:, joint_sel], g)
+        rows, blended = blend_layers(b.plan, alpha, b.y[:, g], base)
+        if len(rows) == self.capacity:
+            local[:, joint_sel] = self._from_aligned_g(blended, g)
+        else:
+            local[rows[:, None], joints[None, :]] = self._from_aligned_g(blended, g)
 
-    def _to_aligned_g(self, local: np.ndarray, g: np.ndarray) -> np.ndarray:
+    def _to_aligned_g(self, local: np.ndarray, g: slice) -> np.ndarray:
         if self._aligned_rest:
             return local
         return quat.mul(quat.mul(self._zp[g], local), quat.conj(self._zj[g]))
 
-    def _from_aligned_g(self, aligned: np.ndarray, g: np.ndarray) -> np.ndarray:
+    def _from_aligned_g(self, aligned: np.ndarray, g: slice) -> np.ndarray:
         if self._aligned_rest:
             return aligned
         return quat.mul(quat.mul(quat.conj(self._zp[g]), aligned), self._zj[g])
 
-    def _apply_time_hints(
-        self, rows: np.ndarray, layers: np.ndarray, t_char: np.ndarray, tdir: np.ndarray
-    ) -> None:
+    def _apply_time_hints(self, b: _Batch, world_t: np.ndarray) -> None:
+        pend = np.flatnonzero(b.hint_pending)
+        rows, layers = b.sc[pend], b.sl[pend]
         nb = self._nb
         top = self._body[-1]
-        head_rot = self._crot[rows, top]
+        head_rot = self.world_rot[rows, top]
         if not self._aligned_rest:
             head_rot = quat.mul(head_rot, quat.conj(self._zj[nb - 1]))
-        head_pos = self._cpos[rows, top] + quat.rotate(head_rot, self._fo[nb - 1])
-        to_target = np.where(tdir[:, None], t_char, t_char - head_pos)
+        head_pos = self.world_pos[rows, top] + quat.rotate(head_rot, self._fo[nb - 1])
+        to_target = np.where(b.tdir[pend][:, None], world_t[pend], world_t[pend] - head_pos)
         forward = quat.rotate(head_rot, Z_AXIS)
-        idx = (rows[:, None], layers[:, None], np.arange(nb)[None, :])
-        active_body = self._blend[idx] > 0.0
+        weights = np.where(b.blend[pend, :nb] > 0.0, b.tw[pend, :nb], 0.0)
         speed = hint_head_speed(
             forward,
             to_target,
-            np.where(active_body, self._tw[idx], 0.0),
-            self._lim[idx],
-            self._keep[idx],
+            weights,
+            b.lim[pend, :nb],
+            b.keep[pend, :nb],
             self._hint[rows, layers],
         )
-        self._speed[idx] = _body_speeds(speed[:, None], np.where(active_body, self._tw[idx], 0.0))
+        b.speed[pend, :nb] = _body_speeds(speed[:, None], weights)
+        b.dt = 0.0
         self._head_speed[rows, layers] = speed
-        self._hint_pending[rows, layers] = False
+        b.hint_pending[pend] = False
 
-    def _measure(
-        self, sc: np.ndarray, sl: np.ndarray, t_char: np.ndarray, tdir: np.ndarray
-    ) -> None:
+    def _measure(self, b: _Batch, world_t: np.ndarray) -> None:
         """error_deg and acquired of the active slots, from this tick's final pose."""
         self.error_deg[~self.active] = 0.0
         self.acquired[~self.active] = False
-        if len(sc) == 0:
+        if len(b.sc) == 0:
             return
-        g = self._prio[sc, sl]
-        j = self._gj[g]
-        rot = self._crot[sc, j]
+        rot = self.world_rot[b.sc, b.prio_joint]
         if not self._aligned_rest:
-            rot = quat.mul(rot, quat.conj(self._zj[g]))
-        aim_q = quat.conj(quat.mul(self._off[sc, sl, g], self._bias[sc, sl, g]))
-        direction = quat.rotate(quat.mul(rot, aim_q), Z_AXIS)
-        origin = self._cpos[sc, j] + quat.rotate(rot, self._fo[g])
-        to_target = np.where(tdir[:, None], t_char, t_char - origin)
-        cos = np.sum(direction * to_target, axis=-1) / np.maximum(
-            np.linalg.norm(to_target, axis=-1), quat.EPS
-        )
-        err = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
-        near = np.linalg.norm(to_target, axis=-1) < 1e-6
-        err = np.where(near, 0.0, err)
-        self.error_deg[sc, sl] = err
-        self.acquired[sc, sl] = err <= defaults.ACQUIRED_DEG
+            rot = quat.mul(rot, b.prio_zero)
+        direction = quat.rotate(quat.mul(rot, b.aim), Z_AXIS)
+        origin = self.world_pos[b.sc, b.prio_joint] + quat.rotate(rot, b.prio_fo)
+        to_target = np.where(b.tdir[:, None], world_t, world_t - origin)
+        dist = np.sqrt(np.sum(to_target * to_target, axis=-1))
+        cos = np.sum(direction * to_target, axis=-1) / np.maximum(dist, quat.EPS)
+        err = np.where(dist < 1e-6, 0.0, np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+        self.error_deg[b.sc, b.sl] = err
+        self.acquired[b.sc, b.sl] = err <= defaults.ACQUIRED_DEG
+
+
+@dataclass
+class _Batch:
+    """The active (character, slot) pairs of one tick, M of them, gathered into arrays.
+
+    Per-joint arrays are `(M, G, ...)` over the gaze joints, body first, then the two eyes.
+    """
+
+    sc: np.ndarray
+    sl: np.ndarray
+    all_rows: bool  # sc is every row once, in order: gathers become slices
+    tdir: np.ndarray
+    plan: LayerPlan
+    origin: np.ndarray
+    off: np.ndarray
+    bias: np.ndarray
+    tw: np.ndarray
+    speed: np.ndarray
+    keep: np.ndarray
+    lim: np.ndarray
+    blend: np.ndarray
+    m: np.ndarray
+    y: np.ndarray
+    hint_pending: np.ndarray
+    prio_joint: np.ndarray
+    prio_fo: np.ndarray
+    prio_zero: np.ndarray
+    aim: np.ndarray
+    has_off: bool
+    has_bias: bool
+    twist: np.ndarray
+    dt: float = 0.0  # the tick length `step` and `smooth` were computed for
+    step: np.ndarray | None = None
+    smooth: np.ndarray | None = None
 
 
 # Per-30 Hz-frame retention of the smoothing is capped so that a joint always moves on

@@ -90,7 +90,10 @@ def velocity_factor(c: np.ndarray) -> float:
     arr = np.asarray(c, dtype=float).ravel()
     if arr.size == 0:
         return 1.0
-    return float(1.0 / np.mean(arr))
+    mean = float(np.mean(arr))
+    if not (math.isfinite(mean) and mean > 0):
+        raise GWTError(f"time scales must be finite and > 0 on average, got mean {mean!r}")
+    return 1.0 / mean
 
 
 # --- data -----------------------------------------------------------------------------------
@@ -308,7 +311,9 @@ def keyframe_indices(
     ``samples``: ``(F, m)`` values of m curves over F frames.  Progress is the distance
     from the first frame's pose divided by the largest distance reached, so the same
     fractions in a neutral and an expressive recording mark corresponding moments.
-    Returns ``(k,)`` strictly increasing indices (repeated frames are dropped).
+    Returns ``(k,)`` strictly increasing indices, one per fraction: a fraction reached on
+    the same frame as the one before moves to the next frame, so every recording of a
+    shift gets the same number of keyframes.
     """
     arr = np.asarray(samples, dtype=float)
     if arr.ndim != 2 or arr.shape[0] < 2:
@@ -320,25 +325,25 @@ def keyframe_indices(
     if peak <= 0.0:
         raise GWTError("the recording does not move: every frame equals the first")
     progress = dist / peak
-    indices = [int(np.argmax(progress >= min(max(f, 0.0), 1.0) - 1e-12)) for f in fractions]
-    return np.unique(np.asarray(indices, dtype=int))
+    indices: list[int] = []
+    for f in fractions:
+        reached = int(np.argmax(progress >= min(max(f, 0.0), 1.0) - 1e-12))
+        indices.append(max(reached, indices[-1] + 1) if indices else reached)
+    if indices and indices[-1] >= arr.shape[0]:
+        raise GWTError(
+            f"a recording of {arr.shape[0]} frames is too short for {len(indices)} keyframes"
+        )
+    return np.asarray(indices, dtype=int)
 
 
-def shift_from_samples(
-    samples: Mapping[str, np.ndarray],
-    fps: float,
-    name: str = "",
-    indices: np.ndarray | None = None,
-) -> Shift:
-    """A keyframed shift from densely sampled curves ``name -> (F,)``, keyed at ``indices``.
-
-    Without ``indices`` the keyframes come from ``keyframe_indices`` over all curves.
-    """
+def shift_from_samples(samples: Mapping[str, np.ndarray], fps: float, name: str = "") -> Shift:
+    """A keyframed shift from densely sampled curves ``name -> (F,)``, keyed where
+    ``keyframe_indices`` (over all curves together) puts the keyframes."""
     keys = sorted(samples)
     if not keys:
         raise GWTError("a recording needs at least one curve")
     matrix = np.stack([np.asarray(samples[k], dtype=float) for k in keys], axis=1)
-    idx = keyframe_indices(matrix) if indices is None else np.asarray(indices, dtype=int)
+    idx = keyframe_indices(matrix)
     curves = {k: Curve(frames=idx.astype(float), values=matrix[idx, j]) for j, k in enumerate(keys)}
     return Shift(curves=curves, fps=fps, name=name)
 

@@ -67,18 +67,54 @@ def closest_on_ellipse(x: Array, y: Array, a: Array, b: Array) -> tuple[Array, A
     return a2 * x / (t + a2), b2 * y / (t + b2)
 
 
-def clamp(q: Array, limits: Array) -> Array:
+def twist_bound(roll: Array) -> Array:
+    """(sin, cos) `(..., 2)` of half the roll limit: the twist clamp's boundary quaternion."""
+    return np.stack((np.sin(0.5 * roll), np.cos(0.5 * roll)), axis=-1)
+
+
+def clamp(q: Array, limits: Array, bound: Array | None = None) -> Array:
     """Rotations `(..., 4)` held inside `limits` `(..., 4)` = (pitch_up, pitch_down, heading,
-    roll) in radians: the swing moved to the nearest point of its ellipse, the twist clipped."""
-    sx, sy, tw = swing_twist(q)
-    a = np.where(sx > 0.0, limits[..., PITCH_DOWN], limits[..., PITCH_UP])
-    b = limits[..., HEADING]
-    aa = np.maximum(a, MIN_AXIS)
-    bb = np.maximum(b, MIN_AXIS)
-    outside = (sx / aa) ** 2 + (sy / bb) ** 2 > 1.0
-    cx, cy = closest_on_ellipse(sx, sy, a, b)
-    sx = np.where(outside, cx, sx)
-    sy = np.where(outside, cy, sy)
-    roll = limits[..., ROLL]
-    tw = np.clip(tw, -roll, roll)
-    return from_swing_twist(sx, sy, tw)
+    roll) in radians: the swing moved to the nearest point of its ellipse, the twist clipped.
+
+    `bound` is `twist_bound(limits[..., ROLL])`, when the caller has it already. Only the
+    rotations that break a limit are rebuilt; the others come back unchanged.
+    """
+    if bound is None:
+        bound = twist_bound(limits[..., ROLL])
+    q = np.where(q[..., 3:4] < 0.0, -q, q)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    n = np.sqrt(z * z + w * w)
+    has_twist = n > EPS
+    tz = np.where(has_twist, z / np.maximum(n, EPS), 0.0)
+    tw = np.where(has_twist, w / np.maximum(n, EPS), 1.0)
+    # With tw >= 0 the twist's half angle grows with |tz|: compare sines, no angles needed.
+    sin_r, cos_r = bound[..., 0], bound[..., 1]
+    twist_over = np.abs(tz) > sin_r
+    ax = x * tw - y * tz
+    ay = x * tz + y * tw
+    s = np.sqrt(ax * ax + ay * ay)
+    scale = np.where(s > EPS, 2.0 * np.arctan2(s, n) / np.maximum(s, EPS), 2.0)
+    sx, sy = ax * scale, ay * scale
+    a = np.maximum(np.where(sx > 0.0, limits[..., PITCH_DOWN], limits[..., PITCH_UP]), MIN_AXIS)
+    b = np.maximum(limits[..., HEADING], MIN_AXIS)
+    swing_over = (sx / a) ** 2 + (sy / b) ** 2 > 1.0
+    bad = np.flatnonzero((swing_over | twist_over).ravel())
+    if len(bad) == 0:
+        return q
+    flat = q.reshape(-1, 4).copy()
+    sxb, syb = sx.ravel()[bad], sy.ravel()[bad]
+    over = swing_over.ravel()[bad]
+    cx, cy = closest_on_ellipse(sxb, syb, a.ravel()[bad], b.ravel()[bad])
+    sxb, syb = np.where(over, cx, sxb), np.where(over, cy, syb)
+    tzb, twb = tz.ravel()[bad], tw.ravel()[bad]
+    tover = twist_over.ravel()[bad]
+    tzb = np.where(tover, np.copysign(sin_r.ravel()[bad], tzb), tzb)
+    twb = np.where(tover, cos_r.ravel()[bad], twb)
+    phi = np.sqrt(sxb * sxb + syb * syb)
+    k = np.where(phi > EPS, np.sin(0.5 * phi) / np.maximum(phi, EPS), 0.5)
+    sa, sb, sc = sxb * k, syb * k, np.cos(0.5 * phi)
+    flat[bad, 0] = sa * twb + sb * tzb
+    flat[bad, 1] = sb * twb - sa * tzb
+    flat[bad, 2] = sc * tzb
+    flat[bad, 3] = sc * twb
+    return flat.reshape(q.shape)

@@ -30,25 +30,37 @@ def identity(shape: int | tuple[int, ...] = ()) -> Array:
 def normalize(q: ArrayLike) -> Array:
     """Unit quaternions `(..., 4)`; a zero quaternion becomes the identity."""
     q = _arr(q)
-    n = np.sqrt(np.sum(q * q, axis=-1, keepdims=True))
+    n = np.sqrt(q[..., 0] ** 2 + q[..., 1] ** 2 + q[..., 2] ** 2 + q[..., 3] ** 2)[..., None]
     out = q / np.maximum(n, EPS)
-    return np.where(n > EPS, out, identity(q.shape[:-1]))
+    zero = n[..., 0] <= EPS
+    if np.any(zero):
+        out[zero] = (0.0, 0.0, 0.0, 1.0)
+    return out
 
 
 def mul(a: ArrayLike, b: ArrayLike) -> Array:
     """Hamilton product `a * b` `(..., 4)`: rotate by b, then by a."""
     a = _arr(a)
     b = _arr(b)
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
     ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
     bx, by, bz, bw = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    return np.stack(
-        (
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz,
-        ),
-        axis=-1,
+    out[..., 0] = aw * bx + ax * bw + ay * bz - az * by
+    out[..., 1] = aw * by - ax * bz + ay * bw + az * bx
+    out[..., 2] = aw * bz + ax * by - ay * bx + az * bw
+    out[..., 3] = aw * bw - ax * bx - ay * by - az * bz
+    return out
+
+
+def dot(a: ArrayLike, b: ArrayLike) -> Array:
+    """4-D dot products `(...)` of quaternions `(..., 4)`."""
+    a = _arr(a)
+    b = _arr(b)
+    return (
+        a[..., 0] * b[..., 0]
+        + a[..., 1] * b[..., 1]
+        + a[..., 2] * b[..., 2]
+        + a[..., 3] * b[..., 3]
     )
 
 
@@ -68,18 +80,30 @@ def cross(a: ArrayLike, b: ArrayLike) -> Array:
     """Cross products `(..., 3)` (np.cross without its axis shuffling)."""
     a = _arr(a)
     b = _arr(b)
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
     ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
     bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack((ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx), axis=-1)
+    out[..., 0] = ay * bz - az * by
+    out[..., 1] = az * bx - ax * bz
+    out[..., 2] = ax * by - ay * bx
+    return out
 
 
 def rotate(q: ArrayLike, v: ArrayLike) -> Array:
     """Vectors `v` `(..., 3)` rotated by unit quaternions `q` `(..., 4)`."""
     q = _arr(q)
     v = _arr(v)
-    u = q[..., :3]
-    t = 2.0 * cross(u, v)
-    return v + q[..., 3:4] * t + cross(u, t)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    vx, vy, vz = v[..., 0], v[..., 1], v[..., 2]
+    # t = 2 (u x v); v' = v + w t + u x t
+    tx = 2.0 * (y * vz - z * vy)
+    ty = 2.0 * (z * vx - x * vz)
+    tz = 2.0 * (x * vy - y * vx)
+    out = np.empty((*np.broadcast_shapes(q.shape[:-1], v.shape[:-1]), 3))
+    out[..., 0] = vx + w * tx + (y * tz - z * ty)
+    out[..., 1] = vy + w * ty + (z * tx - x * tz)
+    out[..., 2] = vz + w * tz + (x * ty - y * tx)
+    return out
 
 
 def from_axis_angle(axis: ArrayLike, angle_rad: ArrayLike) -> Array:
@@ -158,6 +182,35 @@ def slerp(a: ArrayLike, b: ArrayLike, t: ArrayLike) -> Array:
     return normalize(wa * a + wb * b)
 
 
+def fast_slerp(a: Array, b: Array, t: Array) -> Array:
+    """slerp(a, b, t) `(..., 4)` within about 1e-4 rad, without trigonometry.
+
+    Normalized linear interpolation with its parameter corrected by a polynomial fit (Zeux
+    Kapoulkine, "Approximating slerp", 2015); exact at t = 0, 1/2 and 1.
+    """
+    d = dot(a, b)
+    b = np.where((d < 0.0)[..., None], -b, b)
+    d = np.abs(d)
+    k_a = 1.0904 + d * (-3.2452 + d * (3.55645 - d * 1.43519))
+    k_b = 0.848013 + d * (-1.06021 + d * 0.215638)
+    h = t - 0.5
+    t = t + t * h * (t - 1.0) * (k_a * h * h + k_b)
+    return normalize(a + t[..., None] * (b - a))
+
+
+def fast_power(q: Array, t: Array) -> Array:
+    """`fast_slerp(identity, q, t)` `(..., 4)` for `q` with w >= 0 (fewer operations)."""
+    d = q[..., 3]
+    k_a = 1.0904 + d * (-3.2452 + d * (3.55645 - d * 1.43519))
+    k_b = 0.848013 + d * (-1.06021 + d * 0.215638)
+    h = t - 0.5
+    t = t + t * h * (t - 1.0) * (k_a * h * h + k_b)
+    out = q * t[..., None]
+    out[..., 3] += 1.0 - t
+    n = np.sqrt(out[..., 0] ** 2 + out[..., 1] ** 2 + out[..., 2] ** 2 + out[..., 3] ** 2)
+    return out / n[..., None]
+
+
 def power(q: ArrayLike, t: ArrayLike) -> Array:
     """`q` scaled to `t` times its angle `(..., 4)`: slerp(identity, q, t) (SmartBody's `q * s`)."""
     q = _arr(q)
@@ -178,14 +231,39 @@ def between(u: ArrayLike, v: ArrayLike) -> Array:
     """
     u = _arr(u)
     v = _arr(v)
-    u = u / np.maximum(np.linalg.norm(u, axis=-1, keepdims=True), EPS)
-    v = v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), EPS)
-    w = 1.0 + np.sum(u * v, axis=-1, keepdims=True)
-    xyz = cross(u, v)
-    up = np.array([0.0, 1.0, 0.0])
-    perp = up - np.sum(u * up, axis=-1, keepdims=True) * u
-    perp_n = np.linalg.norm(perp, axis=-1, keepdims=True)
-    perp = np.where(perp_n > 1e-6, perp / np.maximum(perp_n, EPS), np.array([1.0, 0.0, 0.0]))
-    opposite = w < 1e-9
-    q = np.concatenate((np.where(opposite, perp, xyz), np.where(opposite, 0.0, w)), axis=-1)
+    u = u / np.maximum(np.sqrt(u[..., 0] ** 2 + u[..., 1] ** 2 + u[..., 2] ** 2), EPS)[..., None]
+    v = v / np.maximum(np.sqrt(v[..., 0] ** 2 + v[..., 1] ** 2 + v[..., 2] ** 2), EPS)[..., None]
+    q = np.empty((*np.broadcast_shapes(u.shape, v.shape)[:-1], 4))
+    q[..., :3] = cross(u, v)
+    q[..., 3] = 1.0 + u[..., 0] * v[..., 0] + u[..., 1] * v[..., 1] + u[..., 2] * v[..., 2]
+    opposite = q[..., 3] < 1e-9
+    if np.any(opposite):
+        uo = np.broadcast_to(u, (*q.shape[:-1], 3))[opposite]
+        perp = np.zeros_like(uo)
+        perp[:, 1] = 1.0
+        perp -= uo[:, 1:2] * uo
+        n = np.sqrt(np.sum(perp * perp, axis=-1, keepdims=True))
+        perp = np.where(n > 1e-6, perp / np.maximum(n, EPS), np.array([1.0, 0.0, 0.0]))
+        q[opposite] = np.concatenate((perp, np.zeros((len(perp), 1))), axis=-1)
     return normalize(q)
+
+
+def between_unit(ux: Array, uy: Array, uz: Array, vx: Array, vy: Array, vz: Array) -> Array:
+    """`between` for unit vectors given by components `(...)`; returns `(..., 4)`.
+
+    For unit u, v the unnormalized (u x v, 1 + u.v) has norm sqrt(2 (1 + u.v)), so no
+    general normalization is needed.
+    """
+    w = 1.0 + ux * vx + uy * vy + uz * vz
+    q = np.empty((*np.shape(w), 4))
+    k = 1.0 / np.sqrt(np.maximum(2.0 * w, EPS))
+    q[..., 0] = (uy * vz - uz * vy) * k
+    q[..., 1] = (uz * vx - ux * vz) * k
+    q[..., 2] = (ux * vy - uy * vx) * k
+    q[..., 3] = w * k
+    opposite = w < 1e-9
+    if np.any(opposite):
+        u = np.stack((ux, uy, uz), axis=-1)
+        v = np.stack((vx, vy, vz), axis=-1)
+        q[opposite] = between(u[opposite], v[opposite])
+    return q

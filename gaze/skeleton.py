@@ -36,6 +36,7 @@ class Skeleton:
     rest: np.ndarray
     key_joints: Mapping[Key, tuple[int, ...]]
     levels: tuple[np.ndarray, ...] = field(init=False, repr=False)
+    level_steps: tuple[tuple[Any, Any], ...] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         _validate(self.names, self.parents, self.offsets, self.rest, self.key_joints)
@@ -51,6 +52,14 @@ class Skeleton:
             depth[j] = 0 if p < 0 else depth[p] + 1
         levels = tuple(np.flatnonzero(depth == d) for d in range(int(depth.max()) + 1))
         object.__setattr__(self, "levels", levels)
+        object.__setattr__(
+            self, "level_steps", tuple(self._step(d, lvl) for d, lvl in enumerate(levels))
+        )
+
+    def _step(self, depth: int, idx: np.ndarray) -> tuple[Any, Any]:
+        """A depth level's (joints, parents) as the cheapest index: a slice or an int if one."""
+        par = None if depth == 0 else self.parents[idx]
+        return cheap_index(idx), None if par is None else cheap_index(par)
 
     @property
     def eyes(self) -> tuple[int, int]:
@@ -146,6 +155,15 @@ class Skeleton:
                 if self.key_joints[k]
             },
         }
+
+
+def cheap_index(idx: np.ndarray) -> Any:
+    """`idx` as a slice when it is one joint repeated (which broadcasts) or a contiguous run."""
+    if np.all(idx == idx[0]):
+        return slice(int(idx[0]), int(idx[0]) + 1)
+    if np.all(np.diff(idx) == 1):
+        return slice(int(idx[0]), int(idx[-1]) + 1)
+    return np.asarray(idx)
 
 
 def _vector(value: Any, n: int, what: str) -> list[float]:
@@ -305,19 +323,15 @@ def forward_kinematics(
     n, j = local.shape[0], len(skeleton.names)
     if local.shape != (n, j, 4):
         raise ValueError(f"local must have shape (N, {j}, 4), got {local.shape}")
+    root_pos = np.asarray(root_pos, dtype=np.float64)
+    root_rot = np.asarray(root_rot, dtype=np.float64)
     world_pos = np.empty((n, j, 3))
     world_rot = np.empty((n, j, 4))
-    parent_pos = np.empty((n, j, 3))
-    parent_rot = np.empty((n, j, 4))
-    roots = skeleton.levels[0]
-    parent_pos[:, roots] = np.asarray(root_pos, dtype=np.float64)[:, None, :]
-    parent_rot[:, roots] = np.asarray(root_rot, dtype=np.float64)[:, None, :]
-    for depth, idx in enumerate(skeleton.levels):
-        if depth:
-            par = skeleton.parents[idx]
-            parent_pos[:, idx] = world_pos[:, par]
-            parent_rot[:, idx] = world_rot[:, par]
-        pr = parent_rot[:, idx]
-        world_pos[:, idx] = parent_pos[:, idx] + quat.rotate(pr, skeleton.offsets[idx])
+    for idx, par in skeleton.level_steps:
+        if par is None:
+            pp, pr = root_pos[:, None, :], root_rot[:, None, :]
+        else:
+            pp, pr = world_pos[:, par], world_rot[:, par]
+        world_pos[:, idx] = pp + quat.rotate(pr, skeleton.offsets[idx])
         world_rot[:, idx] = quat.mul(pr, local[:, idx])
     return world_pos, world_rot

@@ -28,15 +28,30 @@ def aim(target: Array, origin: Array) -> Array:
     centre. A target nearer the centre than the ray itself cannot be met: there the solve
     blends into pointing +Z at the target, continuously.
     """
-    r2 = origin[..., 0] ** 2 + origin[..., 1] ** 2
-    d2 = np.sum(target * target, axis=-1)
+    ox, oy = origin[..., 0], origin[..., 1]
+    r2 = ox * ox + oy * oy
+    tx, ty, tz = target[..., 0], target[..., 1], target[..., 2]
+    d2 = tx * tx + ty * ty + tz * tz
     d = np.sqrt(d2)
+    inv_d = 1.0 / np.maximum(d, EPS)
+    # The ray's point at the target's distance, as a unit vector u; |(ox, oy, s)| = d.
     s = np.sqrt(np.maximum(d2 - r2, 0.0))
-    on_ray = np.stack((origin[..., 0], origin[..., 1], s), axis=-1)
-    on_ray /= np.maximum(np.sqrt(r2 + s * s), EPS)[..., None]
-    r = np.sqrt(r2)
-    lam = np.clip((BUFFER * r - d) / np.maximum((BUFFER - 1.0) * r, EPS), 0.0, 1.0)
-    u = (1.0 - lam)[..., None] * on_ray
-    u[..., 2] += lam
-    far = (d > MIN_DISTANCE)[..., None]
-    return quat.between(u, np.where(far, target, u))
+    ux, uy, uz = ox * inv_d, oy * inv_d, s * inv_d
+    near = np.flatnonzero((d * d < BUFFER * BUFFER * r2).ravel())
+    if len(near):
+        r = np.sqrt(r2.ravel()[near])
+        dn = d.ravel()[near]
+        lam = np.clip((BUFFER * r - dn) / np.maximum((BUFFER - 1.0) * r, EPS), 0.0, 1.0)
+        inside = dn < r
+        bx = np.where(inside, 0.0, ox.ravel()[near] / np.maximum(dn, EPS))
+        by = np.where(inside, 0.0, oy.ravel()[near] / np.maximum(dn, EPS))
+        bz = np.where(inside, 1.0, uz.ravel()[near])
+        vx, vy, vz = (1.0 - lam) * bx, (1.0 - lam) * by, (1.0 - lam) * bz + lam
+        n = np.sqrt(vx * vx + vy * vy + vz * vz)
+        ux, uy, uz = ux.copy(), uy.copy(), uz.copy()
+        ux.ravel()[near], uy.ravel()[near], uz.ravel()[near] = vx / n, vy / n, vz / n
+    far = d > MIN_DISTANCE
+    vx = np.where(far, tx * inv_d, ux)
+    vy = np.where(far, ty * inv_d, uy)
+    vz = np.where(far, tz * inv_d, uz)
+    return quat.between_unit(ux, uy, uz, vx, vy, vz)

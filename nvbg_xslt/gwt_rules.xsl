@@ -21,6 +21,17 @@
     </xsl:message>
   </xsl:template>
 
+  <!-- Fail with `message` followed by the style grammar (what exists). -->
+  <xsl:template name="gwt-fail-style">
+    <xsl:param name="message"/>
+    <xsl:call-template name="gwt-fail">
+      <xsl:with-param name="message">
+        <xsl:value-of select="concat($message, '; ')"/>
+        <xsl:call-template name="gwt-grammar"/>
+      </xsl:with-param>
+    </xsl:call-template>
+  </xsl:template>
+
   <xsl:template name="gwt-grammar">
     <xsl:text>styles are GWT_&lt;Class&gt; followed by any of</xsl:text>
     <xsl:for-each select="$gwt-params[not(@component = preceding-sibling::gwt:row/@component)]">
@@ -41,11 +52,8 @@
 
   <!-- A style no rule knows (extra rule directories may add templates for their own). -->
   <xsl:template match="*[local-name() = 'gaze'][@style]" priority="-0.4">
-    <xsl:call-template name="gwt-fail">
-      <xsl:with-param name="message">
-        <xsl:value-of select="concat('unknown gaze style &quot;', @style, '&quot;; ')"/>
-        <xsl:call-template name="gwt-grammar"/>
-      </xsl:with-param>
+    <xsl:call-template name="gwt-fail-style">
+      <xsl:with-param name="message" select="concat('unknown gaze style &quot;', @style, '&quot;')"/>
     </xsl:call-template>
   </xsl:template>
 
@@ -145,32 +153,31 @@
     <xsl:param name="style"/>
     <xsl:param name="tokens"/>
     <xsl:param name="class"/>
-    <xsl:variable name="grammar"><xsl:call-template name="gwt-grammar"/></xsl:variable>
     <xsl:if test="not($class)">
-      <xsl:call-template name="gwt-fail">
+      <xsl:call-template name="gwt-fail-style">
         <xsl:with-param name="message" select="concat('unknown gaze class &quot;',
-            string($tokens[1]), '&quot; in style &quot;', $style, '&quot;; ', $grammar)"/>
+            string($tokens[1]), '&quot; in style &quot;', $style, '&quot;')"/>
       </xsl:call-template>
     </xsl:if>
     <xsl:if test="count($tokens) mod 2 = 0">
-      <xsl:call-template name="gwt-fail">
+      <xsl:call-template name="gwt-fail-style">
         <xsl:with-param name="message" select="concat('style &quot;', $style,
-            '&quot; has a component without a behaviour; ', $grammar)"/>
+            '&quot; has a component without a behaviour')"/>
       </xsl:call-template>
     </xsl:if>
     <xsl:for-each select="$tokens[position() mod 2 = 0]">
       <xsl:variable name="component" select="string(.)"/>
       <xsl:variable name="behaviour" select="string(following-sibling::*[1])"/>
       <xsl:if test="not($gwt-params[@component = $component and @behaviour = $behaviour])">
-        <xsl:call-template name="gwt-fail">
+        <xsl:call-template name="gwt-fail-style">
           <xsl:with-param name="message" select="concat('unknown style part &quot;_',
-              $component, '_', $behaviour, '&quot; in &quot;', $style, '&quot;; ', $grammar)"/>
+              $component, '_', $behaviour, '&quot; in &quot;', $style, '&quot;')"/>
         </xsl:call-template>
       </xsl:if>
       <xsl:if test="preceding-sibling::*[position() mod 2 = 0][. = $component]">
-        <xsl:call-template name="gwt-fail">
+        <xsl:call-template name="gwt-fail-style">
           <xsl:with-param name="message" select="concat('style &quot;', $style,
-              '&quot; names ', $component, ' twice; ', $grammar)"/>
+              '&quot; names ', $component, ' twice')"/>
         </xsl:call-template>
       </xsl:if>
     </xsl:for-each>
@@ -190,7 +197,9 @@
   </xsl:template>
 
   <!-- Per-key children <sbm:head pitch="45" pitch-min="45"/> for the biased keys in
-       [low, high]; the pitch limit opens to the bias, as in the paper's example. When the
+       [low, high]; the pitch limit (a limit of the key's own, parent-relative rotation)
+       opens to the bias, as in the paper's example, plus the biases of the keys below it,
+       which it may have to counter (a raised head over a bowed torso). When the
        range holds the eyes and the head is biased beyond what the eyes can counter, the
        eyes' limit opens so they stay on target. -->
   <xsl:template name="gwt-key-settings">
@@ -215,8 +224,19 @@
           <xsl:attribute name="pitch">
             <xsl:value-of select="format-number($bias, '0.##')"/>
           </xsl:attribute>
+          <xsl:variable name="below">
+            <xsl:choose>
+              <xsl:when test="@name = 'HEAD'">
+                <xsl:value-of select="translate($chest, '-', '') + translate($back, '-', '')"/>
+              </xsl:when>
+              <xsl:when test="@name = 'CHEST'">
+                <xsl:value-of select="translate($back, '-', '')"/>
+              </xsl:when>
+              <xsl:otherwise>0</xsl:otherwise>
+            </xsl:choose>
+          </xsl:variable>
           <xsl:attribute name="{concat('pitch-', substring('minmax', 1 + 3 * ($bias &lt; 0), 3))}">
-            <xsl:value-of select="format-number(translate($bias, '-', ''), '0.##')"/>
+            <xsl:value-of select="format-number(translate($bias, '-', '') + $below, '0.##')"/>
           </xsl:attribute>
         </xsl:element>
       </xsl:if>

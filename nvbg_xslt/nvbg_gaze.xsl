@@ -36,8 +36,8 @@
   <xsl:template match="*" mode="nvbg-act">
     <xsl:variable name="bml" select="*[local-name() = 'bml']"/>
     <bml id="{$block-id}">
-      <xsl:if test="$speaker != ''">
-        <xsl:attribute name="characterId"><xsl:value-of select="$speaker"/></xsl:attribute>
+      <xsl:if test="$character != ''">
+        <xsl:attribute name="characterId"><xsl:value-of select="$character"/></xsl:attribute>
       </xsl:if>
       <xsl:apply-templates select="$bml/node()"/>
       <xsl:apply-templates select="*[local-name() = 'fml']/*[local-name() = 'gaze']"

@@ -11,10 +11,18 @@ from __future__ import annotations
 
 import heapq
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-PENDING, RUNNING, DONE = "pending", "running", "done"
+from . import feedback
+from .feedback import Feedback
+
+if TYPE_CHECKING:
+    from .behaviours import Behaviours
+    from .characters import Character
+
+PENDING, RUNNING, DONE, DROPPED = "pending", "running", "done", "dropped"
 
 # Event ranks order the events of one tick: sync points, then block ends, then releases.
 RANK_SYNC, RANK_BLOCK_END, RANK_RELEASE = 0, 1, 2
@@ -34,10 +42,11 @@ class BehaviourRun:
 
     block: BlockRun
     behaviour: Any  # bml.plan.Behaviour
-    state: str = PENDING  # pending -> running -> done; "dropped" after a warning
+    state: str = PENDING  # pending -> running -> done, or dropped after a warning
     reported: set[str] = field(default_factory=set)
     layer: int | None = None  # the gaze slot this behaviour owns
     head: int | None = None  # the head movement it drives
+    saccade: int | None = None  # the saccade run it drives
 
 
 @dataclass(eq=False)
@@ -77,3 +86,119 @@ class EventQueue:
             _, _, _, kind, payload = heapq.heappop(self._heap)
             return kind, payload
         return None
+
+
+class Director:
+    """Admits blocks by composition, fires their sync points and ends them.
+
+    MERGE starts at once; APPEND waits for every block the character had pending or running
+    and starts on the tick the last of them ends; REPLACE interrupts everything of the
+    character first. `behaviours` (realizer.behaviours.Behaviours) acts on each behaviour's
+    start, relax, end and interruption; every feedback goes to the `out` list of the call.
+    """
+
+    def __init__(self, rate: float, events: EventQueue, behaviours: Behaviours) -> None:
+        self._rate = rate
+        self._events = events
+        self._behaviours = behaviours
+
+    def admit(self, char: Character, run: BlockRun, tick: int, out: list[Feedback]) -> None:
+        """A submitted block, on the first tick after its submission."""
+        composition = run.block.composition
+        if composition == "REPLACE":
+            for other in list(char.blocks):
+                self.interrupt(char, other, tick, out, fade=True)
+        waits = {b for b in char.blocks if b.state != DONE} if composition == "APPEND" else set()
+        char.blocks.append(run)
+        if waits:
+            run.waits_for = waits
+        else:
+            self._start(run, tick, out)
+
+    def run_due(self, tick: int, characters: Mapping[str, Character], out: list[Feedback]) -> None:
+        """Every event due at `tick`, in order (including those that fall due meanwhile)."""
+        while (event := self._events.pop_due(tick)) is not None:
+            kind, payload = event
+            if kind == "sync":
+                brun, name = payload
+                if brun.block.state == RUNNING and brun.state not in (DONE, DROPPED):
+                    self._sync(characters[brun.block.character], brun, name, tick, out)
+            elif kind == "block_end":
+                if payload.state == RUNNING:
+                    self._end(characters[payload.character], payload, tick, out)
+            else:
+                self._behaviours.release(kind, payload, lambda c: characters.get(c.name) is c)
+
+    def interrupt(
+        self, char: Character, run: BlockRun, tick: int, out: list[Feedback], *, fade: bool
+    ) -> None:
+        """End a pending or running block now (status interrupted)."""
+        if run.state == RUNNING:
+            for brun in run.behaviours:
+                if brun.state == RUNNING:
+                    self._behaviours.interrupt(char, brun, tick, fade)
+                brun.state = DONE
+        run.state = DONE
+        char.blocks.remove(run)
+        out.append(feedback.block_end(char.name, run.id, tick / self._rate, "interrupted"))
+
+    def report(self, brun: BehaviourRun, name: str, tick: int, out: list[Feedback]) -> None:
+        """Sync point `name` of `brun` reached at `tick` (once; ignored if it has no such one)."""
+        if name in brun.reported or name not in brun.behaviour.sync:
+            return
+        brun.reported.add(name)
+        run = brun.block
+        local = (tick - run.start_tick) / self._rate
+        out.append(
+            feedback.sync(run.character, run.id, brun.behaviour.id, name, local, tick / self._rate)
+        )
+
+    def _start(self, run: BlockRun, tick: int, out: list[Feedback]) -> None:
+        run.state = RUNNING
+        run.start_tick = tick
+        now = tick / self._rate
+        out.append(feedback.block_start(run.character, run.id, now))
+        out.append(feedback.prediction(run.character, run.block, now))
+        last = run.block.end
+        for behaviour in run.block.behaviours:
+            brun = BehaviourRun(run, behaviour)
+            run.behaviours.append(brun)
+            for name, local in behaviour.sync.items():
+                last = max(last, local)
+                if behaviour.kind == "gaze" and name == "ready":
+                    continue  # reported when the gaze acquires its target, or at relax
+                self._events.push(
+                    due_tick(tick, local, self._rate), RANK_SYNC, "sync", (brun, name)
+                )
+        self._events.push(due_tick(tick, last, self._rate), RANK_BLOCK_END, "block_end", run)
+
+    def _sync(
+        self, char: Character, brun: BehaviourRun, name: str, tick: int, out: list[Feedback]
+    ) -> None:
+        kind = brun.behaviour.kind
+        if name == "start" and brun.state == PENDING:
+            brun.state = RUNNING
+            if not self._behaviours.begin(char, brun, out):
+                brun.state = DROPPED
+                return
+        if kind == "gaze" and name in ("relax", "end"):
+            self.report(brun, "ready", tick, out)
+            if name == "relax":
+                self._behaviours.relax(char, brun)
+        if name == "end":
+            brun.state = DONE
+            self._behaviours.finish(char, brun)
+        self.report(brun, name, tick, out)
+
+    def _end(self, char: Character, run: BlockRun, tick: int, out: list[Feedback]) -> None:
+        for brun in run.behaviours:
+            if brun.state not in (DONE, DROPPED):
+                brun.state = DONE
+                self._behaviours.finish(char, brun)
+        run.state = DONE
+        char.blocks.remove(run)
+        out.append(feedback.block_end(run.character, run.id, tick / self._rate, "complete"))
+        for waiting in [b for b in char.blocks if b.state == PENDING]:
+            waiting.waits_for.discard(run)
+            if not waiting.waits_for:
+                self._start(waiting, tick, out)

@@ -1,5 +1,5 @@
 """The head movements running on one rig group, kept as arrays rebuilt only when one starts
-or ends, and turned into the additive layer of a tick."""
+or ends, and summed per character each tick."""
 
 from __future__ import annotations
 
@@ -57,10 +57,8 @@ class HeadMovements:
         for move_id in [m for m, rec in self._moves.items() if rec[0] == row]:
             self.remove(move_id)
 
-    def additive(
-        self, t: float, capacity: int, chain: np.ndarray, joints: int
-    ) -> np.ndarray | None:
-        """The additive local rotations (capacity, joints, 4) at time t, or None when idle."""
+    def angles(self, t: float, capacity: int) -> np.ndarray | None:
+        """Summed (pitch, heading, roll) degrees per row (capacity, 3) at time t, or None."""
         if not self._moves:
             return None
         if self._arrays is None:
@@ -81,4 +79,4 @@ class HeadMovements:
         angles = layers.head_angles(t, lexeme, begin, cycle, reps, peak, weight)
         per_row = np.zeros((capacity, 3))
         np.add.at(per_row, rows, angles)
-        return layers.head_additive(per_row, chain, joints)
+        return per_row

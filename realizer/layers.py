@@ -92,8 +92,8 @@ def head_additive(angles: np.ndarray, chain: np.ndarray, joints: int) -> np.ndar
     """Local rotations spreading per-character head angles over the neck chain.
 
     angles (C, 3) degrees (pitch, heading, roll), chain (K,) joint indices, bottom to top ->
-    (C, J) additive rotations (C, joints, 4): identity off the chain, an equal share of the
-    angles on every chain joint.
+    additive rotations (C, joints, 4): identity off the chain, an equal share of the angles on
+    every chain joint.
     """
     out = quat.identity((angles.shape[0], joints))
     if chain.size == 0:
@@ -101,4 +101,23 @@ def head_additive(angles: np.ndarray, chain: np.ndarray, joints: int) -> np.ndar
     share = angles / chain.size
     per_joint = quat.from_euler(share[:, 0], share[:, 1], share[:, 2])  # (C, 4)
     out[:, chain] = per_joint[:, None, :]
+    return out
+
+
+def additive_layer(
+    head: np.ndarray | None,
+    eyes: np.ndarray | None,
+    chain: np.ndarray,
+    eye_joints: np.ndarray,
+    joints: int,
+) -> np.ndarray | None:
+    """The additive layer of a tick: head angles (C, 3) over the neck chain and eye offsets
+    (C, 2) (pitch, heading degrees) on both eye joints -> (C, joints, 4), or None if neither."""
+    if head is None and eyes is None:
+        return None
+    rows = (head if head is not None else eyes).shape[0]
+    out = head_additive(head, chain, joints) if head is not None else quat.identity((rows, joints))
+    if eyes is not None:
+        zero = np.zeros(rows)
+        out[:, eye_joints] = quat.from_euler(eyes[:, 0], eyes[:, 1], zero)[:, None, :]
     return out

@@ -3,10 +3,19 @@
     gaze-realizer render scene.json --bml file.xml [--bml more.xml] --seconds 5 \
         --out frames.jsonl [--rate 60] [--character Brad]
 
-Every --bml file is submitted before the first tick, in order, to its characterId (or to
---character). Then the world ticks `seconds * rate` times and each tick's frame is one JSON
-line, in the server's JSON frame format (realizer.frames). The same inputs give the same bytes.
-The scene file format is in realizer/scene.py and docs/realizer.md.
+Every --bml file is submitted before the first tick, in order, to --character, or else to
+its characterId, or else to the scene's only character. Then the world ticks `seconds * rate`
+times and each tick's frame is one JSON line, in the server's JSON frame format
+(realizer.frames). The same inputs give the same bytes.
+scene.json (realizer/scene.py and docs/realizer.md have the details):
+
+    {"rate": 60,
+     "characters": [{"name": "Brad", "skeleton": "smartbody", "position": [0, 0, 0],
+                     "rotation": [0, 0, 0, 1]}],
+     "pawns": [{"name": "bluebox", "position": [0.6, 1.4, 1.0], "rotation": [0, 0, 0, 1]}]}
+
+`skeleton` is a preset name or skeleton JSON (default "smartbody"); positions in meters,
+rotations [x, y, z, w], both optional; `rate` optional (--rate wins).
 """
 
 from __future__ import annotations
@@ -50,6 +59,13 @@ def render(
     return frames
 
 
+def _only_character(scene: object) -> str | None:
+    chars = scene.get("characters") if isinstance(scene, dict) else None
+    if isinstance(chars, list) and len(chars) == 1 and isinstance(chars[0], dict):
+        return chars[0].get("name")
+    return None
+
+
 def _scene_rate(scene: object) -> float:
     rate = scene.get("rate", 60.0) if isinstance(scene, dict) else 60.0
     if isinstance(rate, bool) or not isinstance(rate, int | float):
@@ -66,7 +82,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seconds", type=float, default=5.0, help="simulated seconds (5)")
     parser.add_argument("--rate", type=float, default=None, help="ticks per second (60)")
     parser.add_argument(
-        "--character", default=None, help="character for blocks without characterId"
+        "--character", default=None, help="character of every block (default: its characterId)"
     )
     parser.add_argument("--out", type=Path, required=True, help="output JSON lines file")
     parser.add_argument("--feedback", type=Path, default=None, help="also write feedback XML lines")
@@ -76,7 +92,8 @@ def run(args: argparse.Namespace) -> int:
     """Render to --out; 0 on success, 2 with a message on bad input."""
     try:
         scene = json.loads(args.scene.read_text(encoding="utf-8"))
-        texts = [(args.character, path.read_text(encoding="utf-8")) for path in args.bml]
+        character = args.character or _only_character(scene)
+        texts = [(character, path.read_text(encoding="utf-8")) for path in args.bml]
         rate = args.rate if args.rate is not None else _scene_rate(scene)
         feedback: list[Feedback] = []
         frames = render(scene, texts, args.seconds, rate, feedback)

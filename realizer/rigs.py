@@ -9,7 +9,9 @@ from gaze.engine import GazeRig
 from gaze.keys import Key
 from gaze.skeleton import Skeleton, forward_kinematics
 
-from . import targets
+from . import layers, targets
+from .heads import HeadMovements
+from .saccades import Saccades
 
 
 class RigGroup:
@@ -32,6 +34,9 @@ class RigGroup:
             [j for key in (Key.NECK, Key.HEAD) for j in skeleton.key_joints.get(key, ())],
             dtype=np.int64,
         )
+        self.eye_joints = np.array(skeleton.eyes, dtype=np.int64)
+        self.heads = HeadMovements()
+        self.saccades = Saccades()
         self.members = 0
         self._allocate(0)
 
@@ -78,8 +83,10 @@ class RigGroup:
         return row
 
     def remove(self, row: int) -> None:
-        """Free a row (its slots go with it)."""
+        """Free a row (its slots, head movements and saccades go with it)."""
         self.rig.remove_character(row)
+        self.heads.remove_row(row)
+        self.saccades.remove_row(row)
         self.kind[row] = targets.NONE
         self.awaiting[row] = False
         self.members -= 1
@@ -95,14 +102,18 @@ class RigGroup:
         self.world_pos[row] = pos[0]
 
     def step(
-        self,
-        dt: float,
-        table_targets: np.ndarray,
-        is_direction: np.ndarray,
-        additive: np.ndarray | None,
+        self, dt: float, t: float, table_targets: np.ndarray, is_direction: np.ndarray
     ) -> None:
-        """Advance every row by dt s: targets (C, L, 3), is_direction (C, L), additive
-        (C, J, 4) or None. Updates pose and world_pos."""
+        """Advance every row by dt s to time t: targets (C, L, 3), is_direction (C, L), with
+        the group's head movements and saccades as the additive layer. Updates pose and
+        world_pos."""
+        additive = layers.additive_layer(
+            self.heads.angles(t, self.capacity),
+            self.saccades.offsets(t, self.capacity),
+            self.neck_chain,
+            self.eye_joints,
+            self.joints,
+        )
         self.pose = self.rig.step(
             dt, self.root_pos, self.root_rot, self.base, table_targets, is_direction, additive
         )

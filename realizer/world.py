@@ -13,70 +13,28 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from bml.errors import BMLError
 from bml.parser import parse_block
 from bml.plan import Block
-from gaze.params import ControllerParams
 from gaze.skeleton import Skeleton, SkeletonError, preset
 
 from . import feedback as fb
 from . import targets
-from .blocks import (
-    DONE,
-    PENDING,
-    RANK_BLOCK_END,
-    RANK_RELEASE,
-    RANK_SYNC,
-    RUNNING,
-    BehaviourRun,
-    BlockRun,
-    EventQueue,
-    due_tick,
-)
-from .controllers import covers, gaze_params, retarget_params
+from .behaviours import Behaviours
+from .blocks import BlockRun, Director, EventQueue
+from .characters import Character
 from .errors import WorldError
 from .feedback import Feedback
-from .heads import HeadMovements
-from .layers import INTERRUPT_FADE_S as HEAD_FADE_S
 from .pawns import PawnTable
 from .rigs import RigGroup
 from .snapshot import Snapshot
 
 __all__ = ["Feedback", "Snapshot", "World", "WorldError"]
 
-# An interrupted gaze fades back to what lies under it over this long instead of snapping.
-GAZE_INTERRUPT_FADE_S = 0.3
-DROPPED = "dropped"
-GAZES = ("gaze", "gazeShift")
 MAX_NAME = 200
-
-
-@dataclass(eq=False)
-class Slot:
-    """A controller layer of one character: who drives it and what it is for."""
-
-    layer: int
-    params: ControllerParams
-    owner: BehaviourRun | None
-    handle: str | None = None
-    rest: bool = False  # a gazeShift that ended: part of the character's rest gaze
-    releasing: bool = False  # fading out after an interruption
-
-
-@dataclass(eq=False)
-class Character:
-    name: str
-    group: RigGroup
-    heads: HeadMovements
-    row: int
-    skeleton_name: str
-    slots: dict[int, Slot] = field(default_factory=dict)
-    handles: dict[str, Slot] = field(default_factory=dict)
-    blocks: list[BlockRun] = field(default_factory=list)  # pending and running, in order
 
 
 class World:
@@ -96,7 +54,8 @@ class World:
         for label, value in limits.items():
             if not (isinstance(value, int) and value >= 1):
                 raise WorldError("bad_value", f"{label} must be an integer >= 1, got {value!r}")
-        if not (math.isfinite(speech_rate_wpm) and speech_rate_wpm > 0):
+        wpm_ok = isinstance(speech_rate_wpm, int | float) and math.isfinite(speech_rate_wpm)
+        if not (wpm_ok and speech_rate_wpm > 0):
             raise WorldError(
                 "bad_value", f"speech_rate_wpm must be > 0 words/minute, got {speech_rate_wpm!r}"
             )
@@ -106,16 +65,18 @@ class World:
         self.speech_rate_wpm = float(speech_rate_wpm)
         self.tick_index = 0
         self._groups: list[RigGroup] = []
-        self._heads: list[HeadMovements] = []
         self._group_of_key: dict[str, RigGroup] = {}
         self._presets: dict[str, Skeleton] = {}
         self._chars: dict[str, Character] = {}
         self._by_row: dict[tuple[int, int], Character] = {}
+        # Characters in creation order with their rig sources and rows, for snapshots.
+        self._order_cache: tuple | None = None
         self._pawns = PawnTable()
-        self._events = EventQueue()
         self._submitted: list[BlockRun] = []
         self._seq = 0
-        self._order = 0
+        events = EventQueue()
+        behaviours = Behaviours(events, self.rate, max_controllers, self._resolve_target)
+        self._director = Director(self.rate, events, behaviours)
 
     @property
     def time(self) -> float:
@@ -150,9 +111,10 @@ class World:
         skel, label = self._skeleton_of(skeleton)
         group = self._group_for(skel)
         row = group.add(pos, rot)
-        char = Character(name, group, self._heads[group.source - 1], row, label)
+        char = Character(name, group, group.heads, group.saccades, row, label)
         self._chars[name] = char
         self._by_row[(group.source, row)] = char
+        self._order_cache = None
 
     def remove_character(self, name: str) -> list[Feedback]:
         """Remove a character; its blocks end (interrupted) and gazes at it keep the last point."""
@@ -162,10 +124,10 @@ class World:
             self._submitted.remove(run)
             out.append(fb.block_end(name, run.id, self.time, "interrupted"))
         for run in list(char.blocks):
-            self._interrupt_block(char, run, out, fade=False)
+            self._director.interrupt(char, run, self.tick_index, out, fade=False)
         del self._chars[name]
         del self._by_row[(char.group.source, char.row)]
-        char.heads.remove_row(char.row)
+        self._order_cache = None
         self._freeze_references(char.group.source, char.row)
         char.group.remove(char.row)
         return out
@@ -302,8 +264,8 @@ class World:
         out: list[Feedback] = []
         submitted, self._submitted = self._submitted, []
         for run in submitted:
-            self._admit(run, out)
-        self._run_events(out)
+            self._director.admit(self._chars[run.character], run, self.tick_index, out)
+        self._director.run_due(self.tick_index, self._chars, out)
         self._step_rigs()
         self._report_acquired(out)
         return out
@@ -316,289 +278,38 @@ class World:
         self._submitted = []
         for char in self._chars.values():
             for run in list(char.blocks):
-                self._interrupt_block(char, run, out, fade=True)
+                self._director.interrupt(char, run, self.tick_index, out, fade=True)
         return out
 
     def snapshot(self) -> Snapshot:
         """The state after the last tick, for streaming."""
-        chars = list(self._chars.values())
-        poses = {id(g): g.pose.copy() for g in self._groups}
+        if self._order_cache is None:
+            chars = list(self._chars.values())
+            sources = np.array([c.group.source for c in chars], dtype=np.int64)
+            rows = np.array([c.row for c in chars], dtype=np.int64)
+            names = tuple(c.name for c in chars)
+            joint_names = tuple(c.group.skeleton.names for c in chars)
+            self._order_cache = (chars, sources, rows, names, joint_names)
+        chars, sources, rows, names, joint_names = self._order_cache
+        positions = np.empty((len(chars), 3))
+        rotations = np.empty((len(chars), 4))
+        poses = {}
+        for group in self._groups:
+            mine = sources == group.source
+            positions[mine] = group.root_pos[rows[mine]]
+            rotations[mine] = group.root_rot[rows[mine]]
+            poses[group.source] = group.pose.copy()
         return Snapshot(
             tick=self.tick_index,
             time=self.time,
-            characters=tuple(c.name for c in chars),
-            positions=np.array([c.group.root_pos[c.row] for c in chars]).reshape(-1, 3),
-            rotations=np.array([c.group.root_rot[c.row] for c in chars]).reshape(-1, 4),
-            joints=tuple(poses[id(c.group)][c.row] for c in chars),
-            joint_names=tuple(c.group.skeleton.names for c in chars),
+            characters=names,
+            positions=positions,
+            rotations=rotations,
+            joints=tuple(poses[c.group.source][c.row] for c in chars),
+            joint_names=joint_names,
         )
 
-    # ----- block lifecycle ----------------------------------------------------------------
-
-    def _admit(self, run: BlockRun, out: list[Feedback]) -> None:
-        char = self._chars[run.character]
-        composition = run.block.composition
-        if composition == "REPLACE":
-            for other in list(char.blocks):
-                self._interrupt_block(char, other, out, fade=True)
-        waits = {b for b in char.blocks if b.state != DONE} if composition == "APPEND" else set()
-        char.blocks.append(run)
-        if waits:
-            run.waits_for = waits
-        else:
-            self._start_block(run, out)
-
-    def _start_block(self, run: BlockRun, out: list[Feedback]) -> None:
-        run.state = RUNNING
-        run.start_tick = self.tick_index
-        out.append(fb.block_start(run.character, run.id, self.time))
-        out.append(fb.prediction(run.character, run.block, self.time))
-        last = run.block.end
-        for behaviour in run.block.behaviours:
-            brun = BehaviourRun(run, behaviour)
-            run.behaviours.append(brun)
-            for name, local in behaviour.sync.items():
-                last = max(last, local)
-                if behaviour.kind == "gaze" and name == "ready":
-                    continue  # reported when the gaze acquires its target, or at relax
-                self._events.push(
-                    due_tick(run.start_tick, local, self.rate), RANK_SYNC, "sync", (brun, name)
-                )
-        self._events.push(
-            due_tick(run.start_tick, last, self.rate), RANK_BLOCK_END, "block_end", run
-        )
-
-    def _run_events(self, out: list[Feedback]) -> None:
-        while (event := self._events.pop_due(self.tick_index)) is not None:
-            kind, payload = event
-            if kind == "sync":
-                self._on_sync(*payload, out)
-            elif kind == "block_end":
-                self._on_block_end(payload, out)
-            elif kind == "release_slot":
-                self._on_release_slot(*payload)
-            else:
-                char, move_id = payload
-                if self._chars.get(char.name) is char:
-                    char.heads.remove(move_id)
-
-    def _on_sync(self, brun: BehaviourRun, name: str, out: list[Feedback]) -> None:
-        run = brun.block
-        if run.state != RUNNING or brun.state in (DONE, DROPPED):
-            return
-        char = self._chars[run.character]
-        kind = brun.behaviour.kind
-        if name == "start" and brun.state == PENDING:
-            brun.state = RUNNING
-            if kind in GAZES and not self._gaze_start(char, brun, out):
-                brun.state = DROPPED
-                return
-            if kind == "head":
-                self._head_start(char, brun)
-        if kind == "gaze" and name in ("relax", "end"):
-            self._report(brun, "ready", out)
-            if name == "relax":
-                self._gaze_relax(char, brun)
-        if name == "end":
-            self._finish_behaviour(char, brun)
-        self._report(brun, name, out)
-
-    def _on_block_end(self, run: BlockRun, out: list[Feedback]) -> None:
-        if run.state != RUNNING:
-            return
-        char = self._chars[run.character]
-        for brun in run.behaviours:
-            if brun.state not in (DONE, DROPPED):
-                self._finish_behaviour(char, brun)
-        run.state = DONE
-        char.blocks.remove(run)
-        out.append(fb.block_end(run.character, run.id, self.time, "complete"))
-        for waiting in [b for b in char.blocks if b.state == PENDING]:
-            waiting.waits_for.discard(run)
-            if not waiting.waits_for:
-                self._start_block(waiting, out)
-
-    def _interrupt_block(
-        self, char: Character, run: BlockRun, out: list[Feedback], *, fade: bool
-    ) -> None:
-        if run.state == RUNNING:
-            for brun in run.behaviours:
-                if brun.state == RUNNING:
-                    self._interrupt_behaviour(char, brun, fade)
-                brun.state = DONE
-        run.state = DONE
-        char.blocks.remove(run)
-        out.append(fb.block_end(char.name, run.id, self.time, "interrupted"))
-
-    def _report(self, brun: BehaviourRun, name: str, out: list[Feedback]) -> None:
-        if name in brun.reported or name not in brun.behaviour.sync:
-            return
-        brun.reported.add(name)
-        run = brun.block
-        local = (self.tick_index - run.start_tick) / self.rate
-        out.append(fb.sync(run.character, run.id, brun.behaviour.id, name, local, self.time))
-
-    def _warn_dropped(
-        self, char: Character, brun: BehaviourRun, type_: str, text: str, out: list[Feedback]
-    ) -> None:
-        run = brun.block
-        ident = f"{run.id}:{brun.behaviour.id}"
-        out.append(fb.warning(char.name, type_, ident, f"{text}; behaviour dropped", run.id))
-
-    # ----- behaviours ---------------------------------------------------------------------
-
-    def _gaze_start(self, char: Character, brun: BehaviourRun, out: list[Feedback]) -> bool:
-        spec = brun.behaviour.gaze
-        group, row = char.group, char.row
-        slot = char.handles.get(spec.handle) if spec.handle else None
-        target = None
-        if spec.target is not None:
-            target, problem = self._resolve_target(spec.target)
-            if target is None:
-                self._warn_dropped(char, brun, "NO_SUCH_TARGET", problem, out)
-                return False
-        elif slot is None:
-            problem = f"gaze {brun.behaviour.id} has no target"
-            if spec.handle:
-                problem += f" and handle {spec.handle!r} names no running gaze of {char.name}"
-            self._warn_dropped(char, brun, "NO_SUCH_TARGET", problem, out)
-            return False
-        try:
-            params = retarget_params(slot.params, spec) if slot else gaze_params(spec)
-        except ValueError as err:
-            self._warn_dropped(char, brun, "CANNOT_CREATE_BEHAVIOR", str(err), out)
-            return False
-        if slot is not None:
-            group.rig.update(row, slot.layer, params)
-            if spec.fade_in:
-                group.rig.fade(row, slot.layer, to=1.0, seconds=spec.fade_in)
-            elif spec.fade_out:
-                group.rig.fade(row, slot.layer, to=0.0, seconds=spec.fade_out)
-            if slot.owner is not None:
-                slot.owner.layer = None
-            if slot.rest:
-                slot.rest = spec.permanent
-            slot.params = params
-        else:
-            layer = self._free_layer(char)
-            if layer is None:
-                text = (
-                    f"{char.name} already runs max_controllers={self.max_controllers} gaze "
-                    "controllers"
-                )
-                self._warn_dropped(char, brun, "CANNOT_CREATE_BEHAVIOR", text, out)
-                return False
-            self._order += 1
-            group.rig.start(row, layer, params, order=self._order, fade_in=spec.fade_in or 0.0)
-            slot = Slot(layer, params, None, handle=spec.handle)
-            char.slots[layer] = slot
-            if spec.handle:
-                char.handles[spec.handle] = slot
-        slot.owner = brun
-        brun.layer = slot.layer
-        if target is not None:
-            self._aim(group, row, slot.layer, target)
-        group.awaiting[row, slot.layer] = brun.behaviour.kind == "gaze"
-        return True
-
-    def _gaze_relax(self, char: Character, brun: BehaviourRun) -> None:
-        slot = self._owned_slot(char, brun)
-        if slot is None:
-            return
-        char.group.awaiting[char.row, slot.layer] = False
-        spec, sync = brun.behaviour.gaze, brun.behaviour.sync
-        if spec.permanent:
-            return
-        seconds = spec.fade_out or (sync.get("end", 0.0) - sync.get("relax", 0.0))
-        if seconds > 0:
-            char.group.rig.fade(char.row, slot.layer, to=0.0, seconds=seconds)
-
-    def _finish_behaviour(self, char: Character, brun: BehaviourRun) -> None:
-        brun.state = DONE
-        if brun.head is not None:
-            char.heads.remove(brun.head)
-            brun.head = None
-        slot = self._owned_slot(char, brun)
-        if slot is None:
-            return
-        char.group.awaiting[char.row, slot.layer] = False
-        slot.owner = None
-        brun.layer = None
-        if brun.behaviour.gaze.permanent:
-            slot.rest = True
-            for other in [s for s in char.slots.values() if s.rest and s is not slot]:
-                if covers(slot.params, other.params):
-                    self._stop_slot(char, other)
-        else:
-            self._stop_slot(char, slot)
-
-    def _interrupt_behaviour(self, char: Character, brun: BehaviourRun, fade: bool) -> None:
-        if brun.head is not None:
-            char.heads.interrupt(brun.head, self.time)
-            self._events.push(
-                self.tick_index + math.ceil(HEAD_FADE_S * self.rate),
-                RANK_RELEASE,
-                "release_head",
-                (char, brun.head),
-            )
-            brun.head = None
-        slot = self._owned_slot(char, brun)
-        if slot is None:
-            return
-        char.group.awaiting[char.row, slot.layer] = False
-        slot.owner = None
-        brun.layer = None
-        if not fade:
-            self._stop_slot(char, slot)
-            return
-        slot.releasing = True
-        if slot.handle:
-            char.handles.pop(slot.handle, None)
-        char.group.rig.fade(char.row, slot.layer, to=0.0, seconds=GAZE_INTERRUPT_FADE_S)
-        self._events.push(
-            self.tick_index + math.ceil(GAZE_INTERRUPT_FADE_S * self.rate),
-            RANK_RELEASE,
-            "release_slot",
-            (char, slot),
-        )
-
-    def _on_release_slot(self, char: Character, slot: Slot) -> None:
-        if self._chars.get(char.name) is char and char.slots.get(slot.layer) is slot:
-            self._stop_slot(char, slot)
-
-    def _head_start(self, char: Character, brun: BehaviourRun) -> None:
-        spec, sync = brun.behaviour.head, brun.behaviour.sync
-        t0 = brun.block.start_tick / self.rate
-        start = t0 + sync.get("start", 0.0)
-        end = t0 + sync.get("end", sync.get("start", 0.0))
-        stroke = t0 + sync.get("stroke", (sync.get("start", 0.0) + sync.get("end", 0.0)) / 2)
-        brun.head = char.heads.start(
-            char.row, spec.lexeme, start, end, stroke, spec.repetition, spec.amount
-        )
-
-    # ----- slots and targets --------------------------------------------------------------
-
-    def _owned_slot(self, char: Character, brun: BehaviourRun) -> Slot | None:
-        slot = char.slots.get(brun.layer) if brun.layer is not None else None
-        return slot if slot is not None and slot.owner is brun else None
-
-    def _free_layer(self, char: Character) -> int | None:
-        for layer in range(self.max_controllers):
-            if layer not in char.slots:
-                return layer
-        releasing = [s for s in char.slots.values() if s.releasing]
-        if releasing:
-            self._stop_slot(char, releasing[0])
-            return releasing[0].layer
-        return None
-
-    def _stop_slot(self, char: Character, slot: Slot) -> None:
-        char.group.rig.stop(char.row, slot.layer)
-        char.group.kind[char.row, slot.layer] = targets.NONE
-        char.group.awaiting[char.row, slot.layer] = False
-        del char.slots[slot.layer]
-        if slot.handle and char.handles.get(slot.handle) is slot:
-            del char.handles[slot.handle]
+    # ----- targets and stepping -----------------------------------------------------------
 
     def _resolve_target(self, spec: object) -> tuple[tuple | None, str]:
         """(kind, point, source, row, joint_a, joint_b) of a BML target, or (None, problem)."""
@@ -626,16 +337,6 @@ class World:
         shown = f"{name}:{joint}" if joint else name
         known = sorted(self._chars) + sorted(self._pawns.rows)
         return None, f"no character or pawn named {shown!r}; known: {', '.join(known) or 'none'}"
-
-    def _aim(self, group: RigGroup, row: int, layer: int, target: tuple) -> None:
-        kind, point, source, ref_row, a, b = target
-        group.kind[row, layer] = kind
-        if point is not None:
-            group.point[row, layer] = point
-        group.ref_source[row, layer] = source
-        group.ref_row[row, layer] = ref_row
-        group.ref_a[row, layer] = a
-        group.ref_b[row, layer] = b
 
     def _joint_table(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(table (T, 3), offsets (S,), widths (S,)) of pawns then every rig's joints."""
@@ -669,15 +370,14 @@ class World:
     def _step_rigs(self) -> None:
         table, offsets, widths = self._joint_table()
         dt = 1.0 / self.rate
-        for group, heads in zip(self._groups, self._heads, strict=True):
+        for group in self._groups:
             if group.members == 0:
                 continue
             referenced = targets.gather_points(
                 table, offsets, widths, group.ref_source, group.ref_row, group.ref_a, group.ref_b
             )
             aims, is_direction = targets.resolve(group.kind, group.point, referenced)
-            additive = heads.additive(self.time, group.capacity, group.neck_chain, group.joints)
-            group.step(dt, aims, is_direction, additive)
+            group.step(dt, self.time, aims, is_direction)
 
     def _report_acquired(self, out: list[Feedback]) -> None:
         for group in self._groups:
@@ -689,7 +389,7 @@ class World:
                 char = self._by_row[(group.source, int(row))]
                 slot = char.slots.get(int(layer))
                 if slot is not None and slot.owner is not None:
-                    self._report(slot.owner, "ready", out)
+                    self._director.report(slot.owner, "ready", self.tick_index, out)
 
     # ----- helpers --------------------------------------------------------------------------
 
@@ -730,7 +430,6 @@ class World:
         if group is None:
             group = RigGroup(len(self._groups) + 1, skeleton, self.max_controllers)
             self._groups.append(group)
-            self._heads.append(HeadMovements())
             self._group_of_key[key] = group
         return group
 

@@ -128,7 +128,7 @@ class RealizerServer:
         self._tick_task: asyncio.Task[None] | None = None
         self._schedule: TickSchedule | None = None
         self._tick_ms: deque[float] = deque(maxlen=600)
-        self.frames_dropped_clients = 0
+        self.dropped_clients = 0
         self.port: int | None = None
         self._stopped = False
         if config.demo:
@@ -228,7 +228,8 @@ class RealizerServer:
         encoder = streams.FrameEncoder(snapshot, self._schema.current)
         for client in list(self.clients.values()):
             if client.outbox.check_stuck():
-                self.frames_dropped_clients += 1
+                self.dropped_clients += 1
+            if client.outbox.closed:
                 continue
             sub = client.subscription
             if sub is None or sub.frames == "none":
@@ -322,7 +323,7 @@ class RealizerServer:
             "clients": len(self.clients),
             "overruns": self._schedule.overruns if self._schedule else 0,
             "skipped_ticks": self._schedule.skipped if self._schedule else 0,
-            "dropped_clients": self.frames_dropped_clients,
+            "dropped_clients": self.dropped_clients,
             "tick_ms": {
                 "p50": round(float(np.percentile(ticks, 50)), 4),
                 "p99": round(float(np.percentile(ticks, 99)), 4),
@@ -568,18 +569,28 @@ class RealizerServer:
 
     def _handle_vh(self, client: Client, line: str) -> None:
         if line.startswith("vrExpress "):
-            speaker, msg_id, bml = self._nvbg_engine().vrexpress(line)
-            request = vhmsg.VHRequest(speaker, msg_id, bml)
+            engine = self._nvbg_engine()
+            from bml.nvbg import NVBGError
+
+            try:
+                speaker, msg_id, bml = engine.vrexpress(line)
+            except NVBGError as exc:
+                raise protocol.ProtocolError("bad_nvbg", str(exc)) from None
         else:
             try:
-                request = vhmsg.parse_request(line)
+                speaker, msg_id, xml = vhmsg.parse_header(line)
             except vhmsg.VHMessageError as exc:
                 raise protocol.ProtocolError("bad_message", str(exc)) from None
-        origin = Origin(client, "vh", agent=request.agent, msg_id=request.msg_id)
+            try:
+                bml = vhmsg.extract_bml(xml, msg_id)
+            except vhmsg.VHMessageError as exc:
+                client.outbox.send(vhmsg.ended(speaker, msg_id, "error", str(exc)))
+                return
+        origin = Origin(client, "vh", agent=speaker, msg_id=msg_id)
         try:
-            self._submit(client, request.bml, request.agent, origin)
+            self._submit(client, bml, speaker, origin)
         except protocol.ProtocolError as exc:
-            client.outbox.send(vhmsg.ended(request.agent, request.msg_id, "error", exc.message))
+            client.outbox.send(vhmsg.ended(speaker, msg_id, "error", exc.message))
 
     def _nvbg_engine(self) -> Any:
         if self._nvbg is None:

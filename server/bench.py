@@ -41,8 +41,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         bench_server.add_arguments(parser)
 
 
-def measure(n: int, skeleton: str = "smartbody", warmup: int = 10, seconds: float = 2.0) -> float:
-    """Median ms per tick of a rig with `n` characters each gazing at a moving target."""
+def measure(
+    n: int, skeleton: str = "smartbody", warmup: int = 10, seconds: float = 2.0
+) -> tuple[float, float]:
+    """Median (wall, CPU) ms per tick of a rig with `n` characters gazing at moving targets.
+
+    The CPU time of this process is reported beside the wall clock because on a shared
+    machine other processes stretch the wall clock but not the work done.
+    """
     from gaze import quat
     from gaze.engine import GazeRig
     from gaze.params import ControllerParams
@@ -63,7 +69,8 @@ def measure(n: int, skeleton: str = "smartbody", warmup: int = 10, seconds: floa
     is_dir = np.zeros((c, rig.layers), dtype=bool)
     phase = np.linspace(0.0, 2.0 * math.pi, c, endpoint=False)
     dt = 1.0 / 60.0
-    times: list[float] = []
+    wall: list[float] = []
+    cpu: list[float] = []
     tick = 0
     start = time.perf_counter()
     while tick < warmup + 15 or (time.perf_counter() - start < seconds and tick < warmup + 2000):
@@ -71,12 +78,13 @@ def measure(n: int, skeleton: str = "smartbody", warmup: int = 10, seconds: floa
         targets[:, 0, 0] = 2.0 * np.sin(a)
         targets[:, 0, 1] = 1.6 + 0.3 * np.sin(2.0 * a)
         targets[:, 0, 2] = 1.0 + np.cos(a)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         rig.step(dt, root_pos, root_rot, base, targets, is_dir)
         if tick >= warmup:
-            times.append((time.perf_counter() - t0) * 1000.0)
+            wall.append((time.perf_counter() - t0) * 1000.0)
+            cpu.append((time.process_time() - c0) * 1000.0)
         tick += 1
-    return statistics.median(times)
+    return statistics.median(wall), statistics.median(cpu)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -90,12 +98,14 @@ def run(args: argparse.Namespace) -> int:
         print("error: --sizes must all be >= 1")
         return 2
     print(f"gaze engine, skeleton {args.skeleton}, all keys, moving target; median of ticks")
-    print(f"{'characters':>10}  {'ms/tick':>9}  {'us/char':>8}  {'60 Hz frame':>11}")
+    print(f"{'characters':>10}  {'ms/tick':>9}  {'cpu ms':>8}  {'us/char':>8}  {'60 Hz frame':>11}")
     results = {}
     for n in sizes:
-        ms = measure(n, args.skeleton, args.warmup, args.seconds)
+        ms, cpu = measure(n, args.skeleton, args.warmup, args.seconds)
         results[n] = ms
-        print(f"{n:>10}  {ms:>9.3f}  {1000.0 * ms / n:>8.2f}  {100.0 * ms / FRAME_MS:>10.1f}%")
-    ms_1000 = results[1000] if 1000 in results else measure(1000, args.skeleton, args.warmup)
-    print(f"1000 characters: {ms_1000:.3f} ms/tick")
+        share = 100.0 * ms / FRAME_MS
+        print(f"{n:>10}  {ms:>9.3f}  {cpu:>8.3f}  {1000.0 * ms / n:>8.2f}  {share:>10.1f}%")
+    if 1000 not in results:
+        results[1000] = measure(1000, args.skeleton, args.warmup, args.seconds)[0]
+    print(f"1000 characters: {results[1000]:.3f} ms/tick")
     return 0

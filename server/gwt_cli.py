@@ -23,6 +23,7 @@ from gaze import gwt, quat
 from gaze.gwt import GWTError
 from gaze.keys import Key
 from gaze.skeleton import PRESETS, Skeleton, forward_kinematics
+from realizer import bvh
 
 RULES_DIR = Path(nvbg_xslt.__file__).resolve().parent
 SHIFTS_DIR = RULES_DIR / "shifts"
@@ -34,8 +35,8 @@ TABLE3: Mapping[str, tuple[str, ...]] = {
     "velocity": ("fast", "neutral", "slow"),
 }
 TABLE_KEYS: tuple[str, ...] = ("HEAD", "CHEST", "BACK")
-# Which key's top joint stands for each recorded segment (paper §4.2.3).
-SEGMENT_JOINTS: Mapping[str, Key] = {"head": Key.HEAD, "shoulders": Key.CHEST, "torso": Key.BACK}
+# A recorded segment's curves are the orientation of its key's top joint (paper §4.2.3).
+SEGMENT_JOINTS: Mapping[str, Key] = {seg: Key[key] for seg, key in gwt.SEGMENT_KEYS.items()}
 
 
 def load_json(path: Path) -> object:
@@ -57,8 +58,6 @@ def load_recording(path: Path, character: str | None = None) -> gwt.Shift:
     if suffix == ".json":
         return gwt.shift_from_json(load_json(path))
     if suffix == ".bvh":
-        from realizer import bvh
-
         try:
             motion = bvh.read(path)
         except bvh.BVHError as exc:

@@ -307,14 +307,15 @@ class Outbox:
         self._idle.clear()
 
     def check_stuck(self) -> bool:
-        """Drops the client if one send has been blocked too long; True if it was dropped."""
+        """Drops the client if one send has been blocked too long; True if dropped by this call."""
         if (
             not self.closed
             and self._sending_since is not None
             and self._clock() - self._sending_since > self._stuck_seconds
         ):
             self.drop(f"not reading: a send stayed blocked for over {self._stuck_seconds:g} s")
-        return self.dropped_reason is not None
+            return True
+        return False
 
     def drop(self, reason: str) -> None:
         """Aborts the connection at once: closing politely would wait on its full buffer."""

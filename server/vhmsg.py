@@ -44,23 +44,28 @@ def is_vh_line(text: str) -> bool:
 
 def parse_request(line: str) -> VHRequest:
     """A `vrSpeak` or `vrAgentBML ... request` line -> the agent, msgId and the BML block text."""
+    agent, msg_id, xml = parse_header(line)
+    return VHRequest(agent, msg_id, extract_bml(xml, msg_id))
+
+
+def parse_header(line: str) -> tuple[str, str, str]:
+    """(agent, msgId, xml payload) of a `vrSpeak` or `vrAgentBML ... request` line."""
     kind, _, rest = line.partition(" ")
     if kind == "vrSpeak":
         parts = rest.split(None, 3)
         if len(parts) < 4:
             raise VHMessageError("expected 'vrSpeak <agent> <addressee> <msgId> <xml>'")
         agent, _addressee, msg_id, xml = parts
-    elif kind == "vrAgentBML":
+        return agent, msg_id, xml
+    if kind == "vrAgentBML":
         head, sep, xml = rest.partition(" request ")
         words = head.split()
         if not sep or len(words) not in (2, 3):
             raise VHMessageError(
                 "expected 'vrAgentBML <agent> [<recipient>] <msgId> request <xml>'"
             )
-        agent, msg_id = words[0], words[-1]
-    else:
-        raise VHMessageError(f"expected a vrSpeak or vrAgentBML line, got {kind!r}")
-    return VHRequest(agent, msg_id, extract_bml(xml, msg_id))
+        return words[0], words[-1], xml
+    raise VHMessageError(f"expected a vrSpeak or vrAgentBML line, got {kind!r}")
 
 
 def extract_bml(xml: str, block_id: str) -> str:

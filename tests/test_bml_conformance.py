@@ -217,3 +217,28 @@ def test_speech_gestures_shifted_so_nothing_is_negative(conformance_dir: Path) -
     speech = beh(block, "welkom")
     assert speech.sync["start"] == pytest.approx(2, abs=EPS)
     assert speech.sync["deicticheart1"] == pytest.approx(2, abs=EPS)
+
+
+@pytest.mark.parametrize("folder", ["asap", "bmlt", "bmlis", "murml"])
+def test_extension_cases_parse_with_only_support_warnings(
+    conformance_dir: Path, folder: str
+) -> None:
+    # AsapRealizer's extensions (BMLA, BMLT, BMLIS, MURML) are not performed: each use is a
+    # "not supported" warning, and whatever core behaviour the document holds still runs.
+    support = {
+        "CUSTOM_ATTRIBUTE_NOT_SUPPORTED",
+        "CUSTOM_BEHAVIOUR_NOT_SUPPORTED",
+        BEHAVIOR_TYPE_NOT_SUPPORTED,
+    }
+    files = sorted((conformance_dir / folder).rglob("*.xml"))
+    assert files
+    for path in files:
+        block = parse_block(path.read_bytes())
+        assert {w.type for w in block.warnings} <= support, (path.name, block.warnings)
+        assert_in_order(block)
+
+
+def test_bmlis_speech_retime(conformance_dir: Path) -> None:
+    block = parse_block((conformance_dir / "bmlis" / "speech_retime.xml").read_bytes())
+    speech = beh(block, "speech1")
+    assert speech.sync == {"start": 0.5, "s1": 1.0, "end": 2.0}

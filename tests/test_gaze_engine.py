@@ -373,3 +373,27 @@ def test_blend_weight_mixes_with_the_underlying_pose() -> None:
         scene.targets[0, 0] = target
         out[blend] = quat.angle(scene.run(3.0)[0, head])
     assert out[0.5] == pytest.approx(0.5 * out[1.0], rel=0.15)
+
+
+def test_moving_the_character_carries_its_gaze_along() -> None:
+    """Root and target moved together: the pose does not change and the eyes stay on it."""
+    scene = Scene()
+    scene.rig.start(0, 0, ControllerParams(), order=0)
+    scene.targets[0, 0] = _point(30, 5, 2.0, 1.6)
+    before = scene.run(3.0)[0].copy()
+    turn = Rotation.from_euler("y", -100, degrees=True)
+    scene.root_pos[0] = [20.0, 0.0, 7.0]
+    scene.root_rot[0] = turn.as_quat()
+    scene.targets[0, 0] = scene.root_pos[0] + turn.apply(scene.targets[0, 0])
+    after = scene.step(1.0 / 60.0)[0]
+    assert np.all(np.degrees(quat.angle_between(before, after)) < 0.05)
+    assert np.all(scene.eye_errors() < 0.5)
+
+
+def test_a_new_character_placed_away_from_the_origin_gazes_from_its_place() -> None:
+    scene = Scene()
+    scene.root_pos[0] = [-8.0, 0.0, 3.0]
+    scene.rig.start(0, 0, ControllerParams(low=Key.EYES), order=0)
+    scene.targets[0, 0] = scene.root_pos[0] + _point(0, 0, 2.0, 1.607)
+    scene.step(1.0 / 60.0)
+    assert np.all(scene.eye_errors() < 0.5)  # no tick spent aiming from the origin

@@ -194,11 +194,11 @@ def test_update_keeps_the_motion_state() -> None:
     scene.run(1.0)
     eyes_before = scene.rig.world_rot[0, list(scene.sk.eyes)].copy()
     scene.rig.update(0, 0, ControllerParams(low=Key.HEAD, head_speed=50.0))
-    scene.step(1.0 / 60.0)
+    pose = scene.step(1.0 / 60.0)
     eyes_after = scene.rig.world_rot[0, list(scene.sk.eyes)]
     assert np.all(np.degrees(quat.angle_between(eyes_before, eyes_after)) < 1.0)  # no jump
     head = scene.sk.index("skullbase")
-    first = quat.angle(scene.rig._local[0, head])
+    first = quat.angle(pose[0, head])
     assert 0.0 < first <= math.radians(50.0 / 60.0) + 1e-9  # the head starts at its new speed
     with pytest.raises(ValueError, match="not running"):
         scene.rig.update(0, 1, ControllerParams())

@@ -78,7 +78,7 @@ def test_angles_match_scipy(a: np.ndarray, b: np.ndarray) -> None:
 @settings(max_examples=60, deadline=None)
 @given(vec, st.floats(-6, 6))
 def test_axis_angle_and_power(axis: np.ndarray, ang: float) -> None:
-    if np.linalg.norm(axis) < 1e-3:
+    if np.linalg.norm(axis) <= quat.EPS:
         assert _same_rotation(quat.from_axis_angle(axis, ang), quat.identity())
         return
     q = quat.from_axis_angle(axis, ang)
@@ -103,6 +103,20 @@ def test_between_opposite_turns_about_vertical() -> None:
     assert np.all(np.isfinite(q))
     np.testing.assert_allclose(quat.rotate(q, [0.0, 0.0, 1.0]), [0.0, 0.0, -1.0], atol=1e-9)
     assert abs(q[1]) == pytest.approx(1.0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(unit, unit, st.floats(0, 1))
+def test_fast_slerp_is_close_to_slerp(a: np.ndarray, b: np.ndarray, t: float) -> None:
+    a, b = quat.normalize(a), quat.normalize(b)
+    exact = quat.slerp(a, b, t)
+    assert quat.angle_between(quat.fast_slerp(a, b, np.float64(t)), exact) < 2e-3
+    b_pos = np.where(b[3] < 0, -b, b)
+    power = quat.fast_power(b_pos, np.float64(t))
+    assert quat.angle_between(power, quat.slerp(quat.identity(), b_pos, t)) < 2e-3
+    for t_exact in (0.0, 0.5, 1.0):
+        got = quat.fast_slerp(a, b, np.float64(t_exact))
+        assert quat.angle_between(got, quat.slerp(a, b, t_exact)) < 1e-7
 
 
 def test_degenerate_inputs_are_finite() -> None:

@@ -116,7 +116,7 @@ def test_spines_of_2_and_7_joints_work_through_the_keys(n_spine: int) -> None:
     for e in sk.eyes:
         fwd = quat.rotate(rig.world_rot[0, e], Z)
         way = np.array([0.5, 1.5, 2.0]) - rig.world_pos[0, e]
-        assert math.degrees(math.acos(fwd @ way / np.linalg.norm(way))) < 0.5
+        assert math.degrees(math.acos(min(1.0, fwd @ way / np.linalg.norm(way)))) < 0.5
 
 
 def test_rest_rotations_do_not_change_the_motion() -> None:
@@ -197,3 +197,23 @@ def test_forward_kinematics_matches_scipy() -> None:
             world[k] = pr * Rotation.from_quat(local[c, k])
             np.testing.assert_allclose(pos[c, k], wpos[k], atol=1e-12)
             assert abs(abs(np.dot(rot[c, k], world[k].as_quat())) - 1) < 1e-12
+
+
+def test_key_values_read_back_from_the_joints() -> None:
+    sk = Skeleton.from_json(_chain(7))  # BACK has 3 joints, CHEST 4
+    rig = GazeRig(sk, layers=1, capacity=1)
+    rig.add_character()
+    limits = {Key.BACK: Limits(pitch_up=12.0, heading=27.0), Key.CHEST: Limits(roll=8.0)}
+    rig.start(0, 0, ControllerParams(limits=limits, blend={"CHEST": 0.4}), order=0)
+    values = rig.key_values(0, 0)
+    assert values[Key.BACK]["limits"] == pytest.approx((12.0, 15.0, 27.0, 10.0))
+    assert values[Key.CHEST]["limits"] == pytest.approx((6.0, 6.0, 15.0, 8.0))
+    assert values[Key.EYES]["limits"] == pytest.approx((35.0, 35.0, 40.0, 0.0))
+    assert values[Key.CHEST]["blend"] == pytest.approx(0.4)
+    assert values[Key.NECK]["smoothing"] == pytest.approx(0.1)
+    # Chain: 7 spine + neck + head below the eyes (index 9): weights 1/10 ... 1/2, eyes 1.
+    assert values[Key.BACK]["task_weight"] == pytest.approx((1 / 10 + 1 / 9 + 1 / 8) / 3)
+    assert values[Key.EYES]["task_weight"] == 1.0
+    assert values[Key.EYES]["speed"] == pytest.approx(1000.0)
+    total = sum(1 / (10 - i) for i in range(9))
+    assert values[Key.HEAD]["speed"] == pytest.approx(180.0 * (1 / 2) / total)

@@ -181,6 +181,19 @@ def test_keyframes_refuse_a_still_recording() -> None:
         gwt.keyframe_indices(np.zeros((10, 2)))
 
 
+def test_keyframes_of_a_jump_still_get_one_frame_each() -> None:
+    jump = np.array([0.0, 0.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0])[:, None]
+    idx = gwt.keyframe_indices(jump)
+    assert idx.tolist() == [0, 2, 3, 4, 5, 6, 7]
+    with pytest.raises(GWTError, match="too short"):
+        gwt.keyframe_indices(jump[:4])
+
+
+def test_velocity_factor_refuses_scales_that_are_not_positive() -> None:
+    with pytest.raises(GWTError, match="> 0"):
+        gwt.velocity_factor(np.array([0.0, 0.0]))
+
+
 def test_json_round_trip_and_c0_is_null() -> None:
     t = gwt.derive(NEUTRAL, BOWED, name="bowed")
     obj = gwt.gwt_to_json(t)

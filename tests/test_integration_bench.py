@@ -11,7 +11,7 @@ from server import bench_server
 
 
 async def test_latency_takes_one_sample_per_character() -> None:
-    async with running_server(time_scale=1.0) as srv:
+    async with running_server() as srv:
         assert srv.port is not None
         result = await bench_server.measure_latency(srv.port, characters=3, subscribers=2)
     assert len(result.samples_ms) == 3
@@ -21,7 +21,7 @@ async def test_latency_takes_one_sample_per_character() -> None:
 
 
 async def test_fanout_reports_ticks_and_every_subscribers_rate() -> None:
-    async with running_server(time_scale=1.0) as srv:
+    async with running_server() as srv:
         assert srv.port is not None
         result = await bench_server.measure_fanout(
             srv.port, characters=4, subscribers=2, seconds=0.5

@@ -13,7 +13,7 @@ from collections.abc import AsyncIterator
 from pathlib import Path
 
 import pytest
-from test_integration_harness import PATIENCE, Peer, running_server, url_of
+from test_integration_harness import FAST, PATIENCE, Peer, running_server, url_of
 
 from server.app import RealizerServer
 from server.client import ClientError, send_bml
@@ -25,7 +25,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 async def server() -> AsyncIterator[RealizerServer]:
-    async with running_server() as srv:
+    async with running_server(time_scale=FAST) as srv:
         yield srv
 
 
@@ -37,13 +37,31 @@ def test_there_are_examples() -> None:
     assert len(EXAMPLES) >= 4
 
 
+async def _send_example(server: RealizerServer, path: Path, k: int) -> tuple[int, str]:
+    """Runs an example on a stand-in for Brad (same place), so that all run at once."""
+    peer = await Peer.connect(url_of(server))
+    name = f"brad{k}"
+    await peer.ok(type="character.create", name=name, position=[0.0, 0.0, 0.0])
+    out = io.StringIO()
+    code = await send_bml(url_of(server), _text(path), name, wait=True, out=out)
+    await peer.ok(type="character.remove", name=name)
+    await peer.close()
+    return code, out.getvalue()
+
+
+@pytest.fixture(scope="module")
+async def examples_run(server: RealizerServer) -> dict[str, asyncio.Task[tuple[int, str]]]:
+    return {
+        p.name: asyncio.create_task(_send_example(server, p, k)) for k, p in enumerate(EXAMPLES)
+    }
+
+
 @pytest.mark.parametrize("path", EXAMPLES, ids=[p.name for p in EXAMPLES])
 async def test_each_example_ends_complete_without_warnings(
-    server: RealizerServer, path: Path
+    examples_run: dict[str, asyncio.Task[tuple[int, str]]], path: Path
 ) -> None:
-    out = io.StringIO()
-    code = await send_bml(url_of(server), _text(path), None, wait=True, out=out)
-    printed = out.getvalue()
+    assert 'characterId="Brad"' in _text(path)  # works as is against the demo scene
+    code, printed = await examples_run[path.name]
     assert code == 0, printed
     assert "warningFeedback" not in printed, printed
     assert "ended: complete" in printed and ":end" in printed
@@ -100,22 +118,27 @@ async def test_sigterm_ends_running_blocks_then_the_process_exits() -> None:
         stderr=subprocess.PIPE,
     )
     assert proc.stderr is not None
-    port = None
-    async with asyncio.timeout(PATIENCE):
-        while port is None:
-            line = (await proc.stderr.readline()).decode()
-            assert line, "server exited before serving"
-            if "serving on ws://" in line:
-                port = int(line.split("serving on ws://")[1].split()[0].rsplit(":", 1)[1])
-    peer = await Peer.connect(f"ws://127.0.0.1:{port}/")
-    await peer.ok(
-        type="bml",
-        character="Brad",
-        bml='<bml id="forever"><gaze id="g" target="bluebox" start="0" end="600"/></bml>',
-    )
-    await peer.wait(lambda m: isinstance(m, dict) and m.get("kind") == "block_start")
-    proc.send_signal(signal.SIGTERM)
-    end = await peer.block_ended("Brad", "forever")
-    assert end.message["status"] == "interrupted"
-    assert await asyncio.wait_for(proc.wait(), PATIENCE) == 0
-    await peer.close()
+    try:
+        port = None
+        async with asyncio.timeout(PATIENCE):
+            while port is None:
+                line = (await proc.stderr.readline()).decode()
+                assert line, "server exited before serving"
+                if "serving on ws://" in line:
+                    port = int(line.split("serving on ws://")[1].split()[0].rsplit(":", 1)[1])
+        peer = await Peer.connect(f"ws://127.0.0.1:{port}/")
+        await peer.ok(
+            type="bml",
+            character="Brad",
+            bml='<bml id="forever"><gaze id="g" target="bluebox" start="0" end="600"/></bml>',
+        )
+        await peer.wait(lambda m: isinstance(m, dict) and m.get("kind") == "block_start")
+        proc.send_signal(signal.SIGTERM)
+        end = await peer.block_ended("Brad", "forever")
+        assert end.message["status"] == "interrupted"
+        assert await asyncio.wait_for(proc.wait(), PATIENCE) == 0
+        await peer.close()
+    finally:
+        if proc.returncode is None:
+            proc.kill()
+            await proc.wait()

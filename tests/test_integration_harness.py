@@ -23,15 +23,15 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus
 from server.app import RealizerServer, ServerConfig
 from server.streams import DecodedFrame, decode_binary
 
-FAST = 25.0  # simulated seconds per wall second asked of the tick loop
+FAST = 50.0  # simulated seconds per wall second asked of the tick loop (it runs flat out)
 PATIENCE = 60.0  # wall seconds before a wait is declared hung
 BML_NS = "http://www.bml-initiative.org/bml/bml-1.0"
 
 
 @contextlib.asynccontextmanager
 async def running_server(**options: Any) -> AsyncIterator[RealizerServer]:
-    """A RealizerServer on 127.0.0.1, port 0, stopped on exit."""
-    config = ServerConfig(port=0, time_scale=options.pop("time_scale", FAST), **options)
+    """A RealizerServer on 127.0.0.1, port 0, real time unless `time_scale` says, stopped on exit."""
+    config = ServerConfig(port=0, **options)
     server = RealizerServer(config)
     await server.start()
     try:
@@ -63,9 +63,13 @@ def parse_feedback(message: dict[str, Any]) -> FeedbackItem:
         value = root.get(name)
         return None if value is None else float(value)
 
+    ident = root.get("id", "")
+    if qname.localname == "predictionFeedback":  # the block's id is on its <bml> child
+        block = root.find(f"{{{BML_NS}}}bml")
+        ident = "" if block is None else block.get("id", "")
     return FeedbackItem(
         qname.localname,
-        root.get("id", ""),
+        ident,
         number("time"),
         number("globalTime"),
         root.get("type"),
@@ -401,7 +405,7 @@ async def test_origin_allow_list() -> None:
 
 
 async def test_shutdown_ends_running_blocks_as_interrupted() -> None:
-    async with running_server(time_scale=1.0) as srv:
+    async with running_server() as srv:
         p = await Peer.connect(url_of(srv))
         await p.ok(
             type="bml",

@@ -5,13 +5,14 @@ from __future__ import annotations
 
 import asyncio
 import math
+import socket
 from collections.abc import AsyncIterator
 from typing import Any
 
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
-from test_integration_harness import PATIENCE, Peer, running_server, url_of
+from test_integration_harness import FAST, PATIENCE, Peer, running_server, url_of
 from websockets.asyncio.client import connect
 
 from server import coords
@@ -25,7 +26,7 @@ PAWN = (0.6, 1.3, 2.0)  # ours: left of, slightly below eye level of and ahead o
 
 @pytest.fixture(scope="module")
 async def server() -> AsyncIterator[RealizerServer]:
-    async with running_server(stuck_seconds=1.0) as srv:
+    async with running_server(time_scale=FAST) as srv:
         yield srv
 
 
@@ -134,28 +135,51 @@ async def test_schema_follows_characters_coming_and_going(server: RealizerServer
     await peer.close()
 
 
+def fat_skeleton(leaves: int) -> dict[str, Any]:
+    """A gaze chain plus `leaves` extra joints: big frames for little engine work."""
+    chain = [
+        ("root", None, [0, 1, 0]),
+        ("back", "root", [0, 0.2, 0]),
+        ("chest", "back", [0, 0.2, 0]),
+        ("neck", "chest", [0, 0.2, 0]),
+        ("head", "neck", [0, 0.1, 0]),
+        ("eye_l", "head", [0.03, 0.05, 0.08]),
+        ("eye_r", "head", [-0.03, 0.05, 0.08]),
+    ]
+    joints = [{"name": n, "parent": p, "offset": o} for n, p, o in chain]
+    joints += [{"name": f"leaf{k}", "parent": "root", "offset": [0, 0, 0]} for k in range(leaves)]
+    keys = {"BACK": ["back"], "CHEST": ["chest"], "NECK": ["neck"], "HEAD": ["head"]}
+    return {"joints": joints, "keys": {**keys, "EYES": ["eye_l", "eye_r"]}}
+
+
 async def test_a_client_that_never_reads_slows_nobody_and_is_dropped() -> None:
-    async with running_server(stuck_seconds=0.5, demo=True) as srv:
+    async with running_server(stuck_seconds=0.5) as srv:
         driver = await Peer.connect(url_of(srv))
-        for k in range(60):  # ~12 kB binary frames: a stalled socket fills within a second
-            await driver.ok(type="character.create", name=f"crowd{k}", position=[k, 0, 9])
-        stalled = await connect(url_of(srv), compression=None, max_queue=1)
+        # ~32 kB binary frames fill a stalled socket's buffers within a second
+        await driver.ok(type="character.create", name="fat", skeleton=fat_skeleton(2000))
+        # A tiny receive window: the stalled socket fills within a few frames.
+        sock = socket.socket()
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 2048)
+        sock.setblocking(False)
+        await asyncio.get_running_loop().sock_connect(sock, ("127.0.0.1", srv.port))
+        stalled = await connect(url_of(srv), sock=sock, compression=None, max_queue=1)
         await stalled.send('{"type":"subscribe","frames":"binary"}')
         fast = await Peer.connect(url_of(srv))
         await fast.ok(type="subscribe", frames="binary")
         ticks = []
         async with asyncio.timeout(PATIENCE):
-            while srv.frames_dropped_clients == 0 or len(ticks) < 50:
+            while srv.dropped_clients == 0 or len(ticks) < 20:
                 seen = fast.frames_seen
                 frame = await fast.wait_frame(lambda f, s=seen: fast.frames_seen > s)
                 ticks.append(frame.tick)
+        # the fast client kept getting fresh frames all along
+        assert ticks == sorted(ticks) and len(set(ticks)) == len(ticks)
+        assert srv.dropped_clients >= 1
+        async with asyncio.timeout(PATIENCE):
+            while len(srv.clients) > 2:  # noqa: ASYNC110 - polls the server, not an event
                 await asyncio.sleep(0.01)
-        assert (
-            ticks == sorted(ticks) and len(set(ticks)) > 25
-        )  # the fast client kept getting frames
-        assert srv.frames_dropped_clients >= 1
-        await asyncio.wait_for(stalled.wait_closed(), PATIENCE)
         health = srv.health()
-        assert health["dropped_clients"] >= 1 and health["clients"] == 2
+        assert health["dropped_clients"] == 1 and health["clients"] == 2
+        stalled.transport.abort()  # it never reads, so it would not notice the drop for long
         await fast.close()
         await driver.close()

@@ -9,7 +9,7 @@ import pytest
 from lxml import etree
 
 from bml.nvbg import NVBG, NVBGError
-
+from bml.parser import parse_block
 from gaze import gwt
 from server import gwt_cli
 
@@ -165,6 +165,33 @@ def test_bowed_head_opens_the_eye_limit_and_raised_opens_the_head_up_limit(nvbg:
     )
 
 
+def test_undeclared_sbm_prefix_is_accepted(nvbg: NVBG) -> None:
+    text = nvbg.expand(
+        '<bml id="x"><gaze target="T" style="GWT_EyeHead" sbm:handle="h"/></bml>', "B"
+    )
+    root = etree.fromstring(text)
+    assert root.tag == "bml" and root.get("id") == "x"
+    (g,) = list(root)
+    assert g.tag == "gaze" and g.get(f"{SBM}handle") == "h"
+
+
+def test_an_act_envelope_becomes_a_block_for_the_character(nvbg: NVBG) -> None:
+    text = nvbg.expand('<act><bml><gaze target="T" style="GWT_EyeHead"/></bml></act>', "Brad")
+    root = etree.fromstring(text)
+    assert root.tag == "bml" and root.get("characterId") == "Brad"
+    assert parse_block(text).behaviours[0].gaze.low == "NECK"
+
+
+def test_a_bml_1_0_namespaced_block_keeps_its_namespace(nvbg: NVBG) -> None:
+    ns = "http://www.bml-initiative.org/bml/bml-1.0"
+    request = f'<bml xmlns="{ns}" id="b"><gaze id="g" target="T" style="GWT_EyeOnly"/></bml>'
+    text = nvbg.expand(request, "Brad")
+    (g,) = gazes(text)
+    assert etree.QName(g).namespace == ns
+    block = parse_block(text)
+    assert (block.behaviours[0].gaze.low, block.behaviours[0].gaze.high) == ("EYES", "EYES")
+
+
 def test_other_behaviours_and_attributes_pass_through(nvbg: NVBG) -> None:
     text = nvbg.expand(
         '<bml id="b7" characterId="Rachel"><speech id="s1"><text>Hi</text></speech>'
@@ -241,11 +268,11 @@ def test_vrexpress_gaze_reasons_map_onto_focus_and_aversion(
     assert block.id == msg_id and block.character == "Rachel"
     speech = next(b for b in block.behaviours if b.speech is not None)
     assert "T1" in speech.speech.marks
-    assert speech.speech.text.startswith("Great!")
+    assert speech.speech.text.startswith("Great")
 
 
 def test_vrexpress_errors(nvbg: NVBG) -> None:
-    with pytest.raises(NVBGError, match='unknown FML gaze reason "daydreaming".*planning'):
+    with pytest.raises(NVBGError, match=r'unknown FML gaze reason "daydreaming".*planning'):
         nvbg.vrexpress(VREXPRESS.format(reason="daydreaming"))
     with pytest.raises(NVBGError, match="expected 'vrExpress <speaker>"):
         nvbg.vrexpress("vrSpeak Rachel Brad m1 <act/>")

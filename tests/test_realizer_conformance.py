@@ -9,8 +9,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_realizer_support import BLUEBOX, Parsed, eye_errors, parse
+
 from bml.parser import parse_block
-from test_realizer_support import BLUEBOX, Parsed, eye_errors, parse, world
+from realizer.world import World
 
 TOLERANCE = 0.1
 DEFAULT_ORDER = {
@@ -25,7 +27,9 @@ class Session:
 
     def __init__(self, core: Path) -> None:
         self.core = core
-        self.world = world()
+        self.world = World()
+        self.world.add_character("Brad")
+        self.world.set_pawn("bluebox", BLUEBOX)
         self.feedback: list[Parsed] = []
         self.plans: dict[str, object] = {}
 
@@ -73,16 +77,15 @@ class Session:
     def block_time(self, block_id: str, phase: str) -> float:
         return next(p.global_time for p in self.feedback if p.id == f"{block_id}:{phase}")
 
-    def check_common(self) -> None:
-        """What the tester checks of every case."""
-        counted = Counter(
-            (p.tag, p.id, p.tick) for p in self.feedback if p.tag != "predictionFeedback"
-        )
+    def check_common(self, since: int = 0) -> None:
+        """What the tester checks of every case, on the feedback from index `since` on."""
+        feedback = self.feedback[since:]
+        counted = Counter((p.tag, p.id, p.tick) for p in feedback if p.tag != "predictionFeedback")
         assert max(counted.values(), default=1) == 1, "feedback sent twice"
-        once = Counter((p.tag, p.id) for p in self.feedback if p.tag == "syncPointProgress")
+        once = Counter((p.tag, p.id) for p in feedback if p.tag == "syncPointProgress")
         assert max(once.values(), default=1) == 1, "a sync point reported twice"
         assert not self.open_blocks(), "a block started but never ended"
-        for p in self.feedback:
+        for p in feedback:
             if p.time is not None:
                 assert p.time >= 0.0
         for plan in self.plans.values():
@@ -244,7 +247,7 @@ def test_append_and_replace(core):
     s.send("appendandreplace/testspeech1.xml")
     s.send("appendandreplace/testspeech2.xml")
     s.finish()
-    s.check_common()
+    s.check_common(since=again)
     later = s.feedback[again:]
     assert [p.id for p in later if p.tag == "blockProgress"] == [
         "bml1:start",

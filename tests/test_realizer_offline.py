@@ -95,3 +95,41 @@ def test_bad_scenes_are_named(scene, words):
 def test_bad_durations_are_named():
     with pytest.raises(WorldError, match="seconds"):
         offline.render(DEMO_SCENE, [], float("nan"))
+
+
+def test_the_render_command_defaults_to_the_only_character(tmp_path):
+    scene = tmp_path / "scene.json"
+    scene.write_text(
+        json.dumps(
+            {
+                "characters": [{"name": "Solo"}],
+                "pawns": [{"name": "bluebox", "position": [0.6, 1.4, 1.0]}],
+            }
+        )
+    )
+    bml = tmp_path / "gaze.xml"
+    bml.write_text(GAZE)
+    parser = argparse.ArgumentParser()
+    offline.add_arguments(parser)
+    out = tmp_path / "frames.jsonl"
+    feedback = tmp_path / "feedback.xml"
+    args = parser.parse_args(
+        [
+            str(scene),
+            "--bml",
+            str(bml),
+            "--seconds",
+            "0.5",
+            "--rate",
+            "30",
+            "--out",
+            str(out),
+            "--feedback",
+            str(feedback),
+        ]
+    )
+    assert offline.run(args) == 0
+    assert len(out.read_text().splitlines()) == 15
+    lines = feedback.read_text().splitlines()
+    assert 'id="b1:start"' in lines[0] and 'characterId="Solo"' in lines[0]
+    assert 'id="b1:end"' in lines[-1]

@@ -314,3 +314,70 @@ def test_a_handle_retargets_to_a_joint_of_another_skeleton():
     assert [p for p in feedback if p.tag == "warningFeedback"] == []
     pos, _ = world_joints(w, "Ann")
     assert np.all(eye_errors(w, "Brad", pos[w.skeleton("Ann").index("Head")]) < 1.0)
+
+
+def test_fade_in_ramps_a_new_gaze_up():
+    w = world()
+    w.submit_block(block("b1", gaze("g1", 0.0, 5.0, fade_in=1.0)), "Brad")
+    rig, row = w._chars["Brad"].group.rig, w._chars["Brad"].row
+    run(w, 0.5)
+    assert 0.3 < float(rig.weight[row].max()) < 0.7
+    run(w, 1.0)
+    assert float(rig.weight[row].max()) == 1.0
+
+
+def test_an_interrupted_nod_fades_out_instead_of_snapping():
+    w = world()
+    skull = w.skeleton("Brad").index("skullbase")
+    w.submit_block(block("b1", nod("n1", 0.0, 1.0)), "Brad")
+    run(w, 0.5)  # the middle of the nod: the head is down
+    down = quat.to_euler(world_joints(w, "Brad")[1][skull])[0]
+    assert down > 5.0
+    w.submit_block(block("b2", composition="REPLACE"), "Brad")
+    w.tick()
+    assert quat.to_euler(world_joints(w, "Brad")[1][skull])[0] > down / 2
+    run(w, 0.3)
+    assert abs(quat.to_euler(world_joints(w, "Brad")[1][skull])[0]) < 1e-6
+
+
+def test_a_gaze_shift_goes_under_a_running_gaze():
+    w = world()
+    w.set_pawn("right", RIGHTBOX)
+    w.submit_block(block("b1", gaze("g1", 0.0, 3.0, target="right", relax=2.5)), "Brad")
+    run(w, 1.0)
+    w.submit_block(block("b2", gaze("s1", 0.0, 0.5, kind="gazeShift")), "Brad")
+    run(w, 1.0)
+    assert np.all(eye_errors(w, "Brad", RIGHTBOX) < 1.0)  # the temporary gaze still on top
+    run(w, 1.5)
+    assert np.all(eye_errors(w, "Brad", BLUEBOX) < 1.0)  # then the new rest gaze shows
+
+
+def test_smartbody_handles_fade_a_persistent_gaze_out_and_back_in():
+    sbm = 'xmlns:sbm="http://ict.usc.edu"'
+    w = world()
+    rig, row = w._chars["Brad"].group.rig, w._chars["Brad"].row
+    w.submit_bml(f'<act><bml><gaze target="bluebox" sbm:handle="h" {sbm}/></bml></act>', "Brad")
+    run(w, 1.5)
+    assert np.all(eye_errors(w, "Brad", BLUEBOX) < 1.0)
+    w.submit_bml(f'<act><bml><gaze sbm:handle="h" sbm:fade-out="0.5" {sbm}/></bml></act>', "Brad")
+    run(w, 1.5)
+    assert float(rig.weight[row].max()) == 0.0
+    assert np.all(eye_errors(w, "Brad", BLUEBOX) > 10.0)  # back to the rest pose
+    w.submit_bml(f'<act><bml><gaze sbm:handle="h" sbm:fade-in="0.5" {sbm}/></bml></act>', "Brad")
+    feedback = run(w, 1.5)
+    assert [p for p in feedback if p.tag == "warningFeedback"] == []
+    assert np.all(eye_errors(w, "Brad", BLUEBOX) < 1.0)
+    assert int(rig.active[row].sum()) == 1
+
+
+def test_a_moving_character_is_tracked_and_moves_in_the_snapshot():
+    w = world()
+    w.submit_block(block("b1", gaze("g1", 0.0, 30.0, target="Rachel")), "Brad")
+    run(w, 1.0)
+    worst = 0.0
+    for k in range(60):
+        w.move_character("Rachel", position=(0.01 * k, 0.0, 2.0))
+        w.tick()
+        worst = max(worst, float(eye_errors(w, "Brad", mid_eye(w, "Rachel")).max()))
+    assert worst < 1.0
+    assert w.snapshot().positions[1] == pytest.approx([0.59, 0.0, 2.0])

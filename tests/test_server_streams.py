@@ -160,6 +160,7 @@ async def test_a_stuck_client_is_aborted() -> None:
     now[0] = 2.5
     assert box.check_stuck()
     assert conn.transport.aborted and box.closed
+    assert not box.check_stuck()  # dropped once, counted once
     assert "blocked for over 2 s" in (box.dropped_reason or "")
     box.send("ignored after the drop")
     await box.close()

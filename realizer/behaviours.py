@@ -1,0 +1,280 @@
+"""What behaviours do to a character's controllers when their sync points fall due.
+
+A gaze starts a controller slot (or, through `sbm:handle`, takes over a running one), fades
+it out between relax and end and stops it at end; a gazeShift's slot stays as part of the rest
+gaze, below every temporary gaze. A head behaviour adds a head movement for its span, a
+saccade behaviour "Eyes Alive" saccades over the gaze for its span. An
+interrupted behaviour fades out instead of snapping, and its slot is released afterwards.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+from . import feedback as fb
+from . import targets
+from .blocks import RANK_RELEASE, BehaviourRun, EventQueue
+from .characters import Character, Slot
+from .controllers import covers, gaze_params, retarget_params
+from .feedback import Feedback
+from .layers import INTERRUPT_FADE_S as HEAD_FADE_S
+from .saccades import seed_of
+
+# An interrupted gaze fades back to what lies under it over this long instead of snapping.
+GAZE_INTERRUPT_FADE_S = 0.3
+# gazeShifts (the rest gaze) sit below every temporary gaze, later shifts above earlier ones.
+REST_ORDER = -(2**40)
+
+Target = tuple  # (kind, point or None, source, row, joint_a, joint_b), see realizer.targets
+Resolver = Callable[[object], tuple[Target | None, str]]
+
+
+class Behaviours:
+    """Behaviour actions on characters' slots and head movements.
+
+    `resolve` turns a bml TargetSpec into a target tuple or (None, problem); deferred releases
+    go on `events` as ("release_slot", (character, slot)) and ("release_head", (character, id)).
+    """
+
+    def __init__(
+        self, events: EventQueue, rate: float, max_controllers: int, resolve: Resolver
+    ) -> None:
+        self._events = events
+        self._rate = rate
+        self._max_controllers = max_controllers
+        self._resolve = resolve
+        self._order = 0
+
+    def begin(self, char: Character, brun: BehaviourRun, out: list[Feedback]) -> bool:
+        """The behaviour's start: False (with a warning in `out`) when it had to be dropped."""
+        kind = brun.behaviour.kind
+        if kind in ("gaze", "gazeShift"):
+            return self._gaze_start(char, brun, out)
+        if kind == "head":
+            self._head_start(char, brun)
+        elif kind == "saccade":
+            self._saccade_start(char, brun, out)
+        return True
+
+    def relax(self, char: Character, brun: BehaviourRun) -> None:
+        """A gaze's relax: fade its slot out until its end (or over sbm:fade-out)."""
+        slot = owned_slot(char, brun)
+        if slot is None:
+            return
+        char.group.awaiting[char.row, slot.layer] = False
+        spec, sync = brun.behaviour.gaze, brun.behaviour.sync
+        if spec.permanent:
+            return
+        seconds = spec.fade_out or (sync.get("end", 0.0) - sync.get("relax", 0.0))
+        if seconds > 0:
+            char.group.rig.fade(char.row, slot.layer, to=0.0, seconds=seconds)
+
+    def finish(self, char: Character, brun: BehaviourRun) -> None:
+        """The behaviour's end: a gaze's slot stops (or joins the rest gaze), a head movement
+        ends."""
+        if brun.head is not None:
+            char.heads.remove(brun.head)
+            brun.head = None
+        if brun.saccade is not None:
+            char.saccades.remove(brun.saccade)
+            brun.saccade = None
+        slot = owned_slot(char, brun)
+        if slot is None:
+            return
+        char.group.awaiting[char.row, slot.layer] = False
+        slot.owner = None
+        brun.layer = None
+        if brun.behaviour.gaze.permanent:
+            slot.rest = True
+            for other in [s for s in char.slots.values() if s.rest and s is not slot]:
+                if covers(slot.params, other.params):
+                    stop_slot(char, other)
+        else:
+            stop_slot(char, slot)
+
+    def interrupt(self, char: Character, brun: BehaviourRun, tick: int, fade: bool) -> None:
+        """End a running behaviour early, fading its motion out (or at once, `fade` False);
+        saccades stop at once (the eyes go back to the target in one saccade's time or less)."""
+        if brun.saccade is not None:
+            char.saccades.remove(brun.saccade)
+            brun.saccade = None
+        if brun.head is not None:
+            if fade:
+                char.heads.interrupt(brun.head, tick / self._rate)
+                self._events.push(
+                    tick + math.ceil(HEAD_FADE_S * self._rate),
+                    RANK_RELEASE,
+                    "release_head",
+                    (char, brun.head),
+                )
+            else:
+                char.heads.remove(brun.head)
+            brun.head = None
+        slot = owned_slot(char, brun)
+        if slot is None:
+            return
+        char.group.awaiting[char.row, slot.layer] = False
+        slot.owner = None
+        brun.layer = None
+        if not fade:
+            stop_slot(char, slot)
+            return
+        slot.releasing = True
+        if slot.handle:
+            char.handles.pop(slot.handle, None)
+        char.group.rig.fade(char.row, slot.layer, to=0.0, seconds=GAZE_INTERRUPT_FADE_S)
+        self._events.push(
+            tick + math.ceil(GAZE_INTERRUPT_FADE_S * self._rate),
+            RANK_RELEASE,
+            "release_slot",
+            (char, slot),
+        )
+
+    def release(self, kind: str, payload: tuple, alive: Callable[[Character], bool]) -> None:
+        """A deferred release falling due; `alive` says whether the character still exists."""
+        char, item = payload
+        if not alive(char):
+            return
+        if kind == "release_head":
+            char.heads.remove(item)
+        elif char.slots.get(item.layer) is item:
+            stop_slot(char, item)
+
+    def _gaze_start(self, char: Character, brun: BehaviourRun, out: list[Feedback]) -> bool:
+        spec = brun.behaviour.gaze
+        group, row = char.group, char.row
+        slot = char.handles.get(spec.handle) if spec.handle else None
+        target = None
+        if spec.target is not None:
+            target, problem = self._resolve(spec.target)
+            if target is None:
+                _warn_dropped(char, brun, "NO_SUCH_TARGET", problem, out)
+                return False
+        elif slot is None:
+            problem = f"gaze {brun.behaviour.id} has no target"
+            if spec.handle:
+                problem += f" and handle {spec.handle!r} names no running gaze of {char.name}"
+            _warn_dropped(char, brun, "NO_SUCH_TARGET", problem, out)
+            return False
+        try:
+            params = retarget_params(slot.params, spec) if slot else gaze_params(spec)
+            if slot is not None:
+                group.rig.update(row, slot.layer, params)
+        except ValueError as err:
+            _warn_dropped(char, brun, "CANNOT_CREATE_BEHAVIOR", str(err), out)
+            return False
+        if slot is not None:
+            if spec.fade_in:
+                group.rig.fade(row, slot.layer, to=1.0, seconds=spec.fade_in)
+            elif spec.fade_out:
+                group.rig.fade(row, slot.layer, to=0.0, seconds=spec.fade_out)
+            if slot.owner is not None:
+                slot.owner.layer = None
+            if slot.rest:
+                slot.rest = spec.permanent
+            slot.params = params
+        else:
+            layer = self._free_layer(char)
+            if layer is None:
+                text = (
+                    f"{char.name} already runs max_controllers={self._max_controllers} gaze "
+                    "controllers"
+                )
+                _warn_dropped(char, brun, "CANNOT_CREATE_BEHAVIOR", text, out)
+                return False
+            self._order += 1
+            order = self._order + (REST_ORDER if spec.permanent else 0)
+            group.rig.start(row, layer, params, order=order, fade_in=spec.fade_in or 0.0)
+            slot = Slot(layer, params, None, handle=spec.handle)
+            char.slots[layer] = slot
+            if spec.handle:
+                char.handles[spec.handle] = slot
+        slot.owner = brun
+        brun.layer = slot.layer
+        if target is not None:
+            aim(char, slot.layer, target)
+        group.awaiting[row, slot.layer] = brun.behaviour.kind == "gaze"
+        return True
+
+    def _head_start(self, char: Character, brun: BehaviourRun) -> None:
+        spec, sync = brun.behaviour.head, brun.behaviour.sync
+        t0 = brun.block.start_tick / self._rate
+        start = sync.get("start", 0.0)
+        end = sync.get("end", start)
+        stroke = sync.get("stroke", (start + end) / 2)
+        brun.head = char.heads.start(
+            char.row, spec.lexeme, t0 + start, t0 + end, t0 + stroke, spec.repetition, spec.amount
+        )
+
+    def _saccade_start(self, char: Character, brun: BehaviourRun, out: list[Feedback]) -> None:
+        run, sync = brun.block, brun.behaviour.sync
+        t0 = run.start_tick / self._rate
+        start = sync.get("start", 0.0)
+        seed = seed_of(char.name, run.id, brun.behaviour.id, str(run.start_tick))
+        mode = brun.behaviour.saccade.mode if brun.behaviour.saccade else None
+        try:
+            brun.saccade = char.saccades.start(
+                char.row, mode, t0 + start, t0 + sync.get("end", start), seed
+            )
+        except ValueError as err:
+            text = f"{err}; using LISTEN"
+            out.append(
+                fb.warning(
+                    char.name,
+                    "CUSTOM_ATTRIBUTE_NOT_SUPPORTED",
+                    f"{run.id}:{brun.behaviour.id}",
+                    text,
+                    run.id,
+                )
+            )
+            brun.saccade = char.saccades.start(
+                char.row, "LISTEN", t0 + start, t0 + sync.get("end", start), seed
+            )
+
+    def _free_layer(self, char: Character) -> int | None:
+        for layer in range(self._max_controllers):
+            if layer not in char.slots:
+                return layer
+        releasing = [s for s in char.slots.values() if s.releasing]
+        if releasing:
+            stop_slot(char, releasing[0])
+            return releasing[0].layer
+        return None
+
+
+def owned_slot(char: Character, brun: BehaviourRun) -> Slot | None:
+    """The slot `brun` drives, or None (never had one, or a handle took it over)."""
+    slot = char.slots.get(brun.layer) if brun.layer is not None else None
+    return slot if slot is not None and slot.owner is brun else None
+
+
+def stop_slot(char: Character, slot: Slot) -> None:
+    """Turn a slot off now and forget it (and its handle)."""
+    char.group.rig.stop(char.row, slot.layer)
+    char.group.kind[char.row, slot.layer] = targets.NONE
+    char.group.awaiting[char.row, slot.layer] = False
+    del char.slots[slot.layer]
+    if slot.handle and char.handles.get(slot.handle) is slot:
+        del char.handles[slot.handle]
+
+
+def aim(char: Character, layer: int, target: Target) -> None:
+    """Point a slot at a target tuple (see realizer.targets)."""
+    group, row = char.group, char.row
+    kind, point, source, ref_row, a, b = target
+    group.kind[row, layer] = kind
+    if point is not None:
+        group.point[row, layer] = point
+    group.ref_source[row, layer] = source
+    group.ref_row[row, layer] = ref_row
+    group.ref_a[row, layer] = a
+    group.ref_b[row, layer] = b
+
+
+def _warn_dropped(
+    char: Character, brun: BehaviourRun, type_: str, text: str, out: list[Feedback]
+) -> None:
+    run = brun.block
+    ident = f"{run.id}:{brun.behaviour.id}"
+    out.append(fb.warning(char.name, type_, ident, f"{text}; behaviour dropped", run.id))

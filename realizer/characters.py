@@ -1,0 +1,40 @@
+"""What the world keeps per character: its rig row, controller slots, handles and blocks."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from gaze.params import ControllerParams
+
+from .blocks import BehaviourRun, BlockRun
+from .heads import HeadMovements
+from .rigs import RigGroup
+from .saccades import Saccades
+
+
+@dataclass(eq=False)
+class Slot:
+    """A controller layer of one character: who drives it and what it is for."""
+
+    layer: int
+    params: ControllerParams
+    owner: BehaviourRun | None
+    handle: str | None = None
+    rest: bool = False  # a gazeShift's slot: part of the character's rest gaze
+    releasing: bool = False  # fading out after an interruption
+
+
+@dataclass(eq=False)
+class Character:
+    """A character: row `row` of rig group `group`, with its group's head movements and
+    saccades, its controller slots, handles and blocks."""
+
+    name: str
+    group: RigGroup
+    heads: HeadMovements
+    saccades: Saccades
+    row: int
+    skeleton_name: str
+    slots: dict[int, Slot] = field(default_factory=dict)
+    handles: dict[str, Slot] = field(default_factory=dict)
+    blocks: list[BlockRun] = field(default_factory=list)  # pending and running, in order

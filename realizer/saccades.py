@@ -1,0 +1,170 @@
+"""Eye saccades (SmartBody `<saccade mode="LISTEN|TALK|THINK">`): the "Eyes Alive" model.
+
+While a saccade behaviour runs, the eyes alternate between mutual gaze (on the gaze target)
+and short looks away from it. Each look away has a random direction and magnitude from the
+statistics of Lee, Badler & Badler 2002, as shipped in SmartBody's me_ct_saccade.cpp
+(gaze-physiology.md §1.4); each move is a saccade whose duration follows the main sequence.
+A behaviour's whole schedule is drawn when it starts, from a seed fixed by its character,
+block and behaviour ids, so a render is repeatable. The offsets are added over the gaze
+output on the eye joints (the additive layer), so they ride on whatever the gaze does.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import zlib
+
+import numpy as np
+
+MODES = ("LISTEN", "TALK", "THINK")
+
+# Lee, Badler & Badler 2002 (SmartBody me_ct_saccade.cpp): share of saccades (%) per direction
+# bin 0, 45, ..., 315 degrees, read here in our polar convention (0 = UP, 90 = RIGHT).
+DIRECTION_PERCENT = np.array([15.54, 6.46, 17.69, 7.44, 16.80, 7.89, 20.38, 7.79])
+# Lee et al. 2002: magnitude A (deg) has occurrence P = 15.7 exp(-A / 6.9); clipped at 10 deg
+# listening, 12 deg talking/thinking; halved for up/down, x0.75 on the diagonals.
+MAGNITUDE_SCALE_DEG = 6.9
+MAGNITUDE_CAP_DEG = {"LISTEN": 10.0, "TALK": 12.0, "THINK": 12.0}
+BIN_CAP_FACTOR = np.array([0.5, 0.75, 1.0, 0.75, 0.5, 0.75, 1.0, 0.75])
+# Lee et al. 2002 gaze durations, mean and variance in frames of their 30 fps video:
+# (mutual, away). THINK looks away for the long spells and back briefly (a design choice:
+# the source's thinking values are ad hoc).
+FRAME_S = 1.0 / 30.0
+DURATIONS_FRAMES = {
+    "LISTEN": ((237.5, 47.1), (13.0, 7.1)),
+    "TALK": ((93.9, 94.9), (27.8, 24.0)),
+    "THINK": ((27.8, 24.0), (93.9, 94.9)),
+}
+MIN_SPELL_S = 2 * FRAME_S
+
+
+def saccade_seconds(amplitude_deg: np.ndarray) -> np.ndarray:
+    """Main-sequence duration (s) of saccades of `amplitude_deg` (...)."""
+    # SmartBody me_ct_saccade.cpp after Lee et al. 2002: D = 25 ms + 2.4 ms/deg * A
+    return 0.025 + 0.0024 * np.abs(amplitude_deg)
+
+
+def minimum_jerk(s: np.ndarray) -> np.ndarray:
+    """Progress 0..1 of a minimum-jerk move at normalised time s (clipped to 0..1)."""
+    s = np.clip(s, 0.0, 1.0)
+    return s**3 * (10.0 - 15.0 * s + 6.0 * s * s)
+
+
+def magnitude_deg(u: np.ndarray, cap: np.ndarray) -> np.ndarray:
+    """Magnitudes from uniform draws u in (0, 1]: A = -6.9 ln(u), clipped at `cap` (...)."""
+    return np.minimum(-MAGNITUDE_SCALE_DEG * np.log(np.maximum(u, 1e-12)), cap)
+
+
+def polar_to_pitch_heading(direction_deg: np.ndarray, angle_deg: np.ndarray) -> np.ndarray:
+    """Eye (pitch, heading) degrees (..., 2) for a polar offset: 0 = UP, 90 = RIGHT.
+
+    Up is negative pitch (positive looks down); right is negative heading (positive turns left).
+    """
+    d = np.radians(direction_deg)
+    return np.stack([-angle_deg * np.cos(d), -angle_deg * np.sin(d)], axis=-1)
+
+
+def schedule(mode: str, start: float, end: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Moves of one saccade behaviour over [start, end] s: (times (K,), targets (K, 2)).
+
+    Move k starts at times[k] and heads for targets[k] (eye pitch, heading in degrees); the
+    first move (at `start`) is to mutual gaze (0, 0), and the behaviour ends on mutual gaze.
+    """
+    rng = np.random.default_rng(seed)
+    (mutual_mean, mutual_var), (away_mean, away_var) = DURATIONS_FRAMES[mode]
+    bins = DIRECTION_PERCENT / DIRECTION_PERCENT.sum()
+    times, offsets = [start], [(0.0, 0.0)]
+    t, away = start, False
+    while True:
+        mean, var = (away_mean, away_var) if away else (mutual_mean, mutual_var)
+        t += max(MIN_SPELL_S, rng.normal(mean, math.sqrt(var)) * FRAME_S)
+        if t >= end:
+            break
+        away = not away
+        if away:
+            b = int(rng.choice(8, p=bins))
+            cap = MAGNITUDE_CAP_DEG[mode] * BIN_CAP_FACTOR[b]
+            amount = float(magnitude_deg(rng.uniform(0.0, 1.0), cap))
+            offsets.append(tuple(polar_to_pitch_heading(np.float64(45.0 * b), amount)))
+        else:
+            offsets.append((0.0, 0.0))
+        times.append(t)
+    if away:
+        times.append(end)
+        offsets.append((0.0, 0.0))
+    return np.array(times), np.array(offsets, dtype=float).reshape(-1, 2)
+
+
+def seed_of(*parts: str) -> int:
+    """A seed fixed by names (not Python's per-process hash)."""
+    return zlib.crc32(":".join(parts).encode())
+
+
+class Saccades:
+    """Running saccade behaviours of the characters of one rig group, evaluated together."""
+
+    # Each behaviour's move times are shifted by its index times this span, so one sorted
+    # array and one searchsorted serve every behaviour at once.
+    _SPAN = 1e7
+
+    def __init__(self) -> None:
+        self._runs: dict[int, tuple[int, np.ndarray, np.ndarray]] = {}
+        self._ids = itertools.count()
+        self._flat: tuple[np.ndarray, ...] | None = None
+
+    def __len__(self) -> int:
+        return len(self._runs)
+
+    def start(self, row: int, mode: str | None, start: float, end: float, seed: int) -> int:
+        """Saccades for character row `row` over [start, end] s (simulation time); an id."""
+        name = (mode or "LISTEN").upper()
+        if name not in MODES:
+            raise ValueError(f"unknown saccade mode {mode!r}; expected one of {MODES}")
+        times, targets = schedule(name, start, end, seed)
+        run_id = next(self._ids)
+        self._runs[run_id] = (row, times, targets)
+        self._flat = None
+        return run_id
+
+    def remove(self, run_id: int) -> None:
+        self._runs.pop(run_id, None)
+        self._flat = None
+
+    def remove_row(self, row: int) -> None:
+        for run_id in [r for r, rec in self._runs.items() if rec[0] == row]:
+            self.remove(run_id)
+
+    def offsets(self, t: float, capacity: int) -> np.ndarray | None:
+        """Eye (pitch, heading) offsets (capacity, 2) degrees at time t, or None when idle."""
+        if not self._runs:
+            return None
+        if self._flat is None:
+            self._flat = self._flatten()
+        keys, times, origin, goal, duration, first, rows = self._flat
+        n = rows.shape[0]
+        query = np.arange(n) * self._SPAN + (t - times[first])
+        k = np.searchsorted(keys, query, side="right") - 1
+        k = np.maximum(k, first)
+        progress = minimum_jerk((t - times[k]) / duration[k])[:, None]
+        per_run = origin[k] + (goal[k] - origin[k]) * progress
+        out = np.zeros((capacity, 2))
+        np.add.at(out, rows, per_run)
+        return out
+
+    def _flatten(self) -> tuple[np.ndarray, ...]:
+        runs = list(self._runs.values())
+        rows = np.array([r[0] for r in runs], dtype=np.int64)
+        times = np.concatenate([r[1] for r in runs])
+        goal = np.concatenate([r[2] for r in runs])
+        counts = np.array([len(r[1]) for r in runs])
+        first = np.concatenate(([0], np.cumsum(counts)[:-1]))
+        owner = np.repeat(np.arange(len(runs)), counts)
+        # Where each move starts from: the previous move's goal (mutual gaze for the first).
+        origin = np.zeros_like(goal)
+        origin[1:] = goal[:-1]
+        origin[first] = 0.0
+        amplitude = np.linalg.norm(goal - origin, axis=-1)
+        duration = saccade_seconds(amplitude)
+        keys = owner * self._SPAN + (times - times[first][owner])
+        return keys, times, origin, goal, duration, first, rows

@@ -1,0 +1,511 @@
+"""Scheduling: sync references, constraints, defaults, and what cannot be scheduled."""
+
+from __future__ import annotations
+
+import pytest
+
+from bml.errors import (
+    CANNOT_CREATE_BEHAVIOR,
+    IMPOSSIBLE_TO_SCHEDULE,
+    PARSING_FAILURE,
+    BMLError,
+)
+from bml.parser import parse_block
+from bml.plan import Block
+from bml.timing import GAZE_HOLD_S, HEAD_CYCLE_S, HEAD_SHIFT_S, seconds_per_word
+
+NS = 'xmlns="http://www.bml-initiative.org/bml/bml-1.0" xmlns:sbm="http://ict.usc.edu"'
+WORD = seconds_per_word(150.0)
+
+
+def block(body: str, **kw) -> Block:
+    return parse_block(f'<bml {NS} id="b1">{body}</bml>', **kw)
+
+
+def sync(b: Block, beh_id: str) -> dict[str, float]:
+    return next(x for x in b.behaviours if x.id == beh_id).sync
+
+
+def test_forward_reference_definition_order_does_not_matter() -> None:
+    # OpenBMLParser testoffsetgaze: speech starts when the gaze is ready.
+    body_a = (
+        '<gaze id="gaze1" start="2" influence="NECK" target="bluebox"/>'
+        '<speech id="speech1" start="gaze1:ready"><text>Welcome ladies</text></speech>'
+    )
+    body_b = (
+        '<speech id="speech1" start="gaze1:ready"><text>Welcome ladies</text></speech>'
+        '<gaze id="gaze1" start="2" influence="NECK" target="bluebox"/>'
+    )
+    a, b = block(body_a), block(body_b)
+    assert sync(a, "speech1") == sync(b, "speech1")
+    assert sync(a, "speech1")["start"] == pytest.approx(sync(a, "gaze1")["ready"])
+    assert sync(a, "gaze1")["ready"] == pytest.approx(2 + HEAD_SHIFT_S)
+
+
+def test_chain_of_references_with_offsets() -> None:
+    b = block(
+        '<head id="h3" lexeme="NOD" start="h2:end+0.5"/>'
+        '<head id="h2" lexeme="NOD" start="h1:end"/>'
+        '<head id="h1" lexeme="NOD" start="1" end="2"/>'
+    )
+    assert sync(b, "h2")["start"] == pytest.approx(2)
+    assert sync(b, "h3")["start"] == pytest.approx(sync(b, "h2")["end"] + 0.5)
+    assert sync(b, "h2")["end"] == pytest.approx(2 + HEAD_CYCLE_S["NOD"])
+
+
+def test_relative_offsets_both_signs() -> None:
+    # OpenBMLParser testspeechrel_offsets: speech1:end+5 and speech1:start-2.
+    b = block(
+        '<speech id="speech1" start="3"><text>one two three</text></speech>'
+        '<head id="n1" lexeme="NOD" start="speech1:end + 5"/>'
+        '<head id="n2" lexeme="NOD" start="speech1:start - 2"/>'
+    )
+    assert sync(b, "speech1")["end"] == pytest.approx(3 + 3 * WORD)
+    assert sync(b, "n1")["start"] == pytest.approx(3 + 3 * WORD + 5)
+    assert sync(b, "n2")["start"] == pytest.approx(1)
+
+
+def test_reference_to_block_start() -> None:
+    b = block('<head id="n1" lexeme="NOD" start="b1:start+1.5"/>')
+    assert sync(b, "n1")["start"] == pytest.approx(1.5)
+
+
+def test_time_shift_earlier_behaviour_moves_the_floating_group() -> None:
+    # OpenBMLParser testtimeshift: the nod must end when the speech starts; nothing before 0.
+    b = block(
+        '<head id="nod1" lexeme="NOD" end="speech1:start"/>'
+        '<speech id="speech1"><text>Hello there</text></speech>'
+    )
+    nod, speech = sync(b, "nod1"), sync(b, "speech1")
+    assert nod["start"] == pytest.approx(0)
+    assert speech["start"] == pytest.approx(nod["end"])
+    assert speech["start"] == pytest.approx(HEAD_CYCLE_S["NOD"])
+
+
+def test_stroke_repetition_reference() -> None:
+    b = block(
+        '<head id="nod1" lexeme="NOD" repetition="3" start="0" end="3"/>'
+        '<head id="n2" lexeme="SHAKE" start="nod1:stroke:2"/>'
+        '<head id="n3" lexeme="SHAKE" start="nod1:stroke:1"/>'
+    )
+    nod = sync(b, "nod1")
+    assert "stroke:2" not in nod
+    assert nod["strokeStart"] < sync(b, "n2")["start"] < nod["strokeEnd"]
+    assert sync(b, "n3")["start"] == pytest.approx(nod["stroke"])
+    assert sync(b, "n2")["start"] > nod["stroke"]
+
+
+def test_stroke_repetition_beyond_the_count_is_unknown() -> None:
+    b = block(
+        '<head id="nod1" lexeme="NOD" start="0"/><head id="n2" lexeme="NOD" start="nod1:stroke:2"/>'
+    )
+    assert [w.id for w in b.warnings] == ["b1:n2"]
+    assert "unknown sync point" in b.warnings[0].text
+
+
+def test_sync_name_spellings() -> None:
+    b = block(
+        '<head id="nod1" lexeme="NOD" start="0" end="2"/>'
+        '<head id="n2" lexeme="NOD" start="nod1:stroke_start"/>'
+        '<head id="n3" lexeme="NOD" start="nod1:STROKEEND"/>'
+    )
+    assert sync(b, "n2")["start"] == pytest.approx(sync(b, "nod1")["strokeStart"])
+    assert sync(b, "n3")["start"] == pytest.approx(sync(b, "nod1")["strokeEnd"])
+
+
+def test_synchronize_before_after_constraints() -> None:
+    b = block(
+        '<speech id="speech1" start="1"><text>a b <sync id="s1"/> c d</text></speech>'
+        '<head id="nod1" lexeme="NOD"/>'
+        '<head id="nod2" lexeme="NOD"/>'
+        '<head id="nod3" lexeme="NOD" start="0"/>'
+        "<constraint>"
+        '<synchronize><sync ref="nod1:stroke"/><sync ref="speech1:s1"/></synchronize>'
+        '<after ref="speech1:end"><sync ref="nod2:start"/></after>'
+        '<before ref="speech1:end"><sync ref="nod3:end"/></before>'
+        "</constraint>"
+    )
+    assert b.warnings == []
+    assert sync(b, "nod1")["stroke"] == pytest.approx(sync(b, "speech1")["s1"])
+    assert sync(b, "nod1")["stroke"] == pytest.approx(1 + 2 * WORD)
+    assert sync(b, "nod2")["start"] >= sync(b, "speech1")["end"] - 1e-9
+    assert sync(b, "nod3")["end"] <= sync(b, "speech1")["end"]
+
+
+def test_synchronize_with_offsets_and_absolute_time() -> None:
+    b = block(
+        '<head id="nod1" lexeme="NOD"/>'
+        '<constraint id="c1"><synchronize><sync ref="nod1:end+1"/><sync ref="5"/></synchronize>'
+        "</constraint>"
+    )
+    assert sync(b, "nod1")["end"] == pytest.approx(4)
+
+
+def test_violated_before_constraint_is_a_warning() -> None:
+    b = block(
+        '<head id="nod1" lexeme="NOD" start="5"/><head id="nod2" lexeme="NOD" start="1"/>'
+        '<constraint id="c9"><before ref="nod2:start"><sync ref="nod1:start"/></before>'
+        "</constraint>"
+    )
+    assert [w.type for w in b.warnings] == [IMPOSSIBLE_TO_SCHEDULE]
+    assert "c9" in b.warnings[0].text
+    assert len(b.behaviours) == 2
+
+
+def test_violated_required_constraint_rejects_the_block() -> None:
+    with pytest.raises(BMLError) as info:
+        block(
+            '<head id="nod1" lexeme="NOD" start="5"/><head id="nod2" lexeme="NOD" start="1"/>'
+            '<required><constraint id="c9"><before ref="nod2:start"><sync ref="nod1:start"/>'
+            "</before></constraint></required>"
+        )
+    assert info.value.type == IMPOSSIBLE_TO_SCHEDULE
+    assert info.value.block_id == "b1"
+
+
+def test_required_behaviour_that_cannot_run_rejects_the_block() -> None:
+    with pytest.raises(BMLError) as info:
+        block('<required><head id="nod1" lexeme="NOD" start="x:start"/></required>')
+    assert "nod1" in info.value.message and "unknown behaviour" in info.value.message
+
+
+def test_required_unsupported_behaviour_rejects_the_block() -> None:
+    with pytest.raises(BMLError, match="does not perform"):
+        block('<required><gesture id="g1" lexeme="BEAT"/></required>')
+
+
+def test_required_behaviours_are_scheduled() -> None:
+    b = block('<required><head id="nod1" lexeme="NOD" start="1"/></required>')
+    assert sync(b, "nod1")["start"] == 1.0
+
+
+def test_unknown_behaviour_drops_only_the_dependant() -> None:
+    b = block(
+        '<head id="nod1" lexeme="NOD" start="ghost:end"/><head id="nod2" lexeme="NOD" start="1"/>'
+    )
+    assert [x.id for x in b.behaviours] == ["nod2"]
+    [w] = b.warnings
+    assert (w.type, w.id) == (IMPOSSIBLE_TO_SCHEDULE, "b1:nod1")
+    assert "'ghost'" in w.text and "nod2" in w.text
+
+
+def test_unknown_sync_point_lists_the_known_ones() -> None:
+    b = block('<speech id="s"><text>hi</text></speech><head id="n" lexeme="NOD" start="s:s9"/>')
+    [w] = b.warnings
+    assert "s:s9" in w.text and "start, end" in w.text
+
+
+def test_dependants_of_a_dropped_behaviour_are_dropped_with_the_reason() -> None:
+    b = block(
+        '<head id="a" lexeme="NOD" start="2" end="1"/>'
+        '<head id="b" lexeme="NOD" start="a:end"/>'
+        '<head id="c" lexeme="NOD" start="0"/>'
+    )
+    assert [x.id for x in b.behaviours] == ["c"]
+    assert [w.id for w in b.warnings] == ["b1:a", "b1:b"]
+    assert "out of order" in b.warnings[0].text
+    assert "dropped" in b.warnings[1].text
+
+
+def test_contradictory_cycle_is_impossible() -> None:
+    b = block(
+        '<head id="a" lexeme="NOD" start="b:start+1"/><head id="b" lexeme="NOD" start="a:start+1"/>'
+    )
+    assert b.behaviours == [] or len(b.behaviours) == 1
+    assert b.warnings[0].type == IMPOSSIBLE_TO_SCHEDULE
+    assert "contradicts" in b.warnings[0].text
+
+
+def test_consistent_cycle_floats_to_the_block_start() -> None:
+    b = block(
+        '<head id="a" lexeme="NOD" start="b:start"/><head id="b" lexeme="NOD" start="a:start"/>'
+    )
+    assert b.warnings == []
+    assert sync(b, "a")["start"] == sync(b, "b")["start"] == 0.0
+
+
+def test_times_never_negative() -> None:
+    b = block('<head id="a" lexeme="NOD" start="1"/><head id="b" lexeme="NOD" start="a:start-2"/>')
+    assert [x.id for x in b.behaviours] == ["a"]
+    assert "before the block start" in b.warnings[0].text
+
+
+def test_default_backwards_from_an_early_end_is_clamped_at_zero() -> None:
+    b = block('<head id="a" lexeme="NOD" end="0.2"/>')
+    assert sync(b, "a")["start"] == 0.0
+    assert sync(b, "a")["end"] == pytest.approx(0.2)
+
+
+def test_cross_block_reference_is_refused_with_reason() -> None:
+    b = block('<head id="a" lexeme="NOD" start="other:g1:end"/>')
+    assert "block 'other'" in b.warnings[0].text
+
+
+def test_invalid_reference_syntax_is_a_parsing_failure() -> None:
+    b = block(
+        '<head id="a" lexeme="NOD" start="nod1:relax:2"/><wait id="w" start="0" duration="1"/>'
+    )
+    assert [w.type for w in b.warnings] == [PARSING_FAILURE]
+    assert [x.id for x in b.behaviours] == ["w"]
+
+
+def test_gaze_defaults() -> None:
+    b = block('<gaze id="g" target="x" start="1"/>')
+    g = sync(b, "g")
+    assert g["ready"] == pytest.approx(1 + HEAD_SHIFT_S)
+    assert g["relax"] == pytest.approx(g["ready"] + GAZE_HOLD_S)
+    assert g["end"] == pytest.approx(g["relax"] + HEAD_SHIFT_S)
+
+
+def test_gaze_ready_given_only() -> None:
+    # OpenBMLParser testgazereadytimed: ready=3 end=10.
+    b = block('<gaze id="g" target="x" ready="3" end="10"/>')
+    g = sync(b, "g")
+    assert g["start"] == pytest.approx(3 - HEAD_SHIFT_S)
+    assert g["ready"] == 3 and g["end"] == 10 and 3 < g["relax"] < 10
+
+
+def test_gaze_ready_prediction_follows_speed_and_time_hint() -> None:
+    fast = sync(block('<gaze id="g" target="x" start="0" sbm:joint-speed="300"/>'), "g")
+    hinted = sync(block('<gaze id="g" target="x" start="0" sbm:time-hint="0.8"/>'), "g")
+    eyes = sync(block('<gaze id="g" target="x" start="0" influence="EYES"/>'), "g")
+    assert fast["ready"] == pytest.approx(0.1)
+    assert hinted["ready"] == pytest.approx(0.8)
+    assert eyes["ready"] == pytest.approx(0.1)
+
+
+def test_gaze_span_shorter_than_prediction_is_squeezed_in_order() -> None:
+    g = sync(block('<gaze id="g" target="x" start="1" end="1.2"/>'), "g")
+    assert g["start"] == 1 and g["end"] == pytest.approx(1.2)
+    assert 1 <= g["ready"] <= g["relax"] <= 1.2
+
+
+def test_gaze_shift_default_duration() -> None:
+    g = sync(block('<gazeShift id="g" target="x" start="2"/>'), "g")
+    assert g == {"start": 2.0, "end": pytest.approx(2 + HEAD_SHIFT_S)}
+
+
+def test_head_duration_from_repetition() -> None:
+    one = sync(block('<head id="h" lexeme="SHAKE"/>'), "h")
+    three = sync(block('<head id="h" lexeme="SHAKE" repetition="3"/>'), "h")
+    assert one["end"] == pytest.approx(HEAD_CYCLE_S["SHAKE"])
+    assert three["end"] == pytest.approx(3 * HEAD_CYCLE_S["SHAKE"])
+
+
+def test_speech_rate_and_marks() -> None:
+    text = "<text>one two <sync id='a'/>three four five<sync id='z'/></text>"
+    slow = sync(block(f'<speech id="s">{text}</speech>', speech_rate_wpm=60), "s")
+    assert slow == {"start": 0.0, "a": 2.0, "z": 5.0, "end": 5.0}
+    normal = sync(block(f'<speech id="s">{text}</speech>'), "s")
+    assert normal["end"] == pytest.approx(5 * WORD)
+
+
+def test_speech_with_pretimed_marks_uses_them() -> None:
+    b = block(
+        '<speech id="sp1" start="1"><text><mark name="T0" time="0"/>Hello '
+        '<mark name="T1" time="0.45"/><mark name="T2" time="0.5"/>world'
+        '<mark name="T3" time="0.9"/></text></speech>'
+    )
+    s = sync(b, "sp1")
+    assert s == {"start": 1.0, "T0": 1.0, "T1": 1.45, "T2": 1.5, "T3": 1.9, "end": 1.9}
+
+
+def test_nvbg_marks_without_times_sit_at_their_words() -> None:
+    b = block(
+        '<speech id="sp1"><mark name="T0"/>Great <mark name="T1"/><mark name="T2"/>news'
+        '<mark name="T3"/></speech><head id="n" lexeme="NOD" start="sp1:T2"/>'
+    )
+    s = sync(b, "sp1")
+    assert (s["T0"], s["T1"], s["T2"], s["T3"]) == (0.0, WORD, WORD, 2 * WORD)
+    assert sync(b, "n")["start"] == pytest.approx(WORD)
+    spec = next(x for x in b.behaviours if x.id == "sp1").speech
+    assert spec.text == "Great news"
+
+
+def test_speech_retimed_when_two_of_its_syncs_are_fixed() -> None:
+    b = block(
+        '<speech id="speech1" start="0.5" end="2"><text>Hello <sync id="s1"/> world</text>'
+        '</speech><constraint><synchronize><sync ref="speech1:s1"/><sync ref="1"/>'
+        "</synchronize></constraint>"
+    )
+    assert b.warnings == []
+    assert sync(b, "speech1") == {"start": 0.5, "s1": 1.0, "end": 2.0}
+
+
+def test_wait_duration() -> None:
+    b = block('<wait id="w" start="1" duration="2.5"/><head id="n" lexeme="NOD" start="w:end"/>')
+    assert sync(b, "w") == {"start": 1.0, "end": 3.5}
+    assert sync(b, "n")["start"] == 3.5
+
+
+def test_saccade_mode() -> None:
+    b = block('<saccade id="s" mode="talk"/>')
+    beh = b.behaviours[0]
+    assert beh.kind == "saccade" and beh.saccade.mode == "TALK"
+    assert beh.sync["end"] > beh.sync["start"]
+
+
+def test_block_end_is_the_last_sync() -> None:
+    b = block('<head id="a" lexeme="NOD" start="0" end="2"/><wait id="w" start="3" duration="1"/>')
+    assert b.end == 4.0
+
+
+def test_gaze_without_target_cannot_be_created() -> None:
+    b = block('<gaze id="g" start="1"/>')
+    assert b.behaviours == []
+    assert (b.warnings[0].type, b.warnings[0].id) == (CANNOT_CREATE_BEHAVIOR, "b1:g")
+
+
+def test_huge_time_is_refused() -> None:
+    b = block('<head id="a" lexeme="NOD" start="1e12"/>')
+    assert b.behaviours == [] and "beyond" in b.warnings[0].text
+
+
+def test_long_chain_dropped_from_its_root_keeps_messages_short() -> None:
+    body = '<head id="h0" lexeme="NOD" start="nowhere:end"/>' + "".join(
+        f'<head id="h{i}" lexeme="NOD" start="h{i - 1}:end"/>' for i in range(1, 300)
+    )
+    b = block(body)
+    assert b.behaviours == [] and len(b.warnings) == 300
+    assert "unknown behaviour 'nowhere'" in b.warnings[0].text
+    assert max(len(w.text) for w in b.warnings) < 200
+
+
+def test_too_many_behaviours_is_refused() -> None:
+    with pytest.raises(BMLError, match="limit is 1000"):
+        block('<wait id="w" duration="1"/>' * 1001, max_bytes=10**6)
+
+
+# The cases below follow the timing that OpenBMLParser's scheduler tests require
+# (test/resource/bmltest in saiba/OpenBMLParser), rewritten here.
+
+
+def test_speech_fixed_by_text_cannot_reach_a_far_mark() -> None:
+    # testspeech_invalidtimesync2: start 0 and a mark one word later synchronized to 10 s.
+    b = block(
+        '<speech id="speech1" start="0"><text>Hello<sync id="s1"/> world.</text></speech>'
+        '<constraint><synchronize><sync ref="speech1:s1"/><sync ref="10"/></synchronize>'
+        "</constraint>"
+    )
+    assert b.behaviours == []
+    assert b.warnings[0].id == "b1:speech1" and "contradicts" in b.warnings[0].text
+
+
+def test_speech_ending_before_it_can_is_omitted() -> None:
+    # testspeech_endtimed2: four words cannot end at 0.1 s.
+    b = block('<speech id="speech1" end="0.1"><text>Welcome ladies and gentlemen!</text></speech>')
+    assert b.behaviours == [] and "before the block start" in b.warnings[0].text
+
+
+def test_speech_ending_before_its_start_is_omitted() -> None:
+    # testspeech_invalidtime: start 2, end 0.
+    b = block('<speech id="speech1" start="2" end="0"><text>Hello world.</text></speech>')
+    assert b.behaviours == [] and "out of order" in b.warnings[0].text
+
+
+def test_two_speeches_synchronized_by_marks() -> None:
+    # testspeech_synctimed2x: speech1:s1 at 10, speech2:s1 ten seconds later.
+    b = block(
+        '<speech id="speech1"><text>Welcome <sync id="s1"/>ladies and gentlemen!</text></speech>'
+        '<speech id="speech2"><text>Hello <sync id="s1"/>world!</text></speech>'
+        '<constraint><synchronize><sync ref="speech1:s1"/><sync ref="10"/></synchronize>'
+        '</constraint><constraint><synchronize><sync ref="speech2:s1"/>'
+        '<sync ref="speech1:s1+10"/></synchronize></constraint>'
+    )
+    assert b.warnings == []
+    assert sync(b, "speech1")["s1"] == pytest.approx(10)
+    assert sync(b, "speech2")["s1"] == pytest.approx(20)
+    assert sync(b, "speech1")["start"] < 10 and sync(b, "speech2")["start"] < 20
+
+
+def test_wait_spanning_a_speech() -> None:
+    # waitdoublesync: w1 lasts exactly as long as speech1; speech2 follows speech1.
+    b = block(
+        '<speech id="speech1"><text>one two three</text></speech>'
+        '<speech id="speech2" start="speech1:end"><text>four</text></speech>'
+        '<wait id="w1" start="speech1:start" end="speech1:end"/>'
+    )
+    assert sync(b, "w1") == sync(b, "speech1") == {"start": 0.0, "end": pytest.approx(3 * WORD)}
+    assert sync(b, "speech2")["start"] == pytest.approx(3 * WORD)
+
+
+def test_after_constraints_move_free_behaviours_later() -> None:
+    # afterunify_offset: nod1's stroke after speech1:sync4, nod1's end+1 after sync4+5.
+    b = block(
+        '<speech id="speech1"><text>blah blah <sync id="sync4"/> blah.</text></speech>'
+        '<gesture id="beat1" lexeme="BEAT"/><head id="nod1" lexeme="NOD"/>'
+        '<constraint id="x1"><after ref="speech1:sync4"><sync ref="beat1:stroke+2"/>'
+        '<sync ref="nod1:stroke"/></after></constraint>'
+        '<constraint id="x2"><after ref="speech1:sync4+5"><sync ref="beat1:end"/>'
+        '<sync ref="nod1:end+1"/></after></constraint>'
+    )
+    assert [w.type for w in b.warnings] == ["BEHAVIOR_TYPE_NOT_SUPPORTED"]
+    mark = sync(b, "speech1")["sync4"]
+    assert sync(b, "nod1")["stroke"] >= mark - 1e-9
+    assert sync(b, "nod1")["end"] + 1 >= mark + 5 - 1e-9
+
+
+def test_ids_and_syncs_keep_their_capitals() -> None:
+    # testspeech_nodtimedtosync_capitalization.
+    b = parse_block(
+        f'<bml {NS} id="BMLWithCaps"><speech id="speech1WithCaps" start="6"><text>Hey punk '
+        '<sync id="syncStart_1"/>what do ya want?</text></speech><head id="nod1WithCaps" '
+        'lexeme="NOD" start="speech1WithCaps:syncStart_1" end="9"/></bml>'
+    )
+    assert b.warnings == []
+    assert sync(b, "nod1WithCaps")["start"] == sync(b, "speech1WithCaps")["syncStart_1"]
+    assert sync(b, "nod1WithCaps")["end"] == 9
+
+
+@pytest.mark.parametrize(
+    ("constraint", "fragment"),
+    [
+        ('<before><sync ref="n:start"/></before>', "needs a ref attribute"),
+        ('<after ref="n:end"/>', "at least one <sync"),
+        ('<synchronize><sync ref="n:start"/></synchronize>', "at least two"),
+        ('<synchronize><sync ref="n::start"/><sync ref="1"/></synchronize>', "empty part"),
+        ("<overlap/>", "not a constraint"),
+    ],
+)
+def test_malformed_constraints(constraint: str, fragment: str) -> None:
+    b = block(f'<head id="n" lexeme="NOD" start="1"/><constraint id="c">{constraint}</constraint>')
+    assert [x.id for x in b.behaviours] == ["n"]
+    [w] = b.warnings
+    assert (w.type, w.id) == (PARSING_FAILURE, "b1")
+    assert fragment in w.text and "'c'" in w.text
+    with pytest.raises(BMLError, match=fragment):
+        block(
+            f'<head id="n" lexeme="NOD" start="1"/><required><constraint id="c">{constraint}'
+            "</constraint></required>"
+        )
+
+
+def test_synchronize_with_a_ref_attribute() -> None:
+    b = block(
+        '<head id="n" lexeme="NOD"/><constraint><synchronize ref="3">'
+        '<sync ref="n:stroke"/></synchronize></constraint>'
+    )
+    assert sync(b, "n")["stroke"] == pytest.approx(3)
+
+
+def test_synchronize_of_two_absolute_times_is_ignored() -> None:
+    b = block(
+        '<head id="n" lexeme="NOD" start="1"/><constraint id="c"><synchronize><sync ref="1"/>'
+        '<sync ref="2"/></synchronize></constraint>'
+    )
+    assert [x.id for x in b.behaviours] == ["n"]
+    assert (b.warnings[0].type, b.warnings[0].id) == (IMPOSSIBLE_TO_SCHEDULE, "b1")
+
+
+def test_ssml_breaks_pause_the_speech() -> None:
+    b = block(
+        '<speech id="s"><text>one <break time="500ms"/><sync id="a"/>two <break time="1.5s"/>'
+        '<break strength="weak"/><break time="soon"/>three</text></speech>'
+    )
+    assert sync(b, "s") == {
+        "start": 0.0,
+        "a": pytest.approx(WORD + 0.5),
+        "end": pytest.approx(3 * WORD + 2.0),
+    }
+    assert [w.type for w in b.warnings] == [PARSING_FAILURE]
+    assert "soon" in b.warnings[0].text

@@ -1,0 +1,80 @@
+"""The forward-ray solve and the limit clamp, checked geometrically."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from gaze import quat
+from gaze.limits import clamp, closest_on_ellipse, swing_twist
+from gaze.solver import aim
+
+Z = np.array([0.0, 0.0, 1.0])
+
+
+def test_turned_ray_passes_through_the_target() -> None:
+    rng = np.random.default_rng(1)
+    origin = rng.normal(size=(2000, 3)) * 0.2
+    target = rng.normal(size=(2000, 3)) * 3.0
+    q = aim(target, origin)
+    start = quat.rotate(q, origin)
+    direction = quat.rotate(q, Z)
+    way = target - start
+    miss = np.linalg.norm(way - np.sum(way * direction, -1)[:, None] * direction, axis=-1)
+    reachable = np.linalg.norm(target, axis=1) > 1.2 * np.hypot(origin[:, 0], origin[:, 1])
+    assert reachable.sum() > 1500
+    assert np.max(miss[reachable]) < 1e-9
+
+
+def test_aim_is_continuous_through_the_buffer_zone() -> None:
+    origin = np.array([0.0, 0.3, 0.1])
+    worst = []
+    for n in (2000, 8000):
+        dist = np.linspace(0.01, 1.0, n)
+        target = np.stack((0.4 * dist, 0.2 * dist, 0.9 * dist), axis=-1)
+        q = aim(target, np.broadcast_to(origin, target.shape))
+        assert np.all(np.isfinite(q))
+        worst.append(float(np.max(quat.angle_between(q[:-1], q[1:]))))
+    assert worst[0] < 0.02 and worst[1] < 0.3 * worst[0]  # steps shrink with the spacing
+    # Well inside the ray's distance the joint points +Z straight at the target.
+    inside = quat.rotate(q[0], Z)
+    np.testing.assert_allclose(inside, target[0] / np.linalg.norm(target[0]), atol=1e-9)
+
+
+def test_eye_aim_is_the_shortest_arc() -> None:
+    rng = np.random.default_rng(2)
+    target = rng.normal(size=(500, 3))
+    q = aim(target, np.zeros((500, 3)))
+    expected = [Rotation.align_vectors([t], [Z])[0] for t in target]
+    for got, rot in zip(q, expected, strict=True):
+        assert abs(abs(np.dot(got, rot.as_quat())) - 1.0) < 1e-7
+
+
+def test_clamp_matches_a_brute_force_nearest_point() -> None:
+    rng = np.random.default_rng(4)
+    q = Rotation.from_rotvec(rng.normal(size=(3000, 3)) * 0.6).as_quat()
+    limits = np.radians(rng.uniform([5, 5, 5, 0], [60, 60, 80, 40], size=(3000, 4)))
+    out = clamp(q, limits)
+    sx, sy, tw = swing_twist(out)
+    a = np.where(sx > 0, limits[:, 1], limits[:, 0])
+    assert np.all((sx / a) ** 2 + (sy / limits[:, 2]) ** 2 <= 1.0 + 1e-9)
+    assert np.all(np.abs(tw) <= limits[:, 3] + 1e-12)
+    qx, qy, qt = swing_twist(q)
+    qa = np.where(qx > 0, limits[:, 1], limits[:, 0])
+    inside = (qx / qa) ** 2 + (qy / limits[:, 2]) ** 2 < 1.0
+    untwisted = np.abs(qt) < limits[:, 3]
+    keep = inside & untwisted
+    assert keep.sum() > 50
+    np.testing.assert_allclose(out[keep], np.where(q[keep, 3:] < 0, -q[keep], q[keep]))
+    x, y = rng.uniform(-3, 3, 500), rng.uniform(-3, 3, 500)
+    ea, eb = rng.uniform(0.05, 1, 500), rng.uniform(0.05, 1, 500)
+    outside = (x / ea) ** 2 + (y / eb) ** 2 > 1
+    cx, cy = closest_on_ellipse(x, y, ea, eb)
+    theta = np.linspace(0, 2 * np.pi, 20001)
+    brute = np.min(
+        np.hypot(
+            ea[:, None] * np.cos(theta) - x[:, None], eb[:, None] * np.sin(theta) - y[:, None]
+        ),
+        axis=1,
+    )
+    assert np.all(np.hypot(cx - x, cy - y)[outside] <= brute[outside] + 1e-9)

@@ -1,0 +1,67 @@
+"""NVBG through the running server: the reply carries the rules' BML, which is then realized."""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+
+import pytest
+from lxml import etree
+from test_integration_harness import FAST, Peer, running_server, url_of
+
+from server.app import RealizerServer
+
+SBM = "{http://ict.usc.edu}"
+
+
+@pytest.fixture(scope="module")
+async def server() -> AsyncIterator[RealizerServer]:
+    async with running_server(time_scale=FAST, shutdown_grace=0.1) as srv:
+        yield srv
+
+
+@pytest.fixture
+async def peer(server: RealizerServer) -> AsyncIterator[Peer]:
+    p = await Peer.connect(url_of(server))
+    yield p
+    await p.close()
+
+
+async def test_nvbg_message_replies_with_bml_and_runs_it(peer: Peer) -> None:
+    reply = await peer.ok(
+        type="nvbg",
+        character="Brad",
+        xml='<bml id="styled"><gaze id="g" target="Rachel" style="GWT_EyeHead_head_bowed"/></bml>',
+    )
+    assert reply["type"] == "nvbg" and reply["character"] == "Brad"
+    root = etree.fromstring(reply["bml"])
+    head = root.find(f"gaze/{SBM}head")
+    assert head is not None and head.get("pitch") == "45"
+    start = await peer.wait(
+        lambda m: (
+            isinstance(m, dict)
+            and m.get("type") == "feedback"
+            and m["kind"] == "block_start"
+            and m["block"] == "styled"
+        )
+    )
+    assert start["character"] == "Brad"
+
+
+async def test_unknown_style_is_an_error_listing_the_styles(peer: Peer) -> None:
+    reply = await peer.request(
+        type="nvbg", character="Brad", xml='<gaze target="Rachel" style="GWT_Sideways"/>'
+    )
+    assert reply["type"] == "error"
+    assert "unknown gaze class" in reply["message"] and "EyeHeadTorso" in reply["message"]
+
+
+async def test_vrexpress_line_is_realized(peer: Peer) -> None:
+    start = len(peer.messages)
+    await peer.ws.send(
+        "vrExpress Rachel Brad m9 <act><participant id='Rachel' role='actor'/>"
+        "<fml><gaze target='addressee'>planning_speech_remembering</gaze></fml>"
+        "<bml><speech id='sp1'>Let me think.</speech></bml></act>"
+    )
+    # a VH Toolkit line gets VH Toolkit replies
+    assert await peer.wait(lambda m: m == "vrAgentBML Rachel m9 start", start)
+    assert await peer.wait(lambda m: m == "vrAgentBML Rachel m9 end complete", start)

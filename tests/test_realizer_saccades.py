@@ -1,0 +1,99 @@
+"""Eye saccades: the "Eyes Alive" statistics, the main sequence, and saccades over a gaze."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_realizer_support import BLUEBOX, block, eye_errors, gaze, run, world
+
+from bml.plan import Behaviour, SaccadeSpec
+from realizer import saccades
+
+
+def test_the_main_sequence_and_the_move_profile():
+    assert saccades.saccade_seconds(np.array([0.0, 10.0]))[1] == pytest.approx(0.049)
+    assert saccades.saccade_seconds(np.array([0.0]))[0] == pytest.approx(0.025)
+    s = np.array([-1.0, 0.0, 0.5, 1.0, 2.0])
+    assert saccades.minimum_jerk(s) == pytest.approx([0.0, 0.0, 0.5, 1.0, 1.0])
+
+
+def test_magnitudes_are_exponential_and_capped():
+    u = np.array([1.0, np.exp(-1.0), 1e-9])
+    assert saccades.magnitude_deg(u, np.array(10.0)) == pytest.approx([0.0, 6.9, 10.0])
+
+
+def test_polar_offsets_follow_our_conventions():
+    up = saccades.polar_to_pitch_heading(np.float64(0.0), np.float64(5.0))
+    right = saccades.polar_to_pitch_heading(np.float64(90.0), np.float64(5.0))
+    assert up == pytest.approx([-5.0, 0.0])  # negative pitch looks up
+    assert right == pytest.approx([0.0, -5.0], abs=1e-12)  # negative heading turns right
+
+
+def test_a_schedule_is_repeatable_and_starts_and_ends_on_the_target():
+    times, goals = saccades.schedule("TALK", 2.0, 60.0, seed=5)
+    again = saccades.schedule("TALK", 2.0, 60.0, seed=5)
+    other = saccades.schedule("TALK", 2.0, 60.0, seed=6)
+    assert np.array_equal(times, again[0]) and np.array_equal(goals, again[1])
+    assert not np.array_equal(times, other[0])
+    assert times[0] == 2.0 and np.all(np.diff(times) > 0) and times[-1] <= 60.0
+    assert np.all(goals[0] == 0.0) and np.all(goals[-1] == 0.0)
+    sizes = np.linalg.norm(goals, axis=1)
+    assert sizes.max() <= saccades.MAGNITUDE_CAP_DEG["TALK"] + 1e-9
+    assert np.all(sizes[::2] == 0.0)  # every other move goes back to mutual gaze
+
+
+def test_listening_holds_mutual_gaze_for_seconds_between_brief_looks_away():
+    times, goals = saccades.schedule("LISTEN", 0.0, 3000.0, seed=1)
+    spells = np.diff(times)
+    mutual, away = spells[0::2], spells[1::2]
+    assert np.mean(mutual) == pytest.approx(237.5 / 30, rel=0.1)
+    assert np.mean(away) == pytest.approx(13.0 / 30, rel=0.15)
+    assert np.linalg.norm(goals, axis=1).max() <= 10.0 + 1e-9
+
+
+def test_unknown_modes_are_named():
+    with pytest.raises(ValueError, match="LISTEN"):
+        saccades.Saccades().start(0, "DANCE", 0.0, 1.0, 1)
+
+
+def _saccade(bid: str, start: float, end: float, mode: str = "TALK") -> Behaviour:
+    return Behaviour(
+        id=bid, kind="saccade", sync={"start": start, "end": end}, saccade=SaccadeSpec(mode=mode)
+    )
+
+
+def _errors_over(w, seconds):
+    out = []
+    for _ in range(round(seconds * w.rate)):
+        w.tick()
+        out.append(float(eye_errors(w, "Brad", BLUEBOX).max()))
+    return np.array(out)
+
+
+def test_saccades_ride_on_a_gaze_and_stop_with_their_behaviour():
+    w = world(rate=30.0)
+    # THINK looks away for long spells; this seed draws two looks away of 6 and 4.8 degrees.
+    w.submit_block(block("b1", gaze("g1", 0.0, 30.0), _saccade("eyes", 1.0, 7.0, "THINK")), "Brad")
+    run(w, 1.0)
+    during = _errors_over(w, 6.0)
+    assert during.max() == pytest.approx(6.0, abs=1.0)  # the eyes looked away, as drawn
+    assert np.mean(during < 1.0) > 0.2  # and came back to the target between looks
+    after = _errors_over(w, 0.5)
+    assert after[5:].max() < 1.0  # back on the box once the behaviour ended
+
+
+def test_saccades_are_deterministic_across_worlds():
+    def trace():
+        w = world(rate=30.0)
+        w.submit_block(
+            block("b1", gaze("g1", 0.0, 10.0), _saccade("s1", 0.0, 4.0, "THINK")), "Brad"
+        )
+        poses = []
+        for _ in range(120):
+            w.tick()
+            poses.append(w.snapshot().joints[0].copy())
+        return np.array(poses)
+
+    first = trace()
+    assert np.array_equal(first, trace())
+    assert np.ptp(first[:, -1], axis=0).max() > 0.01  # the eyes did move
