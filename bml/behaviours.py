@@ -16,8 +16,8 @@ from bml.errors import (
     PARSING_FAILURE,
 )
 from bml.gazespec import read_gaze
-from bml.names import CORE_NAMESPACES, element_namespace, local_name, usable_id
-from bml.plan import HeadSpec, SaccadeSpec, SpeechSpec
+from bml.names import CORE_NAMESPACES, SBM_NS_PREFIX, element_namespace, local_name, usable_id
+from bml.plan import GazeSpec, HeadSpec, SaccadeSpec, SpeechSpec
 from bml.quote import quote
 from bml.schedule import Draft
 from bml.syncref import SyncRef, SyncRefError, parse_number, parse_syncref
@@ -54,7 +54,6 @@ def read_behaviour(
     element: etree._Element,
     beh_id: str,
     *,
-    block_id: str,
     smartbody: bool,
     words_per_minute: float,
     warn: Warn,
@@ -68,8 +67,8 @@ def read_behaviour(
         custom = ns not in CORE_NAMESPACES
         warn(
             CUSTOM_BEHAVIOUR_NOT_SUPPORTED if custom else BEHAVIOR_TYPE_NOT_SUPPORTED,
-            f"{what}: this realizer does not perform <{tag}> behaviours; the rest of the "
-            "block runs",
+            f"<{_shown_name(ns, tag)} id={quote(beh_id)}>: this realizer does not perform "
+            "these behaviours; the rest of the block runs",
         )
         syncs = _OTHER_SYNCS.get(tag, ("start", "end"))
         draft = Draft(beh_id, "other", syncs, fraction_segments(syncs, OTHER_DURATION_S))
@@ -77,7 +76,8 @@ def read_behaviour(
         draft.refs = _quiet_refs(element, syncs)
         return draft if draft.refs is not None else None
     attrs = Attrs(element, what, warn)
-    attrs.ignore("id")
+    # NVBG writes a priority on every behaviour; SmartBody reads it nowhere, nor do we.
+    attrs.ignore("id", "priority")
     draft = _READERS[tag](element, beh_id, attrs, _Context(smartbody, words_per_minute, warn))
     if draft is None:
         return None
@@ -87,6 +87,14 @@ def read_behaviour(
     draft.refs = refs
     attrs.finish()
     return draft
+
+
+def _shown_name(ns: str, tag: str) -> str:
+    if ns in CORE_NAMESPACES:
+        return tag
+    if ns.startswith(SBM_NS_PREFIX):
+        return f"sbm:{tag}"
+    return quote(f"{{{ns}}}{tag}", 120)[1:-1]
 
 
 @dataclass(frozen=True)
@@ -144,7 +152,7 @@ def _gaze_shift(element: etree._Element, beh_id: str, attrs: Attrs, ctx: _Contex
     return Draft(beh_id, "gazeShift", syncs, segments, output=syncs, spec=spec)
 
 
-def _shift_time(spec) -> float:
+def _shift_time(spec: GazeSpec) -> float:
     return predicted_shift_s(
         eyes_only=spec.low == "EYES",
         head_speed=spec.head_speed,
@@ -267,8 +275,8 @@ class _SpeechClock:
                 self.warn(
                     PARSING_FAILURE,
                     f"{self.what}: <{name} id={quote(mark_id)}> time={quote(raw_time)} is not "
-                    "valid; "
-                    "expected seconds >= 0 from the speech start; using the time from the text",
+                    "valid; expected seconds >= 0 from the speech start; using the time from the "
+                    "text",
                 )
             else:
                 self.t = given

@@ -65,7 +65,6 @@ def read_gaze(
         )
         fade_in = fade_out = None
     direction, angle, roll = _offset(attrs)
-    attrs.ignore("priority")
     return GazeSpec(
         target=target,
         low=low,

@@ -15,6 +15,7 @@ from lxml import etree
 
 from bml.attrs import Attrs, Warn
 from bml.behaviours import read_behaviour
+from bml.constraints import ConstraintError, read_constraint
 from bml.errors import (
     CUSTOM_ATTRIBUTE_NOT_SUPPORTED,
     IMPOSSIBLE_TO_SCHEDULE,
@@ -33,7 +34,6 @@ from bml.overlap import covered_gazes
 from bml.plan import Behaviour, Block, PlanWarning
 from bml.quote import quote
 from bml.schedule import Constraint, Draft, Unsettled, solve
-from bml.syncref import SyncRefError, parse_syncref
 from bml.timing import Segment
 from bml.xmlsafe import decode, load
 
@@ -238,7 +238,6 @@ def _read_children(
         draft = read_behaviour(
             el,
             beh_id,
-            block_id=block_id,
             smartbody=smartbody,
             words_per_minute=wpm,
             warn=warnings.bound(beh_id),
@@ -263,7 +262,12 @@ def _read_children(
         drafts.append(draft)
     constraints = []
     for n, (el, required) in enumerate(constraint_els, start=1):
-        constraints.extend(_constraints(el, required, f"c{n}", block_id, warnings))
+        try:
+            constraints.extend(read_constraint(el, required=required, default_id=f"c{n}"))
+        except ConstraintError as exc:
+            if required:
+                raise BMLError(PARSING_FAILURE, str(exc), block_id=block_id) from None
+            warnings.add(PARSING_FAILURE, block_id, f"{exc}; the constraint is ignored")
     _retime_speech(drafts)
     return drafts, constraints
 
@@ -317,45 +321,6 @@ def _behaviour_ids(elements, block_id, smartbody, warnings: _Warnings) -> list[s
             continue
         ids.append(beh_id)
     return ids
-
-
-def _constraints(el, required, default_id, block_id, warnings: _Warnings) -> list[Constraint]:
-    cid = (el.get("id") or "").strip() or default_id
-    out: list[Constraint] = []
-    for k, child in enumerate((c for c in el if isinstance(c.tag, str)), start=1):
-        kind = local_name(child.tag)
-        item_id = cid if k == 1 else f"{cid}.{k}"
-        try:
-            if kind not in ("synchronize", "before", "after"):
-                raise SyncRefError(
-                    f"<{kind}> is not a constraint; expected synchronize, before, after"
-                )
-            members = [
-                parse_syncref(s.get("ref", ""))
-                for s in child
-                if isinstance(s.tag, str) and local_name(s.tag) == "sync"
-            ]
-            ref = None
-            if child.get("ref") is not None:
-                ref = parse_syncref(child.get("ref"))
-            if kind == "synchronize":
-                if ref is not None:
-                    members.insert(0, ref)
-                    ref = None
-                if len(members) < 2:
-                    raise SyncRefError("<synchronize> needs at least two <sync ref=…/>")
-            elif ref is None:
-                raise SyncRefError(f"<{kind}> needs a ref attribute")
-            elif not members:
-                raise SyncRefError(f"<{kind}> needs at least one <sync ref=…/>")
-        except SyncRefError as exc:
-            text = f"constraint {quote(cid)}: {exc}"
-            if required:
-                raise BMLError(PARSING_FAILURE, text, block_id=block_id) from None
-            warnings.add(PARSING_FAILURE, block_id, f"{text}; the constraint is ignored")
-            continue
-        out.append(Constraint(item_id, kind, members, ref, required))
-    return out
 
 
 def _schedule(

@@ -113,11 +113,11 @@ def complete(
     lengths = [s.length for s in segments[:first]]
     total = sum(lengths)
     scale = 1.0
-    if floor is not None and t - total < floor and total > 0:
-        scale = max(0.0, t - floor) / total
+    if floor is not None and t - total < floor and total > _TINY:
+        scale = min(1.0, max(0.0, t - floor) / total)
     for i in range(first - 1, -1, -1):
         t -= lengths[i] * scale
-        out[i] = t
+        out[i] = t if floor is None or out[first] < floor else max(t, floor)
     t = out[last]
     for i in range(last + 1, len(times)):
         t += segments[i - 1].length
@@ -129,15 +129,21 @@ def _fit(out: list[float], a: int, b: int, segments: list[Segment]) -> None:
     span = out[b] - out[a]
     rigid = sum(s.length for s in segments if not s.elastic)
     elastic = sum(s.length for s in segments if s.elastic)
-    if span >= rigid and elastic > 0:
+    if span >= rigid and elastic > _TINY:
         gaps = [s.length * (span - rigid) / elastic if s.elastic else s.length for s in segments]
-    elif rigid + elastic > 0 and span >= rigid:
-        gaps = [s.length * span / (rigid + elastic) for s in segments]
-    elif rigid > 0:
-        gaps = [0.0 if s.elastic else s.length * span / rigid for s in segments]
     else:
-        gaps = [span / len(segments)] * len(segments)
+        # Too little room (or nothing elastic): share the span in proportion to the lengths,
+        # the rigid ones only when even they do not fit.
+        weights = [s.length if span >= rigid or not s.elastic else 0.0 for s in segments]
+        total = sum(weights)
+        if total <= _TINY:
+            weights, total = [1.0] * len(segments), float(len(segments))
+        gaps = [span * min(1.0, w / total) for w in weights]
     t = out[a]
     for i, gap in enumerate(gaps[:-1]):
-        t += gap
+        t = min(t + gap, out[b]) if span >= 0 else t + gap
         out[a + i + 1] = t
+
+
+# Lengths below this are treated as zero, so that ratios of tiny numbers cannot blow up.
+_TINY = 1e-12

@@ -116,8 +116,6 @@ class GazeRig:
         self._fo = np.zeros((len(self._gj), 3))
         self._fo[:nb] = forward_point - zero_pos[body]
         # Joints whose world pose depends on an eye (their FK reruns after the eyes solve).
-        depth_of = {int(j): d for d, lvl in enumerate(sk.levels) for j in lvl}
-        self._eye_levels = max(depth_of[int(e)] for e in eyes)
         self._below_eyes = any(
             any(int(p) in (int(eyes[0]), int(eyes[1])) for p in sk.parents[lvl])
             for lvl in sk.levels
@@ -156,7 +154,6 @@ class GazeRig:
             "_fade_rate": np.zeros((capacity, nl)),
             "_hint": np.zeros((capacity, nl)),
             "_hint_pending": np.zeros((capacity, nl), dtype=bool),
-            "_head_speed": np.zeros((capacity, nl)),
             "_prio": np.zeros((capacity, nl), dtype=np.int64),
             "_blend": np.zeros((capacity, nl, ng)),
             "_tw": np.zeros((capacity, nl, ng)),
@@ -327,13 +324,7 @@ class GazeRig:
         return (self._gkey >= params.low) & (self._gkey <= params.high)
 
     def _aligned_current(self, row: int) -> np.ndarray:
-        return self._to_aligned(self._local[row, self._gj])
-
-    def _to_aligned(self, local: np.ndarray) -> np.ndarray:
-        """Local joint rotations of the gaze joints `(..., G, 4)` in the aligned frame."""
-        if self._aligned_rest:
-            return local
-        return quat.mul(quat.mul(self._zp, local), quat.conj(self._zj))
+        return self._to_aligned_g(self._local[row, self._gj], slice(None))
 
     def _configure(self, row: int, layer: int, params: ControllerParams) -> None:
         if not isinstance(params, ControllerParams):
@@ -407,7 +398,6 @@ class GazeRig:
             "_off": off,
             "_origin": quat.rotate(quat.mul(off, bias), self._fo),
             "_prio": prio,
-            "_head_speed": math.radians(head_speed),
             "_hint": 0.0 if params.time_hint is None else params.time_hint,
             "_hint_pending": params.time_hint is not None,
         }
@@ -528,7 +518,10 @@ class GazeRig:
             off = self._off[idx]
             bias = self._bias[idx]
             ident = np.array([0.0, 0.0, 0.0, 1.0])
+            keep = self._keep[idx]
+            nb = self._nb
             self._batch = _Batch(
+                unsmoothed={0: not np.any(keep[:, :nb]), nb: not np.any(keep[:, nb:])},
                 has_off=not np.all(off == ident),
                 has_bias=not np.all(bias == ident),
                 twist=twist_bound(self._lim[idx][..., ROLL]),
@@ -542,7 +535,7 @@ class GazeRig:
                 bias=bias,
                 tw=self._tw[idx],
                 speed=self._speed[idx],
-                keep=self._keep[idx],
+                keep=keep,
                 lim=self._lim[idx],
                 blend=self._blend[idx],
                 m=self._m[idx],
@@ -600,7 +593,11 @@ class GazeRig:
             b.step = step_bound(b.speed, dt)
             b.smooth = smoothing_step(b.keep, dt)
             b.dt = dt
-        b.m[:, g], b.y[:, g] = pursue(goal, b.m[:, g], b.y[:, g], b.step[:, g], b.smooth[:, g])
+        if b.unsmoothed[g.start]:  # eyes without smoothing: the output is the speed state
+            b.m[:, g] = pursue(goal, b.m[:, g], None, b.step[:, g], None)[0]
+            b.y[:, g] = b.m[:, g]
+        else:
+            b.m[:, g], b.y[:, g] = pursue(goal, b.m[:, g], b.y[:, g], b.step[:, g], b.smooth[:, g])
 
     def _layer(
         self, b: _Batch, g: slice, joints: np.ndarray, base_pose: np.ndarray, local: np.ndarray
@@ -618,6 +615,7 @@ class GazeRig:
             local[rows[:, None], joints[None, :]] = self._from_aligned_g(blended, g)
 
     def _to_aligned_g(self, local: np.ndarray, g: slice) -> np.ndarray:
+        """Local rotations of the gaze joints `g` `(..., K, 4)` in the aligned frame."""
         if self._aligned_rest:
             return local
         return quat.mul(quat.mul(self._zp[g], local), quat.conj(self._zj[g]))
@@ -649,7 +647,6 @@ class GazeRig:
         )
         b.speed[pend, :nb] = _body_speeds(speed[:, None], weights)
         b.dt = 0.0
-        self._head_speed[rows, layers] = speed
         b.hint_pending[pend] = False
 
     def _measure(self, b: _Batch, world_t: np.ndarray) -> None:
@@ -698,6 +695,7 @@ class _Batch:
     prio_fo: np.ndarray
     prio_zero: np.ndarray
     aim: np.ndarray
+    unsmoothed: dict[int, bool]  # by the first gaze joint of a phase: no smoothing anywhere
     has_off: bool
     has_bias: bool
     twist: np.ndarray

@@ -37,15 +37,6 @@ def swing_twist(q: Array) -> tuple[Array, Array, Array]:
     return ax * scale, ay * scale, 2.0 * np.arctan2(tz, tw)
 
 
-def from_swing_twist(sx: Array, sy: Array, twist: Array) -> Array:
-    """Rotations `(..., 4)` = swing(sx, sy) * twist(twist about +Z), angles in radians."""
-    phi = np.sqrt(sx * sx + sy * sy)
-    k = np.where(phi > EPS, np.sin(0.5 * phi) / np.maximum(phi, EPS), 0.5)
-    a, b, c = sx * k, sy * k, np.cos(0.5 * phi)
-    s, t = np.sin(0.5 * twist), np.cos(0.5 * twist)
-    return np.stack((a * t + b * s, b * t - a * s, c * s, c * t), axis=-1)
-
-
 def closest_on_ellipse(x: Array, y: Array, a: Array, b: Array) -> tuple[Array, Array]:
     """The point of the ellipse (x/a)^2 + (y/b)^2 = 1 nearest (x, y), for points outside it.
 

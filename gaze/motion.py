@@ -77,13 +77,18 @@ def _limit_step(a: Array, b: Array, bound: Array) -> Array:
     return out.reshape(b.shape)
 
 
-def pursue(goal: Array, m: Array, y: Array, bound: Array, s: Array) -> tuple[Array, Array]:
+def pursue(
+    goal: Array, m: Array, y: Array | None, bound: Array, s: Array | None
+) -> tuple[Array, Array]:
     """One tick of motion: (new speed-limited state `m`, new smoothed output `y`).
 
     `m` turns toward `goal` by at most one step (`bound` from `step_bound`) along the
     shortest arc; `y` covers the fraction `s` (from `smoothing_step`) of its way to `m`. Both
     are frame-rate independent, and `y` never turns further than one step per tick either.
+    With no smoothing (`y`, `s` None) the output is `m` itself.
     """
     m = _limit_step(m, goal, bound)
+    if y is None or s is None:
+        return m, m
     y_next = quat.fast_slerp(y, m, s)
     return m, _limit_step(y, y_next, bound)

@@ -42,10 +42,11 @@ def mul(a: ArrayLike, b: ArrayLike) -> Array:
     """Hamilton product `a * b` `(..., 4)`: rotate by b, then by a."""
     a = _arr(a)
     b = _arr(b)
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
     ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
     bx, by, bz, bw = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    out[..., 0] = aw * bx + ax * bw + ay * bz - az * by
+    x = aw * bx + ax * bw + ay * bz - az * by
+    out = np.empty((*x.shape, 4))
+    out[..., 0] = x
     out[..., 1] = aw * by - ax * bz + ay * bw + az * bx
     out[..., 2] = aw * bz + ax * by - ay * bx + az * bw
     out[..., 3] = aw * bw - ax * bx - ay * by - az * bz
@@ -80,10 +81,11 @@ def cross(a: ArrayLike, b: ArrayLike) -> Array:
     """Cross products `(..., 3)` (np.cross without its axis shuffling)."""
     a = _arr(a)
     b = _arr(b)
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
     ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
     bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
-    out[..., 0] = ay * bz - az * by
+    x = ay * bz - az * by
+    out = np.empty((*x.shape, 3))
+    out[..., 0] = x
     out[..., 1] = az * bx - ax * bz
     out[..., 2] = ax * by - ay * bx
     return out
@@ -99,8 +101,9 @@ def rotate(q: ArrayLike, v: ArrayLike) -> Array:
     tx = 2.0 * (y * vz - z * vy)
     ty = 2.0 * (z * vx - x * vz)
     tz = 2.0 * (x * vy - y * vx)
-    out = np.empty((*np.broadcast_shapes(q.shape[:-1], v.shape[:-1]), 3))
-    out[..., 0] = vx + w * tx + (y * tz - z * ty)
+    x_out = vx + w * tx + (y * tz - z * ty)
+    out = np.empty((*x_out.shape, 3))
+    out[..., 0] = x_out
     out[..., 1] = vy + w * ty + (z * tx - x * tz)
     out[..., 2] = vz + w * tz + (x * ty - y * tx)
     return out

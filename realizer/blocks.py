@@ -55,7 +55,6 @@ class BlockRun:
 
     block: Any  # bml.plan.Block
     character: str
-    seq: int
     state: str = PENDING
     start_tick: int = 0
     waits_for: set[BlockRun] = field(default_factory=set)  # APPEND: blocks that must end first
@@ -72,9 +71,6 @@ class EventQueue:
     def __init__(self) -> None:
         self._heap: list[tuple[int, int, int, str, Any]] = []
         self._seq = 0
-
-    def __len__(self) -> int:
-        return len(self._heap)
 
     def push(self, tick: int, rank: int, kind: str, payload: Any) -> None:
         self._seq += 1

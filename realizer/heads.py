@@ -19,9 +19,6 @@ class HeadMovements:
         self._ids = itertools.count()
         self._arrays: tuple[np.ndarray, ...] | None = None
 
-    def __len__(self) -> int:
-        return len(self._moves)
-
     def start(
         self,
         row: int,

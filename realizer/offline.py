@@ -1,12 +1,13 @@
 """`gaze-realizer render`: the frames the server would stream, with no clock.
 
-    gaze-realizer render scene.json --bml file.xml [--bml more.xml] --seconds 5 \
-        --out frames.jsonl [--rate 60] [--character Brad]
+    gaze-realizer render scene.json --bml file.xml [--bml more.xml] --seconds 5
+        --out frames.jsonl [--rate 60] [--character Brad] [--feedback feedback.xml]
 
 Every --bml file is submitted before the first tick, in order, to --character, or else to
 its characterId, or else to the scene's only character. Then the world ticks `seconds * rate`
 times and each tick's frame is one JSON line, in the server's JSON frame format
 (realizer.frames). The same inputs give the same bytes.
+
 scene.json (realizer/scene.py and docs/realizer.md have the details):
 
     {"rate": 60,
@@ -24,7 +25,7 @@ import argparse
 import json
 import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 from .errors import WorldError
@@ -32,6 +33,9 @@ from .feedback import Feedback
 from .frames import frame_dict
 from .scene import populate
 from .world import World
+
+# A day of simulation: far beyond any take, near enough to catch a typo in --seconds.
+MAX_SECONDS = 86_400.0
 
 
 def render(
@@ -44,19 +48,37 @@ def render(
     """Frames of `seconds` s of simulation at `rate` Hz: scene (scene.json object), bml
     (character or None, BML text) pairs submitted before the first tick. Feedback is appended
     to `feedback` when given. WorldError for a bad scene, character or duration."""
-    if not (isinstance(seconds, int | float) and math.isfinite(seconds) and seconds >= 0):
+    return list(frames(scene, bml, seconds, rate, feedback))
+
+
+def frames(
+    scene: dict,
+    bml: Sequence[tuple[str | None, str]],
+    seconds: float,
+    rate: float = 60.0,
+    feedback: list[Feedback] | None = None,
+) -> Iterator[dict]:
+    """`render`, one frame at a time. The scene is built and the BML submitted at the call, so
+    bad input raises WorldError before the first frame."""
+    if not (isinstance(seconds, int | float) and math.isfinite(seconds)):
         raise WorldError("bad_value", f"seconds must be a finite duration >= 0, got {seconds!r}")
+    if not 0 <= seconds <= MAX_SECONDS:
+        raise WorldError(
+            "bad_value", f"seconds must be a duration in [0, {MAX_SECONDS:g}], got {seconds!r}"
+        )
     world = World(rate=rate)
     populate(world, scene)
     sink: list[Feedback] = feedback if feedback is not None else []
     for character, text in bml:
         sink.extend(world.submit_bml(text, character))
-    frames = []
-    for _ in range(round(seconds * world.rate)):
+    return _ticks(world, round(seconds * world.rate), sink)
+
+
+def _ticks(world: World, count: int, sink: list[Feedback]) -> Iterator[dict]:
+    for _ in range(count):
         sink.extend(world.tick())
-        frames.append(frame_dict(world.snapshot()))
+        yield frame_dict(world.snapshot())
     sink.extend(world.shutdown())
-    return frames
 
 
 def _only_character(scene: object) -> str | None:
@@ -96,16 +118,18 @@ def run(args: argparse.Namespace) -> int:
         texts = [(character, path.read_text(encoding="utf-8")) for path in args.bml]
         rate = args.rate if args.rate is not None else _scene_rate(scene)
         feedback: list[Feedback] = []
-        frames = render(scene, texts, args.seconds, rate, feedback)
+        stream = frames(scene, texts, args.seconds, rate, feedback)
+        count = 0
+        with args.out.open("w", encoding="utf-8") as out:
+            for frame in stream:
+                out.write(json.dumps(frame, separators=(",", ":")) + "\n")
+                count += 1
     except (OSError, json.JSONDecodeError, WorldError) as err:
         print(f"gaze-realizer render: {err}", file=sys.stderr)
         return 2
-    with args.out.open("w", encoding="utf-8") as out:
-        for frame in frames:
-            out.write(json.dumps(frame, separators=(",", ":")) + "\n")
     if args.feedback is not None:
         with args.feedback.open("w", encoding="utf-8") as out:
             for item in feedback:
                 out.write(item.xml + "\n")
-    print(f"{len(frames)} frames -> {args.out}", file=sys.stderr)
+    print(f"{count} frames -> {args.out}", file=sys.stderr)
     return 0

@@ -113,9 +113,6 @@ class Saccades:
         self._ids = itertools.count()
         self._flat: tuple[np.ndarray, ...] | None = None
 
-    def __len__(self) -> int:
-        return len(self._runs)
-
     def start(self, row: int, mode: str | None, start: float, end: float, seed: int) -> int:
         """Saccades for character row `row` over [start, end] s (simulation time); an id."""
         name = (mode or "LISTEN").upper()

@@ -33,7 +33,8 @@ def gather_points(
     """World points of target references: table (T, 3); offsets, widths (S,); source, row,
     joint_a, joint_b (...) integer arrays of one shape -> (..., 3)."""
     base = offsets[source] + row * widths[source]
-    return 0.5 * (table[base + joint_a] + table[base + joint_b])
+    a = table[base + joint_a]
+    return a + 0.5 * (table[base + joint_b] - a)
 
 
 def resolve(

@@ -35,6 +35,9 @@ from .snapshot import Snapshot
 __all__ = ["Feedback", "Snapshot", "World", "WorldError"]
 
 MAX_NAME = 200
+# Positions beyond this (meters) are refused: far enough for any scene, near enough that
+# sums of joint offsets and targets stay finite.
+MAX_COORDINATE = 1e6
 
 
 class World:
@@ -73,7 +76,6 @@ class World:
         self._order_cache: tuple | None = None
         self._pawns = PawnTable()
         self._submitted: list[BlockRun] = []
-        self._seq = 0
         events = EventQueue()
         behaviours = Behaviours(events, self.rate, max_controllers, self._resolve_target)
         self._director = Director(self.rate, events, behaviours)
@@ -106,7 +108,7 @@ class World:
             raise WorldError(
                 "limit", f"the world holds max_characters={self.max_characters} characters already"
             )
-        pos = _vector(position, 3, f"position of {name}")
+        pos = _position(position, f"position of {name}")
         rot = _rotation(rotation, f"rotation of {name}")
         skel, label = self._skeleton_of(skeleton)
         group = self._group_for(skel)
@@ -141,7 +143,7 @@ class World:
         """Set a character's root position and/or rotation."""
         char = self._character(name)
         if position is not None:
-            char.group.root_pos[char.row] = _vector(position, 3, f"position of {name}")
+            char.group.root_pos[char.row] = _position(position, f"position of {name}")
         if rotation is not None:
             char.group.root_rot[char.row] = _rotation(rotation, f"rotation of {name}")
         char.group.refresh_row(char.row)
@@ -158,7 +160,7 @@ class World:
             raise WorldError(
                 "duplicate_character", f"{name!r} is a character; a pawn needs a name of its own"
             )
-        pos = _vector(position, 3, f"position of pawn {name}")
+        pos = _position(position, f"position of pawn {name}")
         rot = _rotation(rotation, f"rotation of pawn {name}")
         self._pawns.set(name, pos, rot)
 
@@ -166,7 +168,8 @@ class World:
         """Remove a pawn; gazes at it keep looking at where it was."""
         if name not in self._pawns.rows:
             raise WorldError(
-                "unknown_pawn", f"no pawn named {name!r}; pawns: {sorted(self._pawns.rows)}"
+                "unknown_pawn",
+                f"no pawn named {name!r}; pawns: {_listing(sorted(self._pawns.rows))}",
             )
         row = self._pawns.rows[name]
         self._freeze_references(targets.PAWN_SOURCE, row)
@@ -254,8 +257,7 @@ class World:
             text_ = f"block {block.id!r} is already pending or running for {name}; block ignored"
             out.append(fb.warning(name, "PARSING_FAILURE", block.id, text_, block.id, "rejected"))
             return out
-        self._seq += 1
-        self._submitted.append(BlockRun(block, name, self._seq))
+        self._submitted.append(BlockRun(block, name))
         return out
 
     def tick(self) -> list[Feedback]:
@@ -315,8 +317,11 @@ class World:
         """(kind, point, source, row, joint_a, joint_b) of a BML target, or (None, problem)."""
         if spec.position is not None:
             point = np.asarray(spec.position, dtype=float)
-            if point.shape != (3,) or not np.all(np.isfinite(point)):
-                return None, f"target position {spec.position!r} is not 3 finite numbers"
+            if point.shape != (3,) or not np.all(np.abs(point) <= MAX_COORDINATE):
+                return None, (
+                    f"target position {spec.position!r} is not 3 numbers within "
+                    f"±{MAX_COORDINATE:g} m"
+                )
             return (targets.POINT, point, 0, 0, 0, 0), ""
         name, joint = spec.name, spec.joint
         char = self._chars.get(name) if name is not None else None
@@ -335,8 +340,8 @@ class World:
                 row = self._pawns.rows[pawn]
                 return (targets.REFERENCE, None, targets.PAWN_SOURCE, row, 0, 0), ""
         shown = f"{name}:{joint}" if joint else name
-        known = sorted(self._chars) + sorted(self._pawns.rows)
-        return None, f"no character or pawn named {shown!r}; known: {', '.join(known) or 'none'}"
+        known = _listing(sorted(self._chars) + sorted(self._pawns.rows))
+        return None, f"no character or pawn named {shown!r}; known: {known}"
 
     def _joint_table(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(table (T, 3), offsets (S,), widths (S,)) of pawns then every rig's joints."""
@@ -400,7 +405,7 @@ class World:
         return char
 
     def _unknown(self, name: object) -> WorldError:
-        known = ", ".join(self._chars) or "none"
+        known = _listing(self._chars)
         return WorldError("unknown_character", f"no character named {name!r}; characters: {known}")
 
     def _skeleton_of(self, skeleton: object) -> tuple[Skeleton, str]:
@@ -434,6 +439,15 @@ class World:
         return group
 
 
+def _listing(names: object, limit: int = 20) -> str:
+    """Names for an error message, the first `limit` of them."""
+    names = list(names)
+    if not names:
+        return "none"
+    shown = ", ".join(names[:limit])
+    return shown + (f", ... ({len(names)} in all)" if len(names) > limit else "")
+
+
 def _check_name(name: object, what: str) -> None:
     if not isinstance(name, str) or not name.strip() or len(name) > MAX_NAME:
         raise WorldError(
@@ -458,6 +472,15 @@ def _vector(value: object, n: int, what: str) -> np.ndarray:
     if not np.all(np.isfinite(array)):
         raise WorldError("bad_value", f"{what} must be finite numbers, got {value!r}")
     return array
+
+
+def _position(value: object, what: str) -> np.ndarray:
+    p = _vector(value, 3, what)
+    if np.any(np.abs(p) > MAX_COORDINATE):
+        raise WorldError(
+            "bad_value", f"{what} must be within ±{MAX_COORDINATE:g} m on each axis, got {value!r}"
+        )
+    return p
 
 
 def _rotation(value: object, what: str) -> np.ndarray:

@@ -15,7 +15,6 @@ import itertools
 import json
 import logging
 import math
-import os
 import signal
 import time
 from collections import deque
@@ -34,37 +33,13 @@ from websockets.http11 import Request, Response
 from realizer.clock import TickSchedule
 from realizer.errors import WorldError
 from realizer.feedback import Feedback
+from realizer.world import World
 from server import coords, protocol, streams, vhmsg
+from server.config import DEMO_CHARACTERS, DEMO_PAWNS, ServerConfig, add_arguments, config_from_args
+
+__all__ = ["RealizerServer", "ServerConfig", "add_arguments", "config_from_args", "run"]
 
 log = logging.getLogger("gaze_realizer.server")
-
-DEMO_CHARACTERS = (
-    # Brad and Rachel face each other 1.5 m apart along Z; the box sits to the side, at eye level.
-    ("Brad", (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)),
-    ("Rachel", (0.0, 0.0, 1.5), (0.0, 1.0, 0.0, 0.0)),
-)
-DEMO_PAWNS = (("bluebox", (0.8, 1.2, 0.75)),)
-
-
-@dataclass
-class ServerConfig:
-    """Every option of `gaze-realizer serve`."""
-
-    host: str = "127.0.0.1"
-    port: int = 8765
-    rate: float = 60.0
-    token: str | None = None
-    origins: Sequence[str] | None = None
-    demo: bool = True
-    max_message_bytes: int = 4 * 2**20
-    max_bml_bytes: int = 2**20
-    max_characters: int = 1000
-    max_controllers: int = 8
-    max_clients: int = 256
-    stuck_seconds: float = 5.0
-    time_scale: float = 1.0
-    speech_rate_wpm: float = 150.0
-    shutdown_grace: float = 2.0
 
 
 @dataclass
@@ -105,19 +80,13 @@ class Origin:
 class RealizerServer:
     """The service: a World, its tick, and the connected clients."""
 
-    def __init__(self, config: ServerConfig, world: Any = None) -> None:
-        from realizer.world import World
-
+    def __init__(self, config: ServerConfig) -> None:
         self.config = config
-        self.world = (
-            world
-            if world is not None
-            else World(
-                rate=config.rate,
-                max_characters=config.max_characters,
-                max_controllers=config.max_controllers,
-                speech_rate_wpm=config.speech_rate_wpm,
-            )
+        self.world = World(
+            rate=config.rate,
+            max_characters=config.max_characters,
+            max_controllers=config.max_controllers,
+            speech_rate_wpm=config.speech_rate_wpm,
         )
         self.clients: dict[int, Client] = {}
         self._numbers = itertools.count(1)
@@ -657,80 +626,6 @@ def _warning_text(xml: str) -> str:
         return " ".join(etree.fromstring(xml.encode("utf-8"), _HEADER_PARSER).itertext())
     except etree.XMLSyntaxError:
         return xml
-
-
-# -------------------------------------------------------------------- CLI
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options of `gaze-realizer serve`."""
-    parser.add_argument("--host", default="127.0.0.1", help="interface (default 127.0.0.1)")
-    parser.add_argument("--port", type=int, default=8765, help="port (default 8765; 0 = any)")
-    parser.add_argument("--rate", type=float, default=60.0, help="ticks per second (default 60)")
-    parser.add_argument(
-        "--token",
-        default=os.environ.get("GAZE_REALIZER_TOKEN"),
-        help="require clients to present this token (default: env GAZE_REALIZER_TOKEN)",
-    )
-    parser.add_argument(
-        "--origin",
-        action="append",
-        dest="origins",
-        metavar="ORIGIN",
-        help="allow browsers from this Origin (repeatable); default: any origin",
-    )
-    parser.add_argument("--no-demo", action="store_true", help="start with an empty scene")
-    parser.add_argument("--max-characters", type=int, default=1000)
-    parser.add_argument("--max-controllers", type=int, default=8, help="gaze layers per character")
-    parser.add_argument("--max-clients", type=int, default=256)
-    parser.add_argument(
-        "--max-message-bytes",
-        type=int,
-        default=4 * 2**20,
-        help="largest websocket message; a bigger one closes the connection (code 1009)",
-    )
-    parser.add_argument(
-        "--max-bml-bytes",
-        type=int,
-        default=2**20,
-        help="largest BML text; a bigger one gets a too_large error",
-    )
-    parser.add_argument(
-        "--stuck-seconds",
-        type=float,
-        default=5.0,
-        help="drop a client whose send stays blocked this long",
-    )
-    parser.add_argument(
-        "--time-scale",
-        type=float,
-        default=1.0,
-        help="run simulation time this many times faster than the wall clock (tests, replays)",
-    )
-    parser.add_argument("--log-level", default="INFO", help="DEBUG, INFO, WARNING, ERROR")
-
-
-def config_from_args(args: argparse.Namespace) -> ServerConfig:
-    """The ServerConfig an argparse namespace of `add_arguments` describes."""
-    for name in ("rate", "time_scale", "stuck_seconds"):
-        value = getattr(args, name)
-        if not (math.isfinite(value) and value > 0):
-            raise ValueError(f"--{name.replace('_', '-')} must be a positive number, got {value}")
-    return ServerConfig(
-        host=args.host,
-        port=args.port,
-        rate=args.rate,
-        token=args.token or None,
-        origins=args.origins,
-        demo=not args.no_demo,
-        max_message_bytes=args.max_message_bytes,
-        max_bml_bytes=args.max_bml_bytes,
-        max_characters=args.max_characters,
-        max_controllers=args.max_controllers,
-        max_clients=args.max_clients,
-        stuck_seconds=args.stuck_seconds,
-        time_scale=args.time_scale,
-    )
 
 
 async def serve_forever(config: ServerConfig) -> None:

@@ -93,9 +93,16 @@ def run(args: argparse.Namespace) -> int:
         from server import bench_server
 
         return bench_server.run(args)
+    from gaze.skeleton import SkeletonError, preset
+
     sizes = list(args.sizes)
     if any(n < 1 for n in sizes):
         print("error: --sizes must all be >= 1")
+        return 2
+    try:
+        preset(args.skeleton)
+    except SkeletonError as exc:
+        print(f"error: --skeleton: {exc}")
         return 2
     print(f"gaze engine, skeleton {args.skeleton}, all keys, moving target; median of ticks")
     print(f"{'characters':>10}  {'ms/tick':>9}  {'cpu ms':>8}  {'us/char':>8}  {'60 Hz frame':>11}")

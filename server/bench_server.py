@@ -180,6 +180,14 @@ async def _drain(ws: ClientConnection, counter: list[int]) -> None:
                 counter[0] += 1
 
 
+def _hang_up(tasks: list[asyncio.Task[None]], sockets: list[ClientConnection]) -> None:
+    """Stops at once: a polite close would queue behind the frames still in flight."""
+    for task in tasks:
+        task.cancel()
+    for ws in sockets:
+        ws.transport.abort()
+
+
 def _gaze(block: str, seconds: float) -> str:
     return (
         f'<bml id="{block}"><gaze id="g" target="box" influence="NECK" start="0" '
@@ -222,10 +230,7 @@ async def measure_latency(port: int, characters: int, subscribers: int) -> Laten
                 if np.max(np.abs(joints - baseline)) > 1e-6:
                     samples.append((time.perf_counter() - sent) * 1000.0)
                     break
-    for task in tasks:
-        task.cancel()
-    for ws in [control, probe, *loads]:
-        await ws.close()
+    _hang_up(tasks, [control, probe, *loads])
     return LatencyResult(samples)
 
 
@@ -264,10 +269,7 @@ async def measure_fanout(
     elapsed = time.perf_counter() - started
     fps = [(c[0] - b) / elapsed for c, b in zip(counters, before, strict=True)]
     health = await _health(port)
-    for task in tasks:
-        task.cancel()
-    for ws in [control, *subs]:
-        await ws.close()
+    _hang_up(tasks, [control, *subs])
     ticks = health["tick_ms"]
     return FanoutResult(
         characters,

@@ -295,6 +295,20 @@ def test_core_namespaces(ns: str) -> None:
     assert block.warnings == [] and not spec.permanent
 
 
+def test_nvbg_extras_are_named_in_their_warnings() -> None:
+    block = parse_block(
+        '<act><bml><speech id="sp1"><mark name="T0"/>Great<mark name="T1"/></speech>'
+        '<animation name="Idle01" start="sp1:T0" priority="2"/>'
+        '<sbm:event message="vrSpoke Rachel Brad 1 Great!" stroke="sp1:relax"/></bml></act>'
+    )
+    assert [b.id for b in block.behaviours] == ["sp1"]
+    assert [(w.type, w.id.split(":")[1]) for w in block.warnings] == [
+        ("BEHAVIOR_TYPE_NOT_SUPPORTED", "animation1"),
+        (CUSTOM_BEHAVIOUR_NOT_SUPPORTED, "event1"),
+    ]
+    assert "<sbm:event id='event1'>" in block.warnings[1].text
+
+
 def test_bml_in_a_foreign_namespace_is_refused() -> None:
     with pytest.raises(BMLError, match="namespace 'urn:other'"):
         parse_block('<bml xmlns="urn:other" id="b"/>')
@@ -313,7 +327,9 @@ def test_composition_case_and_unknown() -> None:
 
 
 def test_smartbody_head_spelling() -> None:
-    block = parse_block('<bml id="b"><head id="h" type="shake" repeats="2" amount="0.3"/></bml>')
+    block = parse_block(
+        '<bml id="b"><head id="h" type="shake" repeats="2" amount="0.3" priority="5"/></bml>'
+    )
     head = block.behaviours[0].head
     assert (head.lexeme, head.repetition, head.amount) == ("SHAKE", 2, 0.3)
     assert block.warnings == []
@@ -380,3 +396,17 @@ def test_partial_blend_does_not_cover() -> None:
         '<gaze id="g2" target="B" start="1" end="5"><sbm:neck blend="0.5"/></gaze></bml>'
     )
     assert len(block.behaviours) == 2
+
+
+@pytest.mark.parametrize(
+    ("element", "key"),
+    [
+        ("back", "BACK"), ("lumbar", "BACK"), ("chest", "CHEST"), ("thorax", "CHEST"),
+        ("neck", "NECK"), ("cervical", "NECK"), ("head", "HEAD"), ("cranial", "HEAD"),
+        ("eyes", "EYES"), ("optical", "EYES"), ("NECK", "NECK"),
+    ],
+)  # fmt: skip
+def test_per_key_element_for_every_key_name_and_alias(element: str, key: str) -> None:
+    spec, block = one_gaze("", f'<sbm:{element} heading="7"/>')
+    assert block.warnings == []
+    assert spec.keys == {key: spec.keys[key]} and spec.keys[key].heading == 7

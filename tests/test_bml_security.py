@@ -140,3 +140,10 @@ def test_overlong_ids_are_refused() -> None:
     assert "at most 200" in error(f'<bml id="{"b" * 201}"/>').message
     block = parse_block(f'<bml id="b"><head id="{"h" * 201}" lexeme="NOD"/></bml>')
     assert block.behaviours == [] and "at most 200" in block.warnings[0].text
+
+
+def test_byte_order_marks() -> None:
+    assert parse_block("\ufeff<bml id='a'/>").id == "a"
+    assert parse_block(b"\xef\xbb\xbf<bml id='c'/>").id == "c"
+    doc = '<?xml version="1.0" encoding="UTF-16"?><bml id="b" characterId="Zoë"/>'
+    assert parse_block(doc.encode("utf-16")).character == "Zoë"

@@ -217,3 +217,16 @@ def test_key_values_read_back_from_the_joints() -> None:
     assert values[Key.EYES]["speed"] == pytest.approx(1000.0)
     total = sum(1 / (10 - i) for i in range(9))
     assert values[Key.HEAD]["speed"] == pytest.approx(180.0 * (1 / 2) / total)
+
+
+def test_joints_below_the_eyes_follow_them() -> None:
+    obj = _chain(3)
+    obj["joints"].append({"name": "lidL", "parent": "eyeL", "offset": [0, 0.01, 0.012]})
+    sk = Skeleton.from_json(obj)
+    rig, pose = _run(sk, ControllerParams(), np.array([1.0, 1.9, 1.0]), seconds=1.0)
+    eye, lid = sk.index("eyeL"), sk.index("lidL")
+    assert quat.angle(pose[0, eye]) > 0.1  # the eye turned
+    expected = quat.mul(rig.world_rot[0, eye], pose[0, lid])
+    assert quat.angle_between(rig.world_rot[0, lid], expected) < 1e-12
+    offset = quat.rotate(rig.world_rot[0, eye], sk.offsets[lid])
+    np.testing.assert_allclose(rig.world_pos[0, lid], rig.world_pos[0, eye] + offset, atol=1e-12)

@@ -89,7 +89,12 @@ async def test_send_reports_an_unreachable_server() -> None:
 async def test_watch_prints_feedback_and_joint_angles(server: RealizerServer) -> None:
     out = io.StringIO()
     watcher = asyncio.create_task(watch(url_of(server), "Brad", seconds=1.5, interval=0.1, out=out))
-    await asyncio.sleep(0.3)
+    async with asyncio.timeout(PATIENCE):
+        while not any(  # noqa: ASYNC110 - polls the server until the watcher has subscribed
+            c.subscription is not None and c.subscription.characters == {"Brad"}
+            for c in server.clients.values()
+        ):
+            await asyncio.sleep(0.01)
     peer = await Peer.connect(url_of(server))
     await peer.ok(
         type="bml",

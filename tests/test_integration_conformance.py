@@ -11,8 +11,10 @@ import asyncio
 from collections.abc import AsyncIterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 from test_integration_harness import FAST, FeedbackItem, Peer, running_server, url_of
+from test_integration_stream import angle_to_deg, eye_rays
 
 from server.app import RealizerServer
 
@@ -237,7 +239,21 @@ async def test_gazeoverlap(played: dict) -> None:
 
 
 async def test_gazeshift(played: dict) -> None:
-    case = await judged(played, "gazeshift")
+    case = await played["gazeshift"]
+    # afterwards the character keeps looking at bluebox
+    skeleton = await case.peer.ok(type="skeleton", character=case.character)
+    scene = await case.peer.ok(type="scene")
+    box = next(p["position"] for p in scene["pawns"] if p["name"] == "bluebox")
+    await case.peer.ok(type="subscribe", characters=[case.character], frames="json")
+    end_time = case.block_time("bml1", "end")
+    frame = await case.peer.wait_frame(lambda f: isinstance(f, dict) and f["time"] > end_time + 1.0)
+    state = frame["characters"][case.character]
+    for origin, direction in eye_rays(
+        skeleton, state["position"], state["rotation"], state["joints"], (0, 0, 1)
+    ):
+        assert angle_to_deg(origin, direction, np.asarray(box)) < 1.0
+    case.check_general()
+    await case.close()
     case.check_order("bml1", "gaze1", "gazeShift")
     assert case.warnings() == []
 

@@ -30,7 +30,7 @@ BML_NS = "http://www.bml-initiative.org/bml/bml-1.0"
 
 @contextlib.asynccontextmanager
 async def running_server(**options: Any) -> AsyncIterator[RealizerServer]:
-    """A RealizerServer on 127.0.0.1, port 0, real time unless `time_scale` says, stopped on exit."""
+    """A RealizerServer on 127.0.0.1, port 0 (real time unless `time_scale` says), then stopped."""
     config = ServerConfig(port=0, **options)
     server = RealizerServer(config)
     await server.start()
@@ -418,3 +418,50 @@ async def test_shutdown_ends_running_blocks_as_interrupted() -> None:
         assert end.message["status"] == "interrupted"
         await asyncio.wait_for(p.closed.wait(), PATIENCE)
         assert p.ws.close_code == 1001
+
+
+async def test_nvbg_expands_a_style_and_runs_it(peer: Peer) -> None:
+    start = len(peer.messages)
+    await peer.ws.send(
+        json.dumps(
+            {
+                "type": "nvbg",
+                "id": "n1",
+                "character": "Brad",
+                "xml": '<gaze style="GWT_EyeHead_head_bowed" target="Rachel"/>',
+            }
+        )
+    )
+    answer = await peer.wait(lambda m: isinstance(m, dict) and m.get("type") == "nvbg", start)
+    assert answer["id"] == "n1" and answer["character"] == "Brad"
+    block = etree.fromstring(answer["bml"].encode())
+    assert etree.QName(block).localname == "bml"
+    gaze = next(e for e in block.iter() if etree.QName(e).localname == "gaze")
+    assert gaze.get("target") == "Rachel" and gaze.get("style") is None  # made concrete
+    ran = await peer.wait(lambda m: isinstance(m, dict) and m.get("type") == "ok", start)
+    assert ran["id"] == "n1" and ran["block"] == block.get("id")
+    await peer.block_ended("Brad", block.get("id"))
+
+
+async def test_nvbg_unknown_style_lists_the_styles(peer: Peer) -> None:
+    reply = await peer.request(
+        type="nvbg", character="Brad", xml='<gaze style="GWT_Nope" target="Rachel"/>', run=False
+    )
+    assert reply["code"] == "bad_nvbg" and "EyeHead" in reply["message"]
+
+
+async def test_vrexpress_line_runs_through_nvbg(peer: Peer) -> None:
+    start = len(peer.messages)
+    await peer.ws.send(
+        "vrExpress Rachel Brad ex1 <act><participant id='Rachel' role='actor'/>"
+        "<bml><gaze target='Brad' start='0' end='0.5'/></bml></act>"
+    )
+    assert await peer.wait(lambda m: m == "vrAgentBML Rachel ex1 start", start)
+    assert await peer.wait(lambda m: m == "vrAgentBML Rachel ex1 end complete", start)
+
+
+async def test_permessage_deflate_is_refused_even_when_offered(server: RealizerServer) -> None:
+    async with connect(url_of(server)) as ws:  # the client offers deflate by default
+        assert ws.response is not None
+        assert "Sec-WebSocket-Extensions" not in ws.response.headers
+        assert ws.protocol.extensions == []

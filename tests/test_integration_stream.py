@@ -183,3 +183,28 @@ async def test_a_client_that_never_reads_slows_nobody_and_is_dropped() -> None:
         stalled.transport.abort()  # it never reads, so it would not notice the drop for long
         await fast.close()
         await driver.close()
+
+
+async def test_poses_and_moves_are_read_in_the_senders_coords(server: RealizerServer) -> None:
+    peer = await Peer.connect(url_of(server))
+    await peer.ok(type="character.create", name="Posed", position=[-4, 0, 0])
+    await peer.ok(type="character.move", name="Posed", position=[400, 0, 0], coords="unreal")
+    ours = Rotation.from_euler("y", 20, degrees=True).as_quat()
+    await peer.ok(
+        type="pose.set",
+        character="Posed",
+        joints={"spine1": coords.quat_to("unity", ours).tolist()},
+        coords="unity",
+    )
+    scene = await peer.ok(type="scene")
+    posed = next(c for c in scene["characters"] if c["name"] == "Posed")
+    assert np.allclose(posed["position"], [0, 0, 4])  # unreal +X forward = our +Z, cm -> m
+    await peer.ok(type="subscribe", characters=["Posed"], frames="json")
+    start = (await peer.wait_frame(lambda f: "Posed" in f["characters"]))["tick"]
+    frame = await peer.wait_frame(lambda f: f["tick"] > start)
+    spine = frame["characters"]["Posed"]["joints"]["spine1"]
+    assert abs(abs(np.dot(spine, ours)) - 1.0) < 1e-5
+    bad = await peer.request(type="pose.set", character="Posed", joints={"nope": [0, 0, 0, 1]})
+    assert bad["code"] == "bad_value" and "nope" in bad["message"]
+    await peer.ok(type="character.remove", name="Posed")
+    await peer.close()

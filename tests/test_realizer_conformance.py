@@ -49,9 +49,9 @@ class Session:
     def finish(self, limit: float = 60.0) -> None:
         """Tick until every block that started has ended (at most `limit` s)."""
         for _ in range(round(limit * self.world.rate)):
-            if not self.open_blocks() and not self.world._submitted:
-                return
             self.feedback.extend(parse(self.world.tick(), self.world.tick_index))
+            if not self.open_blocks():
+                return
         raise AssertionError(f"blocks never ended: {self.open_blocks()}")
 
     def open_blocks(self) -> set[str]:

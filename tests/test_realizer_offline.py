@@ -92,9 +92,17 @@ def test_bad_scenes_are_named(scene, words):
         offline.render(scene, [], 1.0)
 
 
-def test_bad_durations_are_named():
+@pytest.mark.parametrize("seconds", [float("nan"), -1.0, 1e12, "5"])
+def test_bad_durations_are_named(seconds):
     with pytest.raises(WorldError, match="seconds"):
-        offline.render(DEMO_SCENE, [], float("nan"))
+        offline.render(DEMO_SCENE, [], seconds)
+
+
+def test_frames_stream_one_at_a_time():
+    stream = offline.frames(DEMO_SCENE, [("Brad", GAZE)], 1.0, 30.0)
+    first = next(stream)
+    assert first["tick"] == 1
+    assert sum(1 for _ in stream) == 29
 
 
 def test_the_render_command_defaults_to_the_only_character(tmp_path):

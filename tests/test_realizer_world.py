@@ -276,6 +276,8 @@ def test_scene_lists_characters_and_pawns():
         (lambda w: w.add_character("a:b"), "bad_value", "':'"),
         (lambda w: w.add_character(""), "bad_value", "non-empty"),
         (lambda w: w.set_pawn("box", (0, 0, float("inf"))), "bad_value", "finite"),
+        (lambda w: w.set_pawn("box", (0, 0, 1e308)), "bad_value", "within"),
+        (lambda w: w.move_character("Brad", (1e7, 0, 0)), "bad_value", "within"),
         (lambda w: w.remove_pawn("nothing"), "unknown_pawn", "bluebox"),
         (lambda w: w.set_pose("Brad", {"tail": (0, 0, 0, 1)}), "bad_value", "tail"),
         (lambda w: w.move_character("Brad", rotation="up"), "bad_value", "quaternion"),
@@ -381,3 +383,95 @@ def test_a_moving_character_is_tracked_and_moves_in_the_snapshot():
         worst = max(worst, float(eye_errors(w, "Brad", mid_eye(w, "Rachel")).max()))
     assert worst < 1.0
     assert w.snapshot().positions[1] == pytest.approx([0.59, 0.0, 2.0])
+
+
+def test_fade_out_sets_how_long_a_gaze_takes_to_let_go_after_relax():
+    w = world()
+    w.submit_block(block("b1", gaze("g1", 0.0, 3.0, relax=1.0, fade_out=0.25)), "Brad")
+    rig, row = w._chars["Brad"].group.rig, w._chars["Brad"].row
+    run(w, 1.1)
+    assert 0.0 < float(rig.weight[row].max()) < 1.0
+    run(w, 0.2)
+    assert float(rig.weight[row].max()) == 0.0  # long before the end at 3 s
+
+
+def test_an_aversion_offset_turns_the_eyes_away_in_its_direction():
+    w = world()
+    right = gaze("g1", 0.0, 5.0, offset_direction=90.0, offset_angle=10.0)
+    w.submit_block(block("b1", right), "Brad")
+    run(w, 2.0)
+    assert eye_errors(w, "Brad", BLUEBOX) == pytest.approx([10.0, 10.0], abs=1.5)
+    pos, rot = world_joints(w, "Brad")
+    eye = w.skeleton("Brad").eyes[0]
+    forward = quat.rotate(rot[eye], [0.0, 0.0, 1.0])
+    to_box = np.asarray(BLUEBOX) - pos[eye]
+    to_box /= np.linalg.norm(to_box)
+    # Brad faces +Z, so his right is -X: the ray passes right of the box, at its height.
+    assert forward[0] < to_box[0] - 0.1
+    assert abs(forward[1] - to_box[1]) < 0.05
+
+
+def test_a_target_point_out_of_range_is_a_warning_not_a_crash():
+    w = world()
+    far = gaze("g1", 0.0, 1.0, target=None, position=(1e300, 0.0, 0.0))
+    w.submit_block(block("b1", far), "Brad")
+    feedback = run(w, 1.5)
+    assert [(p.type, p.id) for p in feedback if p.tag == "warningFeedback"] == [
+        ("NO_SUCH_TARGET", "b1:g1")
+    ]
+    assert np.all(np.isfinite(w.snapshot().joints[0]))
+
+
+def test_a_document_that_cannot_run_is_one_rejected_warning():
+    w = world()
+    [item] = w.submit_bml("<bml", "Brad")
+    assert (item.kind, item.status, item.character) == ("warning", "rejected", "Brad")
+    assert 'type="PARSING_FAILURE"' in item.xml
+    assert run(w, 0.2) == []
+    with pytest.raises(WorldError) as info:
+        w.submit_bml("<bml")  # and nobody to tell
+    assert info.value.code == "bad_bml"
+    with pytest.raises(WorldError, match="names no character") as info:
+        w.submit_bml("<bml id='b1'/>")
+    assert info.value.code == "unknown_character"
+    w.submit_bml('<bml id="b2" characterId="Rachel"/>')
+    assert [p.id for p in run(w, 0.1) if p.tag == "blockProgress"] == ["b2:start", "b2:end"]
+
+
+def test_a_handle_fade_waits_for_its_behaviour_start():
+    # SmartBody fired a handle's fade at once, whatever its start; here it waits.
+    w = world()
+    w.submit_block(block("b1", gaze("g1", 0.0, 20.0, handle="look")), "Brad")
+    run(w, 1.0)
+    later = gaze("g2", 1.0, 10.0, target=None, handle="look", fade_out=0.25)
+    w.submit_block(block("b2", later), "Brad")
+    rig, row = w._chars["Brad"].group.rig, w._chars["Brad"].row
+    run(w, 0.9)
+    assert float(rig.weight[row].max()) == 1.0
+    run(w, 0.5)
+    assert float(rig.weight[row].max()) == 0.0
+
+
+@pytest.mark.parametrize(("lexeme", "axis"), [("SHAKE", 1), ("TILT", 2)])
+def test_shakes_turn_both_ways_and_tilts_lean_right(lexeme, axis):
+    w = world(rate=30.0)
+    skull = w.skeleton("Brad").index("skullbase")
+    w.submit_block(block("b1", nod("h1", 0.0, 1.0, lexeme=lexeme)), "Brad")
+    angles = []
+    for _ in range(30):
+        w.tick()
+        angles.append(float(quat.to_euler(world_joints(w, "Brad")[1][skull])[axis]))
+    if lexeme == "SHAKE":
+        assert max(angles) > 5.0 and min(angles) < -5.0
+    else:
+        assert max(angles) > 5.0 and min(angles) > -1e-6  # positive roll: toward his right
+
+
+def test_error_messages_list_a_few_names_not_thousands():
+    w = World()
+    for i in range(50):
+        w.add_character(f"c{i}")
+    with pytest.raises(WorldError) as info:
+        w.remove_character("nobody")
+    message = str(info.value)
+    assert "c0, c1" in message and "c49" not in message and "(50 in all)" in message

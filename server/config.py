@@ -1,0 +1,108 @@
+"""The options of `gaze-realizer serve` and the demo scene it starts with."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+DEMO_CHARACTERS = (
+    # Brad and Rachel face each other 1.5 m apart along Z; the box sits to the side, at eye level.
+    ("Brad", (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)),
+    ("Rachel", (0.0, 0.0, 1.5), (0.0, 1.0, 0.0, 0.0)),
+)
+DEMO_PAWNS = (("bluebox", (0.8, 1.2, 0.75)),)
+
+
+@dataclass
+class ServerConfig:
+    """Every option of `gaze-realizer serve`."""
+
+    host: str = "127.0.0.1"
+    port: int = 8765
+    rate: float = 60.0
+    token: str | None = None
+    origins: Sequence[str] | None = None
+    demo: bool = True
+    max_message_bytes: int = 4 * 2**20
+    max_bml_bytes: int = 2**20
+    max_characters: int = 1000
+    max_controllers: int = 8
+    max_clients: int = 256
+    stuck_seconds: float = 5.0
+    time_scale: float = 1.0
+    speech_rate_wpm: float = 150.0
+    shutdown_grace: float = 2.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of `gaze-realizer serve`."""
+    parser.add_argument("--host", default="127.0.0.1", help="interface (default 127.0.0.1)")
+    parser.add_argument("--port", type=int, default=8765, help="port (default 8765; 0 = any)")
+    parser.add_argument("--rate", type=float, default=60.0, help="ticks per second (default 60)")
+    parser.add_argument(
+        "--token",
+        default=os.environ.get("GAZE_REALIZER_TOKEN"),
+        help="require clients to present this token (default: env GAZE_REALIZER_TOKEN)",
+    )
+    parser.add_argument(
+        "--origin",
+        action="append",
+        dest="origins",
+        metavar="ORIGIN",
+        help="allow browsers from this Origin (repeatable); default: any origin",
+    )
+    parser.add_argument("--no-demo", action="store_true", help="start with an empty scene")
+    parser.add_argument("--max-characters", type=int, default=1000)
+    parser.add_argument("--max-controllers", type=int, default=8, help="gaze layers per character")
+    parser.add_argument("--max-clients", type=int, default=256)
+    parser.add_argument(
+        "--max-message-bytes",
+        type=int,
+        default=4 * 2**20,
+        help="largest websocket message; a bigger one closes the connection (code 1009)",
+    )
+    parser.add_argument(
+        "--max-bml-bytes",
+        type=int,
+        default=2**20,
+        help="largest BML text; a bigger one gets a too_large error",
+    )
+    parser.add_argument(
+        "--stuck-seconds",
+        type=float,
+        default=5.0,
+        help="drop a client whose send stays blocked this long",
+    )
+    parser.add_argument(
+        "--time-scale",
+        type=float,
+        default=1.0,
+        help="run simulation time this many times faster than the wall clock (tests, replays)",
+    )
+    parser.add_argument("--log-level", default="INFO", help="DEBUG, INFO, WARNING, ERROR")
+
+
+def config_from_args(args: argparse.Namespace) -> ServerConfig:
+    """The ServerConfig an argparse namespace of `add_arguments` describes."""
+    for name in ("rate", "time_scale", "stuck_seconds"):
+        value = getattr(args, name)
+        if not (math.isfinite(value) and value > 0):
+            raise ValueError(f"--{name.replace('_', '-')} must be a positive number, got {value}")
+    return ServerConfig(
+        host=args.host,
+        port=args.port,
+        rate=args.rate,
+        token=args.token or None,
+        origins=args.origins,
+        demo=not args.no_demo,
+        max_message_bytes=args.max_message_bytes,
+        max_bml_bytes=args.max_bml_bytes,
+        max_characters=args.max_characters,
+        max_controllers=args.max_controllers,
+        max_clients=args.max_clients,
+        stuck_seconds=args.stuck_seconds,
+        time_scale=args.time_scale,
+    )

@@ -1,0 +1,72 @@
+"""`gaze-realizer serve` options: defaults, the token from the environment, refused values."""
+
+from __future__ import annotations
+
+import argparse
+import socket
+
+import pytest
+
+from server import app
+
+
+def _args(*argv: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    app.add_arguments(parser)
+    return parser.parse_args(list(argv))
+
+
+def test_defaults_are_the_documented_ones(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("GAZE_REALIZER_TOKEN", raising=False)
+    config = app.config_from_args(_args())
+    assert (config.host, config.port, config.rate) == ("127.0.0.1", 8765, 60.0)
+    assert config.token is None and config.origins is None and config.demo
+    assert config.time_scale == 1.0 and config.max_characters == 1000
+
+
+def test_options_reach_the_config(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("GAZE_REALIZER_TOKEN", "from-env")
+    config = app.config_from_args(
+        _args(
+            "--host",
+            "0.0.0.0",
+            "--rate",
+            "30",
+            "--origin",
+            "https://a.example",
+            "--origin",
+            "https://b.example",
+            "--no-demo",
+            "--max-controllers",
+            "3",
+            "--max-bml-bytes",
+            "1000",
+        )
+    )
+    assert config.token == "from-env"
+    assert config.origins == ["https://a.example", "https://b.example"]
+    assert (config.host, config.rate, config.demo) == ("0.0.0.0", 30.0, False)
+    assert (config.max_controllers, config.max_bml_bytes) == (3, 1000)
+    server = app.RealizerServer(config)
+    assert server.world.max_controllers == 3 and server.world.rate == 30.0
+    assert server.world.scene() == {"characters": [], "pawns": []}
+
+
+def test_an_empty_token_means_none(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("GAZE_REALIZER_TOKEN", "")
+    assert app.config_from_args(_args()).token is None
+
+
+@pytest.mark.parametrize("flag", ["--rate", "--time-scale", "--stuck-seconds"])
+def test_non_positive_rates_are_refused(flag: str, caplog: pytest.LogCaptureFixture) -> None:
+    assert app.run(_args(flag, "0")) == 2
+    assert f"{flag} must be a positive number" in caplog.text
+
+
+def test_a_port_in_use_is_a_clear_failure(caplog: pytest.LogCaptureFixture) -> None:
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        assert app.run(_args("--port", str(port), "--no-demo")) == 1
+    assert f"cannot serve on 127.0.0.1:{port}" in caplog.text
