@@ -46,6 +46,13 @@ def _check_finite(name: str, value: np.ndarray) -> None:
         raise ValueError(f"{name} contains non-finite values (NaN or infinity); expected finite")
 
 
+def _unit(q: np.ndarray) -> np.ndarray:
+    """`q` normalized, or `q` itself (read only from here on) when it is unit already."""
+    if np.all(np.abs(quat.dot(q, q) - 1.0) < 1e-12):
+        return q
+    return quat.normalize(q)
+
+
 def _array(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
     try:
         arr = np.asarray(value, dtype=np.float64)
@@ -444,9 +451,9 @@ class GazeRig:
         if additive is not None:
             additive = _array("additive", additive, (c, nj, 4))
             _check_finite("additive", additive[alive])
-            additive = quat.normalize(additive)
-        root_rot = quat.normalize(root_rot)
-        base_pose = quat.normalize(base_pose)
+            additive = _unit(additive)
+        root_rot = _unit(root_rot)
+        base_pose = _unit(base_pose)
 
         self._advance_fades(dt)
         self._follow_roots(root_pos, root_rot)

@@ -52,6 +52,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 @dataclass
 class LatencyResult:
     samples_ms: list[float]
+    tick_p50_ms: float
+    tick_p99_ms: float
 
     def line(self, rate: float) -> str:
         a = np.asarray(self.samples_ms)
@@ -60,7 +62,8 @@ class LatencyResult:
         verdict = "meets" if p99 <= goal else "misses"
         return (
             f"latency BML->first moving frame: n={len(a)} p50={p50:.2f} ms p99={p99:.2f} ms "
-            f"max={a.max():.2f} ms ({verdict} the goal p99 <= {goal:.2f} ms)"
+            f"max={a.max():.2f} ms ({verdict} the goal p99 <= {goal:.2f} ms); server tick "
+            f"p50={self.tick_p50_ms:.2f} ms p99={self.tick_p99_ms:.2f} ms"
         )
 
 
@@ -230,8 +233,9 @@ async def measure_latency(port: int, characters: int, subscribers: int) -> Laten
                 if np.max(np.abs(joints - baseline)) > 1e-6:
                     samples.append((time.perf_counter() - sent) * 1000.0)
                     break
+    ticks = (await _health(port))["tick_ms"]
     _hang_up(tasks, [control, probe, *loads])
-    return LatencyResult(samples)
+    return LatencyResult(samples, ticks["p50"], ticks["p99"])
 
 
 async def measure_fanout(

@@ -40,18 +40,6 @@ HEADER = struct.Struct("<4sHHIdHH")
 RECORD_FIXED_BYTES = 32
 
 
-class SnapshotLike(Protocol):
-    """What the encoder reads of a realizer.world.Snapshot."""
-
-    tick: int
-    time: float
-    characters: tuple[str, ...]
-    positions: np.ndarray
-    rotations: np.ndarray
-    joints: tuple[np.ndarray, ...]
-    joint_names: tuple[tuple[str, ...], ...]
-
-
 @dataclass(frozen=True)
 class Schema:
     """Character and joint name tables that binary frames refer to by index."""
@@ -83,7 +71,7 @@ class SchemaTracker:
     def __init__(self) -> None:
         self.current = Schema(0, (), ())
 
-    def update(self, snapshot: SnapshotLike) -> bool:
+    def update(self, snapshot: Snapshot) -> bool:
         """Adopts the snapshot's tables; True if they differ from the previous ones."""
         if (
             snapshot.characters == self.current.characters
@@ -106,7 +94,7 @@ class _Converted:
 class FrameEncoder:
     """Encodes one snapshot; results are cached per (format, coords, subset)."""
 
-    def __init__(self, snapshot: SnapshotLike, schema: Schema) -> None:
+    def __init__(self, snapshot: Snapshot, schema: Schema) -> None:
         self.snapshot = snapshot
         self.schema = schema
         self._index: dict[str, int] | None = None

@@ -18,6 +18,7 @@ async def test_latency_takes_one_sample_per_character() -> None:
     assert all(s > 0 for s in result.samples_ms)
     line = result.line(60.0)
     assert line.startswith("latency BML->first moving frame: n=3 ") and "goal p99 <= 21.67" in line
+    assert result.tick_p99_ms >= result.tick_p50_ms > 0
 
 
 async def test_fanout_reports_ticks_and_every_subscribers_rate() -> None:

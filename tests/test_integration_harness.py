@@ -332,7 +332,8 @@ async def test_invalid_bml_is_reported_to_its_sender_only(server: RealizerServer
     sender = await Peer.connect(url_of(server))
     bystander = await Peer.connect(url_of(server))
     reply = await sender.request(type="bml", character="Brad", bml="<bml id='b'><gaze</bml>")
-    assert reply["type"] in ("ok", "error")
+    assert reply["type"] == "error" and reply["code"] == "bad_bml", reply
+    assert "not well-formed" in reply["message"], reply
     warning = await sender.wait(
         lambda m: isinstance(m, dict) and m.get("type") == "feedback" and m["kind"] == "warning"
     )
@@ -465,3 +466,12 @@ async def test_permessage_deflate_is_refused_even_when_offered(server: RealizerS
         assert ws.response is not None
         assert "Sec-WebSocket-Extensions" not in ws.response.headers
         assert ws.protocol.extensions == []
+
+
+async def test_pawns_come_move_and_go(peer: Peer) -> None:
+    assert (await peer.ok(type="pawn.set", name="cup", position=[1, 1, 1]))["pawn"] == "cup"
+    await peer.ok(type="pawn.set", name="cup", position=[100, 0, 0], coords="unreal")
+    pawns = {p["name"]: p for p in (await peer.ok(type="scene"))["pawns"]}
+    assert pawns["cup"]["position"] == [0.0, 0.0, 1.0]  # unreal +X (cm) is our +Z (m)
+    await peer.ok(type="pawn.remove", name="cup")
+    assert "cup" not in [p["name"] for p in (await peer.ok(type="scene"))["pawns"]]
