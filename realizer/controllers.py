@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import dataclasses
 
+from bml.plan import GazeSpec
 from gaze.keys import Key, parse_key
 from gaze.params import Bias, ControllerParams, Limits, Offset
 
 
-def gaze_params(spec: object) -> ControllerParams:
+def gaze_params(spec: GazeSpec) -> ControllerParams:
     """The ControllerParams of a gaze spec: joint range, priority, speeds, time hint, per-key
     smoothing, blend, bias and pitch limits (pitch-min -> pitch_down, pitch-max -> pitch_up),
     and the polar aversion offset. ValueError (from gaze.params) for values it rejects."""
@@ -38,17 +39,17 @@ def gaze_params(spec: object) -> ControllerParams:
     )
 
 
-def offset_of(spec: object) -> Offset:
+def offset_of(spec: GazeSpec) -> Offset:
     """The polar aversion offset a gaze spec asks for (degrees, 0 = UP, 90 = RIGHT)."""
     return Offset(direction=spec.offset_direction, angle=spec.offset_angle, roll=spec.offset_roll)
 
 
-def has_offset(spec: object) -> bool:
+def has_offset(spec: GazeSpec) -> bool:
     """Whether the spec names an offset at all (a handle keeps its offset otherwise)."""
     return bool(spec.offset_angle or spec.offset_roll)
 
 
-def retarget_params(current: ControllerParams, spec: object) -> ControllerParams:
+def retarget_params(current: ControllerParams, spec: GazeSpec) -> ControllerParams:
     """Parameters of a running handled gaze updated by a later spec on the same handle.
 
     The joint range and priority stay (a handle cannot change them); speeds, time hint,

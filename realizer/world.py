@@ -18,7 +18,7 @@ import numpy as np
 
 from bml.errors import BMLError
 from bml.parser import parse_block
-from bml.plan import Block
+from bml.plan import Block, TargetSpec
 from gaze.skeleton import Skeleton, SkeletonError, preset
 
 from . import feedback as fb
@@ -313,7 +313,7 @@ class World:
 
     # ----- targets and stepping -----------------------------------------------------------
 
-    def _resolve_target(self, spec: object) -> tuple[tuple | None, str]:
+    def _resolve_target(self, spec: TargetSpec) -> tuple[tuple | None, str]:
         """(kind, point, source, row, joint_a, joint_b) of a BML target, or (None, problem)."""
         if spec.position is not None:
             point = np.asarray(spec.position, dtype=float)

@@ -241,6 +241,7 @@ async def test_demo_scene_is_brad_rachel_and_bluebox(peer: Peer) -> None:
 
 BAD_INPUT = [
     ("{not json", "bad_json", "not valid JSON"),
+    ('{"type": "hello", "id": 4, "protocol": 2}', "bad_protocol", "speaks protocol 1"),
     ('{"type": "dance", "id": 5}', "unknown_type", "unknown message type 'dance'"),
     ('{"type": "pawn.set", "id": 6, "name": "x"}', "missing_field", "missing field 'position'"),
     (

@@ -208,3 +208,24 @@ async def test_poses_and_moves_are_read_in_the_senders_coords(server: RealizerSe
     assert bad["code"] == "bad_value" and "nope" in bad["message"]
     await peer.ok(type="character.remove", name="Posed")
     await peer.close()
+
+
+async def test_subscribed_feedback_and_unsubscribe(server: RealizerServer) -> None:
+    watcher = await Peer.connect(url_of(server))
+    driver = await Peer.connect(url_of(server))
+    await watcher.ok(type="subscribe", characters=["Rachel"], frames="none", feedback=True)
+    bml = '<bml id="{}"><gaze id="g" target="bluebox" start="0" end="0.2"/></bml>'
+    await driver.ok(type="bml", character="Rachel", bml=bml.format("seen"))
+    await driver.ok(type="bml", character="Brad", bml=bml.format("other"))
+    await driver.block_ended("Brad", "other")
+    await watcher.block_ended("Rachel", "seen")  # another client's block, followed
+    assert watcher.frame is None  # frames "none"
+    assert {m["character"] for m in watcher.messages if m.get("type") == "feedback"} == {"Rachel"}
+    await watcher.ok(type="unsubscribe")
+    count = len(watcher.messages)
+    await driver.ok(type="bml", character="Rachel", bml=bml.format("unseen"))
+    await driver.block_ended("Rachel", "unseen")
+    await watcher.ok(type="scene")  # anything sent before this reply has arrived
+    assert [m for m in watcher.messages[count:] if m.get("type") == "feedback"] == []
+    await watcher.close()
+    await driver.close()
