@@ -16,6 +16,7 @@ import itertools
 import math
 from dataclasses import dataclass, field
 
+from bml.plan import GazeSpec, HeadSpec, SaccadeSpec, SpeechSpec
 from bml.quote import quote
 from bml.syncref import SyncRef
 from bml.timing import MAX_TIME_S, Segment, complete
@@ -42,7 +43,7 @@ class Draft:
     refs: dict[str, SyncRef] = field(default_factory=dict)
     rigid: dict[str, float] = field(default_factory=dict)
     output: tuple[str, ...] = ()
-    spec: object | None = None
+    spec: GazeSpec | HeadSpec | SpeechSpec | SaccadeSpec | None = None
     supported: bool = True
     required: bool = False
 

@@ -12,6 +12,8 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
+from bml.plan import TargetSpec
+
 from . import feedback as fb
 from . import targets
 from .blocks import RANK_RELEASE, BehaviourRun, EventQueue
@@ -20,14 +22,14 @@ from .controllers import covers, gaze_params, retarget_params
 from .feedback import Feedback
 from .layers import INTERRUPT_FADE_S as HEAD_FADE_S
 from .saccades import seed_of
+from .targets import Target
 
 # An interrupted gaze fades back to what lies under it over this long instead of snapping.
 GAZE_INTERRUPT_FADE_S = 0.3
 # gazeShifts (the rest gaze) sit below every temporary gaze, later shifts above earlier ones.
 REST_ORDER = -(2**40)
 
-Target = tuple  # (kind, point or None, source, row, joint_a, joint_b), see realizer.targets
-Resolver = Callable[[object], tuple[Target | None, str]]
+Resolver = Callable[[TargetSpec], tuple[Target | None, str]]
 
 
 class Behaviours:
@@ -79,12 +81,9 @@ class Behaviours:
         if brun.saccade is not None:
             char.saccades.remove(brun.saccade)
             brun.saccade = None
-        slot = owned_slot(char, brun)
+        slot = _detach(char, brun)
         if slot is None:
             return
-        char.group.awaiting[char.row, slot.layer] = False
-        slot.owner = None
-        brun.layer = None
         if brun.behaviour.gaze.permanent:
             slot.rest = True
             for other in [s for s in char.slots.values() if s.rest and s is not slot]:
@@ -111,12 +110,9 @@ class Behaviours:
             else:
                 char.heads.remove(brun.head)
             brun.head = None
-        slot = owned_slot(char, brun)
+        slot = _detach(char, brun)
         if slot is None:
             return
-        char.group.awaiting[char.row, slot.layer] = False
-        slot.owner = None
-        brun.layer = None
         if not fade:
             stop_slot(char, slot)
             return
@@ -249,6 +245,17 @@ def owned_slot(char: Character, brun: BehaviourRun) -> Slot | None:
     return slot if slot is not None and slot.owner is brun else None
 
 
+def _detach(char: Character, brun: BehaviourRun) -> Slot | None:
+    """Take `brun` off the slot it drives (no `ready` awaited any more); that slot, or None."""
+    slot = owned_slot(char, brun)
+    if slot is None:
+        return None
+    char.group.awaiting[char.row, slot.layer] = False
+    slot.owner = None
+    brun.layer = None
+    return slot
+
+
 def stop_slot(char: Character, slot: Slot) -> None:
     """Turn a slot off now and forget it (and its handle)."""
     char.group.rig.stop(char.row, slot.layer)
@@ -260,16 +267,15 @@ def stop_slot(char: Character, slot: Slot) -> None:
 
 
 def aim(char: Character, layer: int, target: Target) -> None:
-    """Point a slot at a target tuple (see realizer.targets)."""
+    """Point a slot at a target."""
     group, row = char.group, char.row
-    kind, point, source, ref_row, a, b = target
-    group.kind[row, layer] = kind
-    if point is not None:
-        group.point[row, layer] = point
-    group.ref_source[row, layer] = source
-    group.ref_row[row, layer] = ref_row
-    group.ref_a[row, layer] = a
-    group.ref_b[row, layer] = b
+    group.kind[row, layer] = target.kind
+    if target.point is not None:
+        group.point[row, layer] = target.point
+    group.ref_source[row, layer] = target.source
+    group.ref_row[row, layer] = target.row
+    group.ref_a[row, layer] = target.joint_a
+    group.ref_b[row, layer] = target.joint_b
 
 
 def _warn_dropped(

@@ -15,6 +15,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
+from bml.plan import Behaviour, Block
+
 from . import feedback
 from .feedback import Feedback
 
@@ -41,7 +43,7 @@ class BehaviourRun:
     """One behaviour of a running block: which sync points it has reported, its gaze slot."""
 
     block: BlockRun
-    behaviour: Any  # bml.plan.Behaviour
+    behaviour: Behaviour
     state: str = PENDING  # pending -> running -> done, or dropped after a warning
     reported: set[str] = field(default_factory=set)
     layer: int | None = None  # the gaze slot this behaviour owns
@@ -53,7 +55,7 @@ class BehaviourRun:
 class BlockRun:
     """A submitted block for one character."""
 
-    block: Any  # bml.plan.Block
+    block: Block
     character: str
     state: str = PENDING
     start_tick: int = 0

@@ -26,15 +26,23 @@ class Slot:
 
 @dataclass(eq=False)
 class Character:
-    """A character: row `row` of rig group `group`, with its group's head movements and
-    saccades, its controller slots, handles and blocks."""
+    """A character: row `row` of rig group `group`, with its controller slots, handles and
+    blocks."""
 
     name: str
     group: RigGroup
-    heads: HeadMovements
-    saccades: Saccades
     row: int
     skeleton_name: str
     slots: dict[int, Slot] = field(default_factory=dict)
     handles: dict[str, Slot] = field(default_factory=dict)
     blocks: list[BlockRun] = field(default_factory=list)  # pending and running, in order
+
+    @property
+    def heads(self) -> HeadMovements:
+        """The head movements of the character's rig group (rows of every member)."""
+        return self.group.heads
+
+    @property
+    def saccades(self) -> Saccades:
+        """The saccade runs of the character's rig group (rows of every member)."""
+        return self.group.saccades

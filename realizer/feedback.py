@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from bml import feedback as bml_feedback
+from bml.plan import Block
 
 FeedbackKind = Literal["block_start", "block_end", "sync", "warning", "prediction"]
 
@@ -62,7 +63,7 @@ def warning(
     return Feedback(character, xml, "warning", block_id, status)
 
 
-def prediction(character: str, block: object, global_start: float) -> Feedback:
+def prediction(character: str, block: Block, global_start: float) -> Feedback:
     """predictionFeedback for a block that starts at `global_start`."""
-    xml = bml_feedback.prediction_feedback(block, global_start, character)  # type: ignore[arg-type]
-    return Feedback(character, xml, "prediction", getattr(block, "id", None))
+    xml = bml_feedback.prediction_feedback(block, global_start, character)
+    return Feedback(character, xml, "prediction", block.id)

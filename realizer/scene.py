@@ -22,17 +22,19 @@ from __future__ import annotations
 from .errors import WorldError
 from .world import World
 
+# The demo scene `gaze-realizer serve` starts with: Brad and Rachel face each other 1.5 m apart
+# along Z; the box sits to Brad's left, at about eye level.
 DEMO_SCENE: dict = {
     "characters": [
         {"name": "Brad", "skeleton": "smartbody", "position": [0.0, 0.0, 0.0]},
         {
             "name": "Rachel",
             "skeleton": "smartbody",
-            "position": [0.0, 0.0, 2.0],
+            "position": [0.0, 0.0, 1.5],
             "rotation": [0.0, 1.0, 0.0, 0.0],
         },
     ],
-    "pawns": [{"name": "bluebox", "position": [0.6, 1.4, 1.0]}],
+    "pawns": [{"name": "bluebox", "position": [0.8, 1.2, 0.75]}],
 }
 
 

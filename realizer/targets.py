@@ -9,10 +9,24 @@ the mid-eye point and a single joint or pawn is a = b.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 NONE, POINT, DIRECTION, REFERENCE = 0, 1, 2, 3
 PAWN_SOURCE = 0
+
+
+class Target(NamedTuple):
+    """One slot's target: a fixed `point` (3,) (kind POINT), or a reference to the midpoint of
+    table rows `joint_a` and `joint_b` of row `row` of source `source` (kind REFERENCE)."""
+
+    kind: int
+    point: np.ndarray | None
+    source: int
+    row: int
+    joint_a: int
+    joint_b: int
 
 
 def table_layout(sizes: np.ndarray, widths: np.ndarray) -> np.ndarray:

@@ -38,6 +38,8 @@ MAX_NAME = 200
 # Positions beyond this (meters) are refused: far enough for any scene, near enough that
 # sums of joint offsets and targets stay finite.
 MAX_COORDINATE = 1e6
+# The parser's own default size cap; a server passes its configured limit instead.
+MAX_BML_BYTES = 1_000_000
 
 
 class World:
@@ -85,6 +87,16 @@ class World:
         """Simulation time (s) of the last tick."""
         return self.tick_index / self.rate
 
+    @property
+    def characters(self) -> tuple[str, ...]:
+        """Names of the characters, in creation order."""
+        return tuple(self._chars)
+
+    @property
+    def pawns(self) -> tuple[str, ...]:
+        """Names of the pawns."""
+        return tuple(self._pawns.rows)
+
     # ----- characters and pawns -------------------------------------------------------
 
     def add_character(
@@ -113,7 +125,7 @@ class World:
         skel, label = self._skeleton_of(skeleton)
         group = self._group_for(skel)
         row = group.add(pos, rot)
-        char = Character(name, group, group.heads, group.saccades, row, label)
+        char = Character(name, group, row, label)
         self._chars[name] = char
         self._by_row[(group.source, row)] = char
         self._order_cache = None
@@ -224,20 +236,33 @@ class World:
         """Parse a BML block now and queue it for the next tick by its composition.
 
         Returns the immediate feedback: the block's warnings, or a warningFeedback when the
-        document cannot run at all. The character is `character` or the block's characterId;
-        WorldError (unknown_character) if neither names a known character, (bad_bml) if the
-        document cannot be parsed and names no known character.
+        document cannot run at all (`reject`). The character is `character` or the block's
+        characterId; WorldError (unknown_character) if neither names a known character,
+        (bad_bml) if the document cannot be parsed and names no known character.
         """
         if character is not None and character not in self._chars:
             raise self._unknown(character)
         try:
-            block = parse_block(text, speech_rate_wpm=self.speech_rate_wpm)
+            block = self.parse_bml(text)
         except BMLError as err:
-            if character is None:
-                raise WorldError("bad_bml", f"{err.type}: {err.message}") from None
-            where = err.block_id or "bml"
-            return [fb.warning(character, err.type, where, err.message, err.block_id, "rejected")]
+            return self.reject(err, character)
         return self.submit_block(block, character)
+
+    def parse_bml(self, text: str | bytes, *, max_bytes: int = MAX_BML_BYTES) -> Block:
+        """Parse and schedule a BML document of at most `max_bytes` at this world's speaking
+        rate (nothing is queued); BMLError if it cannot run at all."""
+        return parse_block(text, speech_rate_wpm=self.speech_rate_wpm, max_bytes=max_bytes)
+
+    def reject(self, err: BMLError, character: str | None) -> list[Feedback]:
+        """The feedback for a document that cannot run at all: one warningFeedback with
+        status "rejected" to `character`; WorldError (bad_bml) when no character is named,
+        (unknown_character) when it is not known."""
+        if character is None:
+            raise WorldError("bad_bml", f"{err.type}: {err.message}")
+        if character not in self._chars:
+            raise self._unknown(character)
+        where = err.block_id or "bml"
+        return [fb.warning(character, err.type, where, err.message, err.block_id, "rejected")]
 
     def submit_block(self, block: Block, character: str | None = None) -> list[Feedback]:
         """Queue an already parsed block (bml.plan.Block) for the next tick, as submit_bml does
@@ -313,8 +338,8 @@ class World:
 
     # ----- targets and stepping -----------------------------------------------------------
 
-    def _resolve_target(self, spec: TargetSpec) -> tuple[tuple | None, str]:
-        """(kind, point, source, row, joint_a, joint_b) of a BML target, or (None, problem)."""
+    def _resolve_target(self, spec: TargetSpec) -> tuple[targets.Target | None, str]:
+        """(the slot target of a BML target, ""), or (None, what is wrong with it)."""
         if spec.position is not None:
             point = np.asarray(spec.position, dtype=float)
             if point.shape != (3,) or not np.all(np.abs(point) <= MAX_COORDINATE):
@@ -322,23 +347,27 @@ class World:
                     f"target position {spec.position!r} is not 3 numbers within "
                     f"±{MAX_COORDINATE:g} m"
                 )
-            return (targets.POINT, point, 0, 0, 0, 0), ""
+            return targets.Target(targets.POINT, point, 0, 0, 0, 0), ""
         name, joint = spec.name, spec.joint
         char = self._chars.get(name) if name is not None else None
         if char is not None:
             skel = char.group.skeleton
             if joint is None:
                 left, right = skel.eyes
-                return (targets.REFERENCE, None, char.group.source, char.row, left, right), ""
+                return targets.Target(
+                    targets.REFERENCE, None, char.group.source, char.row, left, right
+                ), ""
             try:
                 index = skel.index(joint)
             except SkeletonError:
                 return None, f"character {name!r} has no joint {joint!r}"
-            return (targets.REFERENCE, None, char.group.source, char.row, index, index), ""
+            return targets.Target(
+                targets.REFERENCE, None, char.group.source, char.row, index, index
+            ), ""
         for pawn in (name, f"{name}:{joint}" if joint else None):
             if pawn is not None and pawn in self._pawns.rows:
                 row = self._pawns.rows[pawn]
-                return (targets.REFERENCE, None, targets.PAWN_SOURCE, row, 0, 0), ""
+                return targets.Target(targets.REFERENCE, None, targets.PAWN_SOURCE, row, 0, 0), ""
         shown = f"{name}:{joint}" if joint else name
         known = _listing(sorted(self._chars) + sorted(self._pawns.rows))
         return None, f"no character or pawn named {shown!r}; known: {known}"
@@ -404,7 +433,7 @@ class World:
             raise self._unknown(name)
         return char
 
-    def _unknown(self, name: object) -> WorldError:
+    def _unknown(self, name: str) -> WorldError:
         known = _listing(self._chars)
         return WorldError("unknown_character", f"no character named {name!r}; characters: {known}")
 

@@ -21,7 +21,7 @@ from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from http import HTTPStatus
-from typing import Any
+from typing import Any, NoReturn
 from urllib.parse import parse_qs, urlsplit
 
 import numpy as np
@@ -30,12 +30,15 @@ from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
 
+from bml.errors import BMLError
+from bml.nvbg import NVBG, NVBGError
 from realizer.clock import TickSchedule
 from realizer.errors import WorldError
 from realizer.feedback import Feedback
+from realizer.scene import DEMO_SCENE, populate
 from realizer.world import World
 from server import coords, protocol, streams, vhmsg
-from server.config import DEMO_CHARACTERS, DEMO_PAWNS, ServerConfig, add_arguments, config_from_args
+from server.config import ServerConfig, add_arguments, config_from_args
 
 __all__ = ["RealizerServer", "ServerConfig", "add_arguments", "config_from_args", "run"]
 
@@ -92,7 +95,8 @@ class RealizerServer:
         self._numbers = itertools.count(1)
         self._origins: dict[tuple[str, str], Origin] = {}
         self._schema = streams.SchemaTracker()
-        self._nvbg: Any = None
+        # Extra rules are compiled at start-up so a bad directory is reported there.
+        self._nvbg = NVBG(config.nvbg_rules) if config.nvbg_rules else None
         self._server: Server | None = None
         self._tick_task: asyncio.Task[None] | None = None
         self._schedule: TickSchedule | None = None
@@ -101,13 +105,7 @@ class RealizerServer:
         self.port: int | None = None
         self._stopped = False
         if config.demo:
-            self._build_demo()
-
-    def _build_demo(self) -> None:
-        for name, position, rotation in DEMO_CHARACTERS:
-            self.world.add_character(name, "smartbody", position, rotation)
-        for name, position in DEMO_PAWNS:
-            self.world.set_pawn(name, position)
+            populate(self.world, DEMO_SCENE)
 
     # ---------------------------------------------------------------- lifecycle
 
@@ -141,7 +139,7 @@ class RealizerServer:
             self.config.host,
             self.port,
             self.config.rate,
-            len(self.world.scene()["characters"]),
+            len(self.world.characters),
         )
 
     async def stop(self) -> None:
@@ -187,33 +185,33 @@ class RealizerServer:
 
     def tick(self) -> None:
         """One step of the world: feedback to whoever wants it, then the newest frame."""
-        feedback = self.world.tick()
-        self._route(feedback)
-        snapshot = self.world.snapshot()
-        if self._schema.update(snapshot):
-            message = self._schema.current.message()
-            for client in self._binary_subscribers():
-                client.outbox.send(message)
-        encoder = streams.FrameEncoder(snapshot, self._schema.current)
+        self._route(self.world.tick())
         for client in list(self.clients.values()):
             if client.outbox.check_stuck():
                 self.dropped_clients += 1
-            if client.outbox.closed:
-                continue
-            sub = client.subscription
-            if sub is None or sub.frames == "none":
-                continue
+        streaming = [
+            (c, c.subscription)
+            for c in self.clients.values()
+            if not c.outbox.closed
+            and c.subscription is not None
+            and c.subscription.frames != "none"
+        ]
+        if not streaming:
+            # Nobody takes frames: no snapshot, no encoding. A binary subscriber that comes
+            # later gets the then current schema on its first tick, before any frame using it.
+            return
+        snapshot = self.world.snapshot()
+        if self._schema.update(snapshot):
+            message = self._schema.current.message()
+            for client, sub in streaming:
+                if sub.frames == "binary":
+                    client.outbox.send(message)
+        encoder = streams.FrameEncoder(snapshot, self._schema.current)
+        for client, sub in streaming:
             if sub.frames == "binary":
                 client.outbox.offer_frame(encoder.binary_frame(sub.coords, sub.characters))
             else:
                 client.outbox.offer_frame(encoder.json_frame(sub.coords, sub.characters))
-
-    def _binary_subscribers(self) -> list[Client]:
-        return [
-            c
-            for c in self.clients.values()
-            if c.subscription is not None and c.subscription.frames == "binary"
-        ]
 
     def _route(self, feedback: Sequence[Feedback], submitter: Origin | None = None) -> None:
         """Sends each feedback to its subscribers and to whoever submitted its block."""
@@ -280,15 +278,14 @@ class RealizerServer:
     def health(self) -> dict[str, Any]:
         """The body of GET /healthz."""
         ticks = np.array(self._tick_ms) if self._tick_ms else np.zeros(1)
-        scene = self.world.scene()
         return {
             "status": "ok",
             "protocol": protocol.PROTOCOL_VERSION,
             "tick": self.world.tick_index,
             "time": round(self.world.time, 6),
             "rate": self.config.rate,
-            "characters": len(scene["characters"]),
-            "pawns": len(scene["pawns"]),
+            "characters": len(self.world.characters),
+            "pawns": len(self.world.pawns),
             "clients": len(self.clients),
             "overruns": self._schedule.overruns if self._schedule else 0,
             "skipped_ticks": self._schedule.skipped if self._schedule else 0,
@@ -461,7 +458,7 @@ class RealizerServer:
     def _subscribe(self, client: Client, msg: protocol.Subscribe) -> None:
         names = None if msg.characters == "*" else frozenset(msg.characters)
         if names is not None:
-            known = set(self._character_names())
+            known = set(self.world.characters)
             unknown = sorted(names - known)
             if unknown:
                 raise protocol.ProtocolError(
@@ -498,8 +495,11 @@ class RealizerServer:
                 f"{self.config.max_bml_bytes} bytes of BML per message",
                 origin.request_id,
             )
-        block_id, character_id = _block_header(text)
-        name = character or character_id or self._only_character()
+        try:
+            block = self.world.parse_bml(text, max_bytes=self.config.max_bml_bytes)
+        except BMLError as err:
+            self._reject(err, character or self._only_character(), origin)
+        name = character or block.character or self._only_character()
         if name is None:
             raise protocol.ProtocolError(
                 "unknown_character",
@@ -507,40 +507,39 @@ class RealizerServer:
                 "character",
                 origin.request_id,
             )
-        key = (name, block_id or "")
-        if block_id:
-            self._origins[key] = origin
         try:
-            immediate = self.world.submit_bml(text, name)
+            immediate = self.world.submit_block(block, name)
         except WorldError as exc:
-            self._origins.pop(key, None)
             raise protocol.ProtocolError(exc.code, exc.message, origin.request_id) from None
-        except BaseException:
-            self._origins.pop(key, None)
-            raise
         rejected = [f for f in immediate if f.kind == "warning" and f.status == "rejected"]
         if rejected:
+            # A block of this id already runs: its origin stays the one that submitted it.
             self._route(immediate, origin)
-            self._origins.pop(key, None)
             raise protocol.ProtocolError(
                 "bad_bml", _warning_text(rejected[0].xml), origin.request_id
             )
+        # Registered only once accepted; the block's later feedback is routed by this key.
+        self._origins[(name, block.id)] = origin
         if origin.style == "json":
-            client.send_json(protocol.ok(origin.request_id, character=name, block=block_id))
+            client.send_json(protocol.ok(origin.request_id, character=name, block=block.id))
         self._route(immediate, origin)
 
-    def _character_names(self) -> list[str]:
-        return [c["name"] for c in self.world.scene()["characters"]]
+    def _reject(self, err: BMLError, character: str | None, origin: Origin) -> NoReturn:
+        """A document that cannot run: its warningFeedback to `character`, then an error."""
+        try:
+            rejected = self.world.reject(err, character)
+        except WorldError as exc:
+            raise protocol.ProtocolError(exc.code, exc.message, origin.request_id) from None
+        self._route(rejected, origin)
+        raise protocol.ProtocolError("bad_bml", _warning_text(rejected[0].xml), origin.request_id)
 
     def _only_character(self) -> str | None:
-        names = self._character_names()
+        names = self.world.characters
         return names[0] if len(names) == 1 else None
 
     def _handle_vh(self, client: Client, line: str) -> None:
         if line.startswith("vrExpress "):
             engine = self._nvbg_engine()
-            from bml.nvbg import NVBGError
-
             try:
                 speaker, msg_id, bml = engine.vrexpress(line)
             except NVBGError as exc:
@@ -561,20 +560,12 @@ class RealizerServer:
         except protocol.ProtocolError as exc:
             client.outbox.send(vhmsg.ended(speaker, msg_id, "error", exc.message))
 
-    def _nvbg_engine(self) -> Any:
+    def _nvbg_engine(self) -> NVBG:
         if self._nvbg is None:
-            try:
-                from bml.nvbg import NVBG
-            except ImportError:
-                raise protocol.ProtocolError(
-                    "not_available", "NVBG rules are not installed in this server"
-                ) from None
             self._nvbg = NVBG()
         return self._nvbg
 
     def _nvbg_request(self, client: Client, msg: protocol.Nvbg) -> dict[str, Any] | None:
-        from bml.nvbg import NVBGError
-
         engine = self._nvbg_engine()
         try:
             if msg.xml.lstrip().startswith("vrExpress "):
@@ -607,23 +598,14 @@ def _quat_in(coords_name: str, q: Sequence[float]) -> tuple[float, ...]:
     return tuple(coords.quat_from(coords_name, arr / norm).tolist())
 
 
-_HEADER_PARSER = etree.XMLParser(
+_FEEDBACK_PARSER = etree.XMLParser(
     resolve_entities=False, no_network=True, load_dtd=False, huge_tree=False
 )
 
 
-def _block_header(text: str) -> tuple[str | None, str | None]:
-    """The id and characterId of a BML block's root element (None when absent or unreadable)."""
-    try:
-        root = etree.fromstring(text.encode("utf-8"), _HEADER_PARSER)
-    except etree.XMLSyntaxError:
-        return None, None
-    return root.get("id"), root.get("characterId")
-
-
 def _warning_text(xml: str) -> str:
     try:
-        return " ".join(etree.fromstring(xml.encode("utf-8"), _HEADER_PARSER).itertext())
+        return " ".join(etree.fromstring(xml.encode("utf-8"), _FEEDBACK_PARSER).itertext())
     except etree.XMLSyntaxError:
         return xml
 
@@ -657,6 +639,9 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         asyncio.run(serve_forever(config))
+    except NVBGError as exc:
+        log.error("cannot load --nvbg-rules: %s", exc)
+        return 2
     except OSError as exc:
         log.error("cannot serve on %s:%s: %s", config.host, config.port, exc)
         return 1

@@ -1,4 +1,4 @@
-"""The options of `gaze-realizer serve` and the demo scene it starts with."""
+"""The options of `gaze-realizer serve` (its demo scene is realizer.scene.DEMO_SCENE)."""
 
 from __future__ import annotations
 
@@ -7,13 +7,6 @@ import math
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
-
-DEMO_CHARACTERS = (
-    # Brad and Rachel face each other 1.5 m apart along Z; the box sits to the side, at eye level.
-    ("Brad", (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)),
-    ("Rachel", (0.0, 0.0, 1.5), (0.0, 1.0, 0.0, 0.0)),
-)
-DEMO_PAWNS = (("bluebox", (0.8, 1.2, 0.75)),)
 
 
 @dataclass
@@ -35,6 +28,7 @@ class ServerConfig:
     time_scale: float = 1.0
     speech_rate_wpm: float = 150.0
     shutdown_grace: float = 2.0
+    nvbg_rules: str | None = None  # a directory of extra NVBG rule stylesheets
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -82,6 +76,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=1.0,
         help="run simulation time this many times faster than the wall clock (tests, replays)",
     )
+    parser.add_argument(
+        "--nvbg-rules",
+        metavar="DIR",
+        help="also include every *.xsl of DIR over the shipped NVBG rules (docs/nvbg.md)",
+    )
     parser.add_argument("--log-level", default="INFO", help="DEBUG, INFO, WARNING, ERROR")
 
 
@@ -105,4 +104,5 @@ def config_from_args(args: argparse.Namespace) -> ServerConfig:
         max_clients=args.max_clients,
         stuck_seconds=args.stuck_seconds,
         time_scale=args.time_scale,
+        nvbg_rules=args.nvbg_rules,
     )

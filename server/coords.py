@@ -8,12 +8,14 @@ Each function works on arrays with any leading shape: positions `(..., 3)`, quat
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, get_args
 
 import numpy as np
 
+# The conventions a client may name (server.protocol validates against this) and their binary
+# frame codes.
 Coords = Literal["gltf", "unity", "unreal", "godot"]
-CODES: dict[str, int] = {"gltf": 0, "unity": 1, "unreal": 2, "godot": 3}
+CODES: dict[str, int] = {name: code for code, name in enumerate(get_args(Coords))}
 
 # Rows of M per convention: engine axis i = sum_j M[i, j] * our axis j (docs/conventions.md table).
 _BASIS: dict[str, np.ndarray] = {
@@ -52,23 +54,22 @@ def position_from(coords: str, p: np.ndarray) -> np.ndarray:
 def quat_to(coords: str, q: np.ndarray) -> np.ndarray:
     """Our quaternions `(..., 4)` [x, y, z, w] -> the engine's `(..., 4)` [x, y, z, w]."""
     _check(coords)
-    q = np.asarray(q, dtype=np.float64)
-    if is_identity(coords):
-        return q
-    out = np.empty_like(q)
-    out[..., :3] = q[..., :3] @ _QUAT[coords].T
-    out[..., 3] = q[..., 3]
-    return out
+    return _map_vector_part(q, _QUAT[coords].T, is_identity(coords))
 
 
 def quat_from(coords: str, q: np.ndarray) -> np.ndarray:
     """The engine's quaternions `(..., 4)` -> ours (inverse of `quat_to`)."""
     _check(coords)
+    # _QUAT is orthogonal (det M times an orthogonal M), so its inverse is its transpose.
+    return _map_vector_part(q, _QUAT[coords], is_identity(coords))
+
+
+def _map_vector_part(q: np.ndarray, m: np.ndarray, identity: bool) -> np.ndarray:
+    """q `(..., 4)` with its vector part multiplied by `m` (3, 3) on the right; w kept."""
     q = np.asarray(q, dtype=np.float64)
-    if is_identity(coords):
+    if identity:
         return q
     out = np.empty_like(q)
-    # _QUAT is orthogonal (det M times an orthogonal M), so its inverse is its transpose.
-    out[..., :3] = q[..., :3] @ _QUAT[coords]
+    out[..., :3] = q[..., :3] @ m
     out[..., 3] = q[..., 3]
     return out

@@ -14,9 +14,10 @@ from typing import Annotated, Any, Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, field_validator
 
+from server.coords import Coords
+
 PROTOCOL_VERSION = 1
 
-Coords = Literal["gltf", "unity", "unreal", "godot"]
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 RequestId = Annotated[str | int | None, Field(description="echoed in the reply")]

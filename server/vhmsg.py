@@ -10,18 +10,10 @@ it has none.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 from lxml import etree
 
-_PARSER = etree.XMLParser(
-    resolve_entities=False,
-    no_network=True,
-    load_dtd=False,
-    huge_tree=False,
-    remove_comments=True,
-    remove_pis=True,
-)
+from bml import xmlsafe
+from bml.errors import BMLError
 
 PREFIXES = ("vrSpeak ", "vrAgentBML ", "vrExpress ")
 
@@ -30,22 +22,9 @@ class VHMessageError(ValueError):
     """A VH Toolkit line that cannot be read; the message says what was expected."""
 
 
-@dataclass(frozen=True)
-class VHRequest:
-    agent: str
-    msg_id: str
-    bml: str
-
-
 def is_vh_line(text: str) -> bool:
     """True for a text frame in the VH Toolkit message form."""
     return text.startswith(PREFIXES)
-
-
-def parse_request(line: str) -> VHRequest:
-    """A `vrSpeak` or `vrAgentBML ... request` line -> the agent, msgId and the BML block text."""
-    agent, msg_id, xml = parse_header(line)
-    return VHRequest(agent, msg_id, extract_bml(xml, msg_id))
 
 
 def parse_header(line: str) -> tuple[str, str, str]:
@@ -76,9 +55,10 @@ def extract_bml(xml: str, block_id: str) -> str:
     if len(text) >= 2 and text[0] == text[-1] and text[0] in "\"'":
         text = text[1:-1].strip()
     try:
-        root = etree.fromstring(text.encode("utf-8"), _PARSER)
-    except etree.XMLSyntaxError as exc:
-        raise VHMessageError(f"the xml of the message is not well-formed: {exc.msg}") from None
+        # The BML layer's hardened loader, so SmartBody's undeclared `sbm:` prefix is read too.
+        root = xmlsafe.load(text)
+    except BMLError as exc:
+        raise VHMessageError(f"the xml of the message cannot be read: {exc.message}") from None
     bml = root if etree.QName(root).localname == "bml" else _find_bml(root)
     if bml is None:
         raise VHMessageError("the xml of the message holds no <bml> element")

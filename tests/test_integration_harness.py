@@ -304,6 +304,18 @@ async def test_too_big_bml_is_refused_but_not_the_connection(peer: Peer) -> None
     assert (await peer.ok(type="scene"))["type"] == "scene"
 
 
+async def test_max_bml_bytes_is_the_limit_the_parser_applies_too() -> None:
+    # Above the BML parser's own default cap (1 000 000 bytes) but within the server's option.
+    filler = "x" * 1_200_000
+    async with running_server(time_scale=FAST, max_bml_bytes=2_000_000) as srv:
+        p = await Peer.connect(url_of(srv))
+        bml = f'<bml id="large"><!-- {filler} --><gaze target="bluebox" end="0.2"/></bml>'
+        reply = await p.ok(type="bml", character="Brad", bml=bml)
+        assert reply["block"] == "large"
+        assert (await p.block_ended("Brad", "large")).id == "large:end"
+        await p.close()
+
+
 async def test_a_message_over_max_size_closes_only_that_connection() -> None:
     async with running_server(max_message_bytes=10_000) as srv:
         p = await Peer.connect(url_of(srv))
@@ -372,6 +384,53 @@ async def test_vrspeak_and_vragentbml_lines_get_vh_replies(peer: Peer) -> None:
     await peer.ws.send("vrAgentBML Nobody m3 request <bml id='y'/>")
     line = await peer.wait(lambda m: isinstance(m, str) and " m3 " in m, start)
     assert line.startswith("vrAgentBML Nobody m3 end error ") and "Nobody" in line
+
+
+async def test_smartbody_dialect_blocks_report_back_to_their_sender(peer: Peer) -> None:
+    # The undeclared sbm: prefix, the <act> envelope (its actor names the character) and a bare
+    # element (a generated block id): the sender hears each block's end without subscribing.
+    reply = await peer.ok(
+        type="bml",
+        character="Brad",
+        bml="<bml id='sb1'><gaze target='bluebox' sbm:joint-range='HEAD EYES' end='0.3'/></bml>",
+    )
+    assert reply["block"] == "sb1"
+    assert (await peer.block_ended("Brad", "sb1")).id == "sb1:end"
+    reply = await peer.ok(
+        type="bml",
+        bml="<act><participant id='Rachel' role='actor'/><bml id='sb2'>"
+        "<gaze target='Brad' end='0.3'/></bml></act>",
+    )
+    assert reply["character"] == "Rachel" and reply["block"] == "sb2"
+    assert (await peer.block_ended("Rachel", "sb2")).id == "sb2:end"
+    reply = await peer.ok(type="bml", character="Brad", bml="<gaze target='Rachel' end='0.3'/>")
+    generated = reply["block"]
+    assert isinstance(generated, str) and generated
+    assert (await peer.block_ended("Brad", generated)).id == f"{generated}:end"
+
+
+async def test_vrspeak_reads_the_undeclared_sbm_prefix(peer: Peer) -> None:
+    start = len(peer.messages)
+    await peer.ws.send(
+        "vrSpeak Brad user sp2 <act><bml><gaze target='bluebox' sbm:joint-range='HEAD EYES' "
+        "end='0.3'/></bml></act>"
+    )
+    assert await peer.wait(lambda m: m == "vrAgentBML Brad sp2 start", start)
+    assert await peer.wait(lambda m: m == "vrAgentBML Brad sp2 end complete", start)
+
+
+async def test_a_duplicate_block_id_keeps_the_first_senders_feedback(
+    server: RealizerServer,
+) -> None:
+    first = await Peer.connect(url_of(server))
+    second = await Peer.connect(url_of(server))
+    gaze = "<bml id='dup1'><gaze target='bluebox' start='0' end='1'/></bml>"
+    await first.ok(type="bml", character="Rachel", bml=gaze)
+    reply = await second.request(type="bml", character="Rachel", bml=gaze)
+    assert reply["type"] == "error" and reply["code"] == "bad_bml", reply
+    assert (await first.block_ended("Rachel", "dup1")).id == "dup1:end"
+    await first.close()
+    await second.close()
 
 
 async def test_token_in_query_or_first_message() -> None:

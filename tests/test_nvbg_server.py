@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import argparse
 from collections.abc import AsyncIterator
+from pathlib import Path
 
 import pytest
 from lxml import etree
 from test_integration_harness import FAST, Peer, running_server, url_of
 
-from server.app import RealizerServer
+from server.app import RealizerServer, add_arguments, run
 
 SBM = "{http://ict.usc.edu}"
 
@@ -65,3 +67,27 @@ async def test_vrexpress_line_is_realized(peer: Peer) -> None:
     # a VH Toolkit line gets VH Toolkit replies
     assert await peer.wait(lambda m: m == "vrAgentBML Rachel m9 start", start)
     assert await peer.wait(lambda m: m == "vrAgentBML Rachel m9 end complete", start)
+
+
+async def test_serve_option_nvbg_rules_adds_the_directorys_styles(tmp_path: Path) -> None:
+    (tmp_path / "mine.xsl").write_text(
+        '<xsl:stylesheet version="1.0" xmlns:xsl="http://www.w3.org/1999/XSL/Transform">'
+        "<xsl:template match=\"gaze[@style='Glance']\">"
+        '<gaze id="{@id}" target="{@target}" sbm:joint-range="EYES" xmlns:sbm="http://ict.usc.edu"/>'
+        "</xsl:template></xsl:stylesheet>"
+    )
+    async with running_server(time_scale=FAST, nvbg_rules=str(tmp_path)) as srv:
+        p = await Peer.connect(url_of(srv))
+        reply = await p.ok(
+            type="nvbg", character="Brad", xml='<gaze target="Rachel" style="Glance"/>'
+        )
+        gaze = etree.fromstring(reply["bml"]).find("gaze")
+        assert gaze is not None and gaze.get(f"{SBM}joint-range") == "EYES"
+        await p.close()
+
+
+def test_serve_refuses_a_missing_nvbg_rules_directory(tmp_path: Path) -> None:
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    args = parser.parse_args(["--port", "0", "--nvbg-rules", str(tmp_path / "nope")])
+    assert run(args) == 2

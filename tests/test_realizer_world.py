@@ -17,6 +17,7 @@ from test_realizer_support import (
     world_joints,
 )
 
+from bml.errors import BMLError
 from gaze import quat
 from realizer.world import World, WorldError
 
@@ -254,8 +255,11 @@ def test_scene_lists_characters_and_pawns():
     assert scene["pawns"] == [
         {"name": "bluebox", "position": list(BLUEBOX), "rotation": [0.0, 0.0, 0.0, 1.0]}
     ]
+    assert (w.characters, w.pawns) == (("Brad", "Rachel"), ("bluebox",))
     w.remove_pawn("bluebox")
+    w.remove_character("Brad")
     assert w.scene()["pawns"] == []
+    assert (w.characters, w.pawns) == (("Rachel",), ())
 
 
 @pytest.mark.parametrize(
@@ -436,6 +440,25 @@ def test_a_document_that_cannot_run_is_one_rejected_warning():
     assert info.value.code == "unknown_character"
     w.submit_bml('<bml id="b2" characterId="Rachel"/>')
     assert [p.id for p in run(w, 0.1) if p.tag == "blockProgress"] == ["b2:start", "b2:end"]
+
+
+def test_parse_bml_queues_nothing_and_reject_is_the_rejected_warning():
+    w = world(speech_rate_wpm=60.0)
+    parsed = w.parse_bml('<bml id="p1"><speech id="s1"><text>one two three</text></speech></bml>')
+    assert parsed.id == "p1"
+    assert parsed.end == pytest.approx(3.0, abs=0.5)  # the world's speaking rate, not 150 wpm
+    assert run(w, 0.1) == []  # parsing alone starts nothing
+    with pytest.raises(BMLError) as info:
+        w.parse_bml("<bml")
+    [item] = w.reject(info.value, "Brad")
+    assert (item.kind, item.status, item.character) == ("warning", "rejected", "Brad")
+    assert 'type="PARSING_FAILURE"' in item.xml
+    with pytest.raises(WorldError) as unknown:
+        w.reject(info.value, "Nobody")
+    assert unknown.value.code == "unknown_character"
+    with pytest.raises(WorldError) as nobody:
+        w.reject(info.value, None)
+    assert nobody.value.code == "bad_bml"
 
 
 def test_a_handle_fade_waits_for_its_behaviour_start():

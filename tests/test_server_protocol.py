@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
+from lxml import etree
 
 from server import protocol, protocol_doc, vhmsg
 
@@ -86,22 +87,37 @@ def test_protocol_doc_schema_is_up_to_date() -> None:
         assert f'"{kind}"' in text
 
 
+def _vh_request(line: str) -> tuple[str, str, str]:
+    """(agent, msgId, BML text) of a VH line, read as the server reads it."""
+    agent, msg_id, xml = vhmsg.parse_header(line)
+    return agent, msg_id, vhmsg.extract_bml(xml, msg_id)
+
+
 def test_vrspeak_line_takes_the_bml_out_of_its_act() -> None:
     line = (
         "vrSpeak Brad user sp1 <?xml version='1.0'?><act><participant id='Brad' role='actor'/>"
         '<bml><gaze target="bluebox"/></bml></act>'
     )
-    req = vhmsg.parse_request(line)
-    assert (req.agent, req.msg_id) == ("Brad", "sp1")
-    assert req.bml.startswith("<bml") and 'id="sp1"' in req.bml and "bluebox" in req.bml
+    agent, msg_id, bml = _vh_request(line)
+    assert (agent, msg_id) == ("Brad", "sp1")
+    assert bml.startswith("<bml") and 'id="sp1"' in bml and "bluebox" in bml
 
 
 def test_vragentbml_request_keeps_an_existing_id() -> None:
     line = 'vrAgentBML Rachel all m7 request <bml id="b2"><gaze target="Brad"/></bml>'
-    req = vhmsg.parse_request(line)
-    assert (req.agent, req.msg_id) == ("Rachel", "m7") and 'id="b2"' in req.bml
+    agent, msg_id, bml = _vh_request(line)
+    assert (agent, msg_id) == ("Rachel", "m7") and 'id="b2"' in bml
     quoted = "vrSpeak Brad all m8 cache-overwrite \"<bml><gaze target='x'/></bml>\""
-    assert 'id="m8"' in vhmsg.parse_request(quoted).bml
+    assert 'id="m8"' in _vh_request(quoted)[2]
+
+
+def test_vh_bml_may_use_the_sbm_prefix_undeclared() -> None:
+    line = (
+        "vrSpeak Brad all m9 <act><bml><gaze target='x' sbm:joint-range='HEAD EYES'/></bml></act>"
+    )
+    bml = _vh_request(line)[2]
+    gaze = etree.fromstring(bml).find("gaze")
+    assert gaze is not None and gaze.get("{http://ict.usc.edu}joint-range") == "HEAD EYES"
 
 
 @pytest.mark.parametrize(
@@ -115,7 +131,7 @@ def test_vragentbml_request_keeps_an_existing_id() -> None:
 )
 def test_bad_vh_lines_say_what_was_expected(line: str, expected: str) -> None:
     with pytest.raises(vhmsg.VHMessageError, match=expected):
-        vhmsg.parse_request(line)
+        _vh_request(line)
 
 
 def test_vh_replies() -> None:

@@ -12,6 +12,7 @@ from scipy.spatial.transform import Rotation
 from realizer.frames import frame_dict
 from realizer.snapshot import Snapshot
 from server import coords, streams
+from server.app import Client, RealizerServer, ServerConfig
 
 
 def _snapshot(tick: int = 7) -> Snapshot:
@@ -175,3 +176,45 @@ async def test_too_many_waiting_messages_drop_the_client() -> None:
     assert box.closed and conn.transport.aborted
     assert "more than 3 messages" in (box.dropped_reason or "")
     await box.close()
+
+
+class _Sink:
+    transport = None
+
+    def __init__(self) -> None:
+        self.sent: list[str | bytes] = []
+
+    async def send(self, message: str | bytes) -> None:
+        self.sent.append(message)
+
+
+async def test_a_late_binary_subscriber_gets_the_current_schema_before_any_frame() -> None:
+    # The server skips snapshots while nobody takes frames; characters change meanwhile.
+    server = RealizerServer(ServerConfig(port=0))
+    snapshots = []
+    take_snapshot = server.world.snapshot
+    server.world.snapshot = lambda: snapshots.append(1) or take_snapshot()  # type: ignore[method-assign]
+    for _ in range(3):
+        server.tick()
+    server.world.add_character("Late", "humanoid", (3.0, 0.0, 0.0))
+    server.tick()
+    assert snapshots == []
+    sink = _Sink()
+    client = Client(1, sink, streams.Outbox(sink), authenticated=True)  # type: ignore[arg-type]
+    server.clients[1] = client
+    server.handle_text(client, json.dumps({"type": "subscribe", "frames": "binary"}))
+    await client.outbox.flush()
+    server.tick()
+    await client.outbox.flush()
+    assert snapshots == [1]
+    first_frame = next(i for i, m in enumerate(sink.sent) if isinstance(m, bytes))
+    schemas = [
+        json.loads(m)
+        for m in sink.sent[:first_frame]
+        if isinstance(m, str) and json.loads(m).get("type") == "schema"
+    ]
+    frame = streams.decode_binary(sink.sent[first_frame])  # type: ignore[arg-type]
+    assert schemas and schemas[-1]["schema"] == frame.schema
+    assert [c["name"] for c in schemas[-1]["characters"]] == ["Brad", "Rachel", "Late"]
+    assert sorted(frame.joints) == [0, 1, 2] and frame.joints[2].shape == (8, 4)
+    await client.outbox.close()
