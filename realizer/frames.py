@@ -19,19 +19,17 @@ def frame_dict(snapshot: Snapshot, characters: set[str] | None = None) -> dict:
     rotations = np.round(snapshot.rotations, DECIMALS).tolist()
     # One rounding and one conversion for every joint of every character: far cheaper than one
     # per character.
-    stacked = np.concatenate(snapshot.joints) if snapshot.joints else np.zeros((0, 4))
-    joints = np.round(stacked, DECIMALS).tolist()
-    first = 0
+    joints = np.round(snapshot.stacked, DECIMALS).tolist()
+    starts = snapshot.starts.tolist()
     for i, name in enumerate(snapshot.characters):
-        names = snapshot.joint_names[i]
-        last = first + len(names)
         if characters is None or name in characters:
             out[name] = {
                 "position": positions[i],
                 "rotation": rotations[i],
-                "joints": dict(zip(names, joints[first:last], strict=True)),
+                "joints": dict(
+                    zip(snapshot.joint_names[i], joints[starts[i] : starts[i + 1]], strict=True)
+                ),
             }
-        first = last
     return {
         "type": "frame",
         "tick": snapshot.tick,

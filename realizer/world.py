@@ -19,6 +19,7 @@ import numpy as np
 from bml.errors import BMLError
 from bml.parser import parse_block
 from bml.plan import Block, TargetSpec
+from gaze import quat
 from gaze.skeleton import Skeleton, SkeletonError, preset
 
 from . import feedback as fb
@@ -311,29 +312,49 @@ class World:
     def snapshot(self) -> Snapshot:
         """The state after the last tick, for streaming."""
         if self._order_cache is None:
-            chars = list(self._chars.values())
-            sources = np.array([c.group.source for c in chars], dtype=np.int64)
-            rows = np.array([c.row for c in chars], dtype=np.int64)
-            names = tuple(c.name for c in chars)
-            joint_names = tuple(c.group.skeleton.names for c in chars)
-            self._order_cache = (chars, sources, rows, names, joint_names)
-        chars, sources, rows, names, joint_names = self._order_cache
-        positions = np.empty((len(chars), 3))
-        rotations = np.empty((len(chars), 4))
-        poses = {}
-        for group in self._groups:
-            mine = sources == group.source
-            positions[mine] = group.root_pos[rows[mine]]
-            rotations[mine] = group.root_rot[rows[mine]]
-            poses[group.source] = group.pose.copy()
+            self._order_cache = self._snapshot_order()
+        names, joint_names, rows, joint_rows, starts = self._order_cache
+        if not self._groups:
+            return Snapshot(
+                self.tick_index,
+                self.time,
+                names,
+                np.zeros((0, 3)),
+                quat.identity((0,)),
+                np.zeros((0, 4)),
+                starts,
+                joint_names,
+            )
+        # One gather per array over all rig groups: no loop over characters.
+        positions = np.concatenate([g.root_pos for g in self._groups])[rows]
+        rotations = np.concatenate([g.root_rot for g in self._groups])[rows]
+        stacked = np.concatenate([g.pose.reshape(-1, 4) for g in self._groups])[joint_rows]
         return Snapshot(
-            tick=self.tick_index,
-            time=self.time,
-            characters=names,
-            positions=positions,
-            rotations=rotations,
-            joints=tuple(poses[c.group.source][c.row] for c in chars),
-            joint_names=joint_names,
+            self.tick_index, self.time, names, positions, rotations, stacked, starts, joint_names
+        )
+
+    def _snapshot_order(self) -> tuple:
+        """Names, joint names and the gather indices of a snapshot, rebuilt only when
+        characters come or go: rows into the groups' stacked root arrays, rows into their
+        stacked `(C_g * J_g, 4)` poses, and each character's start in the result."""
+        chars = list(self._chars.values())
+        row_base, joint_base, r, j = {}, {}, 0, 0
+        for group in self._groups:
+            row_base[group.source], joint_base[group.source] = r, j
+            r += group.root_pos.shape[0]
+            j += group.pose.shape[0] * group.pose.shape[1]
+        rows = np.array([row_base[c.group.source] + c.row for c in chars], dtype=np.intp)
+        joint_rows = [
+            joint_base[c.group.source] + c.row * c.group.joints + np.arange(c.group.joints)
+            for c in chars
+        ]
+        counts = [c.group.joints for c in chars]
+        return (
+            tuple(c.name for c in chars),
+            tuple(c.group.skeleton.names for c in chars),
+            rows,
+            np.concatenate(joint_rows) if joint_rows else np.zeros(0, dtype=np.intp),
+            np.concatenate(([0], np.cumsum(counts, dtype=np.intp))).astype(np.intp),
         )
 
     # ----- targets and stepping -----------------------------------------------------------

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import json
 import logging
 import struct
@@ -98,9 +99,8 @@ class FrameEncoder:
         self.snapshot = snapshot
         self.schema = schema
         self._index: dict[str, int] | None = None
-        self._counts = np.array([len(j) for j in snapshot.joints], dtype=np.intp)
-        self._starts = np.concatenate(([0], np.cumsum(self._counts)[:-1])).astype(np.intp)
-        self._stacked: np.ndarray | None = None
+        self._counts = np.diff(snapshot.starts)
+        self._starts = snapshot.starts[:-1]
         self._converted: dict[str, _Converted] = {}
         self._cache: dict[tuple[Any, ...], str | bytes] = {}
 
@@ -116,14 +116,10 @@ class FrameEncoder:
     def _arrays(self, coords: str) -> _Converted:
         if coords not in self._converted:
             snap = self.snapshot
-            if self._stacked is None:
-                self._stacked = (
-                    np.concatenate(snap.joints, axis=0) if snap.joints else np.zeros((0, 4))
-                )
             self._converted[coords] = _Converted(
                 coords_mod.position_to(coords, np.asarray(snap.positions).reshape(-1, 3)),
                 coords_mod.quat_to(coords, np.asarray(snap.rotations).reshape(-1, 4)),
-                coords_mod.quat_to(coords, self._stacked),
+                coords_mod.quat_to(coords, snap.stacked),
             )
         return self._converted[coords]
 
@@ -138,15 +134,8 @@ class FrameEncoder:
             snap = self.snapshot
             if not coords_mod.is_identity(coords):
                 conv = self._arrays(coords)
-                joints = tuple(np.split(conv.joints, np.cumsum(self._counts)[:-1]))
-                snap = Snapshot(
-                    snap.tick,
-                    snap.time,
-                    snap.characters,
-                    conv.positions,
-                    conv.rotations,
-                    joints,
-                    snap.joint_names,
+                snap = dataclasses.replace(
+                    snap, positions=conv.positions, rotations=conv.rotations, stacked=conv.joints
                 )
             frame = frame_dict(snap, None if names is None else set(names))  # type: ignore[arg-type]
             cached = json.dumps(frame, separators=(",", ":"))

@@ -11,7 +11,7 @@ from realizer.snapshot import Snapshot
 
 
 def _snapshot() -> Snapshot:
-    return Snapshot(
+    return Snapshot.from_joints(
         tick=3,
         time=0.05,
         characters=("Brad", "Rachel"),

@@ -247,6 +247,30 @@ def test_characters_sharing_a_skeleton_share_one_rig():
     assert snap.joints[3].shape == (len(w.skeleton("Bob").names), 4)
 
 
+def test_snapshot_gathers_each_characters_own_rows_across_rigs():
+    w = World()
+    names = ["A", "B", "C", "D", "E"]
+    for i, name in enumerate(names):
+        w.add_character(name, "humanoid" if i % 2 else "smartbody", position=(float(i), 0, 0))
+    w.remove_character("C")  # leaves a free row in the smartbody rig
+    bends = {}
+    for i, name in enumerate(["A", "B", "D", "E"]):
+        skel = w.skeleton(name)
+        spine = skel.names[skel.key_joints[next(iter(skel.key_joints))][0]]
+        bends[name] = (spine, quat.from_euler(5.0 * (i + 1), 0.0, 0.0))
+        w.set_pose(name, {spine: bends[name][1]})
+    w.tick()
+    snap = w.snapshot()
+    assert snap.characters == ("A", "B", "D", "E")
+    assert np.allclose(snap.positions[:, 0], [0.0, 1.0, 3.0, 4.0])
+    for i, name in enumerate(snap.characters):
+        skel = w.skeleton(name)
+        assert snap.joint_names[i] == skel.names
+        spine, bend = bends[name]
+        assert quat.angle_between(snap.joints[i][skel.index(spine)], bend) < 1e-9
+        assert np.array_equal(snap.stacked[snap.starts[i] : snap.starts[i + 1]], snap.joints[i])
+
+
 def test_scene_lists_characters_and_pawns():
     w = world()
     scene = w.scene()

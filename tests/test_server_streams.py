@@ -22,7 +22,7 @@ def _snapshot(tick: int = 7) -> Snapshot:
         Rotation.random(5, random_state=rng).as_quat(),
         Rotation.random(3, random_state=rng).as_quat(),
     )
-    return Snapshot(
+    return Snapshot.from_joints(
         tick=tick,
         time=tick / 60,
         characters=("Brad", "Rachel", "Utah"),
