@@ -227,14 +227,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--rate", type=float, default=60.0, help="ticks per second (60)")
     parser.add_argument("--seconds", type=float, default=3.0, help="recorded seconds (3)")
-    parser.add_argument("--rules", type=Path, default=None, help="extra NVBG rules directory")
+    parser.add_argument("--nvbg-rules", type=Path, default=None, help="extra NVBG rules directory")
 
 
 def run(args: argparse.Namespace) -> int:
     """Render the gallery; 0 on success, 2 with a message on bad input."""
     try:
         styles = args.style or all_styles()
-        shots = realize(styles, rate=args.rate, seconds=args.seconds, nvbg=NVBG(args.rules))
+        shots = realize(styles, rate=args.rate, seconds=args.seconds, nvbg=NVBG(args.nvbg_rules))
         rows = write_gallery(args.out, shots)
     except (NVBGError, WorldError, ValueError, OSError) as err:
         print(f"gaze-realizer gallery: {err}", file=sys.stderr)

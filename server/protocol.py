@@ -14,6 +14,7 @@ from typing import Annotated, Any, Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, field_validator
 
+from realizer.world import MAX_NAME
 from server.coords import Coords
 
 PROTOCOL_VERSION = 1
@@ -21,7 +22,7 @@ PROTOCOL_VERSION = 1
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 RequestId = Annotated[str | int | None, Field(description="echoed in the reply")]
-Name = Annotated[str, Field(min_length=1, max_length=128)]
+Name = Annotated[str, Field(min_length=1, max_length=MAX_NAME)]
 
 
 class _Message(BaseModel):
