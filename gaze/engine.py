@@ -46,10 +46,16 @@ def _check_finite(name: str, value: np.ndarray) -> None:
         raise ValueError(f"{name} contains non-finite values (NaN or infinity); expected finite")
 
 
-def _unit(q: np.ndarray) -> np.ndarray:
-    """`q` normalized, or `q` itself (read only from here on) when it is unit already."""
+def _unit(name: str, q: np.ndarray, live: Any) -> np.ndarray:
+    """`q` `(..., 4)` normalized, or `q` itself (read only from here on) when it is unit
+    already; ValueError naming `name` when a row `live` selects is not finite.
+
+    A unit norm proves finiteness (NaN and infinity fail the comparison), so the usual input,
+    all unit, is checked in this one pass.
+    """
     if np.all(np.abs(quat.dot(q, q) - 1.0) < 1e-12):
         return q
+    _check_finite(name, q[live])
     return quat.normalize(q)
 
 
@@ -133,8 +139,9 @@ class GazeRig:
             name: (cheap_index(self._gj[g]), cheap_index(parents[g]))
             for name, g in (("body", slice(0, nb)), ("eyes", slice(nb, nb + 2)))
         }
-        self._not_eyes = np.ones(self._nj, dtype=bool)
-        self._not_eyes[eyes] = False
+        not_eyes = np.ones(self._nj, dtype=bool)
+        not_eyes[eyes] = False
+        self._not_eyes = cheap_index(np.flatnonzero(not_eyes))
 
     # -- storage ------------------------------------------------------------------------
 
@@ -174,6 +181,8 @@ class GazeRig:
             "_y": quat.identity((capacity, nl, ng)),
         }
         for name, arr in fresh.items():
+            if arr.ndim > 1:  # batch axis innermost: each joint's components contiguous
+                arr = np.asfortranarray(arr)
             if old:
                 arr[:old] = getattr(self, name)
             setattr(self, name, arr)
@@ -444,34 +453,37 @@ class GazeRig:
             raise ValueError("target_is_direction must be a boolean array (C, L)") from None
         if is_dir.shape != (c, nl):
             raise ValueError(f"target_is_direction must have shape {(c, nl)}, got {is_dir.shape}")
-        _check_finite("root_pos", root_pos[alive])
-        _check_finite("root_rot", root_rot[alive])
-        _check_finite("base_pose", base_pose[alive])
+        # Every row alive (the usual crowd) needs no gather before the finiteness checks.
+        live = slice(None) if alive.all() else alive
+        _check_finite("root_pos", root_pos[live])
+        root_rot = _unit("root_rot", root_rot, live)
+        # The output starts as the base pose, in the engine's storage order. Each layer reads
+        # its joints' base rotations from it before it writes them, and nothing writes a gaze
+        # joint before its own layer, so it serves as the base pose too.
+        local = _unit("base_pose", quat.component_major(base_pose), live)
         _check_finite("targets", targets[self.active])
         if additive is not None:
             additive = _array("additive", additive, (c, nj, 4))
-            _check_finite("additive", additive[alive])
-            additive = _unit(additive)
-        root_rot = _unit(root_rot)
-        base_pose = _unit(base_pose)
+            additive = _unit("additive", quat.component_major(additive), live)
 
         self._advance_fades(dt)
         self._follow_roots(root_pos, root_rot)
         batch = self._compiled()
         sc, tdir = batch.sc, batch.tdir
         tdir[:] = is_dir[sc, batch.sl]
-        world_t = targets[sc, batch.sl]
-        norm = np.sqrt(np.sum(world_t * world_t, axis=-1, keepdims=True))
-        world_t = np.where(tdir[:, None], world_t * (FAR / np.maximum(norm, quat.EPS)), world_t)
+        world_t = np.asfortranarray(targets[sc, batch.sl])
+        if tdir.any():
+            norm = np.sqrt(np.sum(world_t * world_t, axis=-1, keepdims=True))
+            far = world_t * (FAR / np.maximum(norm, quat.EPS))
+            world_t = np.where(tdir[:, None], far, world_t)
         if np.any(batch.hint_pending):
             self._apply_time_hints(batch, world_t)
 
-        local = base_pose.copy()
         nb, sk = self._nb, self.skeleton
         body, eyes = slice(0, nb), slice(nb, nb + 2)
         # The body solves against last tick's pose (SmartBody's frame-to-frame relaxation).
         self._solve(batch, body, world_t, self.world_pos, self.world_rot, dt)
-        self._layer(batch, body, self._body, base_pose, local)
+        self._layer(batch, body, self._body, local)
         if additive is not None:
             local[:, self._not_eyes] = quat.mul(
                 local[:, self._not_eyes], additive[:, self._not_eyes]
@@ -479,7 +491,7 @@ class GazeRig:
         world_pos, world_rot = forward_kinematics(sk, root_pos, root_rot, local)
         # The eyes solve against this tick's head: they hold the target as it moves (VOR).
         self._solve(batch, eyes, world_t, world_pos, world_rot, dt)
-        self._layer(batch, eyes, self._eyes, base_pose, local)
+        self._layer(batch, eyes, self._eyes, local)
         if additive is not None:
             local[:, self._eyes] = quat.mul(local[:, self._eyes], additive[:, self._eyes])
         if self._below_eyes:
@@ -522,36 +534,36 @@ class GazeRig:
             idx = (sc, sl)
             prio = self._prio[idx]
             aim_q = quat.conj(quat.mul(self._off[sc, sl, prio], self._bias[sc, sl, prio]))
-            off = self._off[idx]
-            bias = self._bias[idx]
+            off = quat.component_major(self._off[idx])
+            bias = quat.component_major(self._bias[idx])
             ident = np.array([0.0, 0.0, 0.0, 1.0])
-            keep = self._keep[idx]
+            keep = np.asfortranarray(self._keep[idx])
             nb = self._nb
             self._batch = _Batch(
                 unsmoothed={0: not np.any(keep[:, :nb]), nb: not np.any(keep[:, nb:])},
                 has_off=not np.all(off == ident),
                 has_bias=not np.all(bias == ident),
-                twist=twist_bound(self._lim[idx][..., ROLL]),
+                twist=np.asfortranarray(twist_bound(self._lim[idx][..., ROLL])),
                 sc=sc,
                 sl=sl,
-                all_rows=len(sc) == self.capacity and bool(np.all(sc == np.arange(len(sc)))),
+                row_run=_row_run(sc),
                 tdir=np.zeros(len(sc), dtype=bool),
                 plan=layer_plan(sc, self._order[idx], sl),
-                origin=self._origin[idx],
+                origin=quat.component_major(self._origin[idx]),
                 off=off,
                 bias=bias,
-                tw=self._tw[idx],
-                speed=self._speed[idx],
+                tw=np.asfortranarray(self._tw[idx]),
+                speed=np.asfortranarray(self._speed[idx]),
                 keep=keep,
-                lim=self._lim[idx],
-                blend=self._blend[idx],
-                m=self._m[idx],
-                y=self._y[idx],
+                lim=quat.component_major(self._lim[idx]),
+                blend=np.asfortranarray(self._blend[idx]),
+                m=quat.component_major(self._m[idx]),
+                y=quat.component_major(self._y[idx]),
                 hint_pending=self._hint_pending[idx],
                 prio_joint=self._gj[prio],
-                prio_fo=self._fo[prio],
+                prio_fo=quat.component_major(self._fo[prio]),
                 prio_zero=quat.conj(self._zj[prio]),
-                aim=aim_q,
+                aim=quat.component_major(aim_q),
             )
         return self._batch
 
@@ -579,13 +591,13 @@ class GazeRig:
         """Advance the motion state of the gaze joints `g` of every active slot by one tick."""
         if len(b.sc) == 0:
             return
-        joints = self._gj[g]
-        if b.all_rows:
-            joint_sel, parent_sel = self._sel["body" if g.start == 0 else "eyes"]
-            parent_rot, centre = world_rot[:, parent_sel], world_pos[:, joint_sel]
+        joint_sel, parent_sel = self._sel["body" if g.start == 0 else "eyes"]
+        if b.row_run is not None:
+            parent_rot = world_rot[b.row_run, parent_sel]
+            centre = world_pos[b.row_run, joint_sel]
         else:
-            parent_rot = world_rot[b.sc[:, None], self._gparent[g][None, :]]
-            centre = world_pos[b.sc[:, None], joints[None, :]]
+            parent_rot = quat.take(world_rot[:, parent_sel], b.sc)
+            centre = quat.take(world_pos[:, joint_sel], b.sc)
         if not self._aligned_rest:
             parent_rot = quat.mul(parent_rot, quat.conj(self._zp[g]))
         rel = world_t[:, None, :] - centre
@@ -597,8 +609,8 @@ class GazeRig:
         bias = b.bias[:, g] if b.has_bias else None
         goal = weighted_goal(ray, off, b.tw[:, g], bias, b.lim[:, g], b.twist[:, g])
         if b.dt != dt:
-            b.step = step_bound(b.speed, dt)
-            b.smooth = smoothing_step(b.keep, dt)
+            b.step = np.asfortranarray(step_bound(b.speed, dt))
+            b.smooth = np.asfortranarray(smoothing_step(b.keep, dt))
             b.dt = dt
         if b.unsmoothed[g.start]:  # eyes without smoothing: the output is the speed state
             b.m[:, g] = pursue(goal, b.m[:, g], None, b.step[:, g], None)[0]
@@ -606,17 +618,20 @@ class GazeRig:
         else:
             b.m[:, g], b.y[:, g] = pursue(goal, b.m[:, g], b.y[:, g], b.step[:, g], b.smooth[:, g])
 
-    def _layer(
-        self, b: _Batch, g: slice, joints: np.ndarray, base_pose: np.ndarray, local: np.ndarray
-    ) -> None:
-        """Blend the slots' outputs for the gaze joints `g` over the base pose, into `local`."""
+    def _layer(self, b: _Batch, g: slice, joints: np.ndarray, local: np.ndarray) -> None:
+        """Blend the slots' outputs for the gaze joints `g` over the base pose held in `local`
+        `(C, J, 4)` for these joints, writing them into `local`."""
         if len(b.sc) == 0:
             return
         alpha = b.blend[:, g] * self.weight[b.sc, b.sl][:, None]
         joint_sel = self._sel["body" if g.start == 0 else "eyes"][0]
-        base = self._to_aligned_g(base_pose[:, joint_sel], g)
+        # One slot per row over a run of rows (a crowd below capacity): slices, no gathers.
+        run = b.row_run if b.plan.dense else None
+        base = self._to_aligned_g(local[slice(None) if run is None else run, joint_sel], g)
         rows, blended = blend_layers(b.plan, alpha, b.y[:, g], base)
-        if len(rows) == self.capacity:
+        if run is not None:
+            local[run, joint_sel] = self._from_aligned_g(blended, g)
+        elif len(rows) == self.capacity:
             local[:, joint_sel] = self._from_aligned_g(blended, g)
         else:
             local[rows[:, None], joints[None, :]] = self._from_aligned_g(blended, g)
@@ -642,7 +657,7 @@ class GazeRig:
             head_rot = quat.mul(head_rot, quat.conj(self._zj[nb - 1]))
         head_pos = self.world_pos[rows, top] + quat.rotate(head_rot, self._fo[nb - 1])
         to_target = np.where(b.tdir[pend][:, None], world_t[pend], world_t[pend] - head_pos)
-        forward = quat.rotate(head_rot, Z_AXIS)
+        forward = quat.forward(head_rot)
         weights = np.where(b.blend[pend, :nb] > 0.0, b.tw[pend, :nb], 0.0)
         speed = hint_head_speed(
             forward,
@@ -662,14 +677,19 @@ class GazeRig:
         self.acquired[~self.active] = False
         if len(b.sc) == 0:
             return
-        rot = self.world_rot[b.sc, b.prio_joint]
+        rot = quat.component_major(self.world_rot[b.sc, b.prio_joint])
         if not self._aligned_rest:
             rot = quat.mul(rot, b.prio_zero)
-        direction = quat.rotate(quat.mul(rot, b.aim), Z_AXIS)
-        origin = self.world_pos[b.sc, b.prio_joint] + quat.rotate(rot, b.prio_fo)
-        to_target = np.where(b.tdir[:, None], world_t, world_t - origin)
-        dist = np.sqrt(np.sum(to_target * to_target, axis=-1))
-        cos = np.sum(direction * to_target, axis=-1) / np.maximum(dist, quat.EPS)
+        direction = quat.forward(quat.mul(rot, b.aim))
+        origin = quat.rotate(rot, b.prio_fo)
+        origin += self.world_pos[b.sc, b.prio_joint]
+        to_target = world_t - origin
+        if b.tdir.any():
+            to_target = np.where(b.tdir[:, None], world_t, to_target)
+        tx, ty, tz = to_target[:, 0], to_target[:, 1], to_target[:, 2]
+        dist = np.sqrt(tx * tx + ty * ty + tz * tz)
+        along = direction[:, 0] * tx + direction[:, 1] * ty + direction[:, 2] * tz
+        cos = along / np.maximum(dist, quat.EPS)
         err = np.where(dist < 1e-6, 0.0, np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
         self.error_deg[b.sc, b.sl] = err
         self.acquired[b.sc, b.sl] = err <= defaults.ACQUIRED_DEG
@@ -684,7 +704,7 @@ class _Batch:
 
     sc: np.ndarray
     sl: np.ndarray
-    all_rows: bool  # sc is every row once, in order: gathers become slices
+    row_run: slice | None  # sc is one run of consecutive rows: gathers become slices
     tdir: np.ndarray
     plan: LayerPlan
     origin: np.ndarray
@@ -714,6 +734,13 @@ class _Batch:
 # Per-30 Hz-frame retention of the smoothing is capped so that a joint always moves on
 # (SmartBody's 0.01 per-frame floor, made independent of the frame rate).
 MAX_KEEP = 0.99
+
+
+def _row_run(rows: np.ndarray) -> slice | None:
+    """`rows` `(M,)` as a slice when they are consecutive rows, each once."""
+    if len(rows) == 0 or rows[-1] - rows[0] != len(rows) - 1 or np.any(np.diff(rows) != 1):
+        return None
+    return slice(int(rows[0]), int(rows[-1]) + 1)
 
 
 def _body_speeds(head_speed: Any, weights: np.ndarray) -> np.ndarray:

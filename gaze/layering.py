@@ -25,6 +25,7 @@ class LayerPlan:
     seg: np.ndarray  # (M,) position of each slot's row in `rows`
     rank: np.ndarray  # (M,) the slot's place in its row's stack, 0 = lowest order
     depth: int
+    dense: bool  # one slot per row, the slots already in row order: no gathers needed
 
 
 def layer_plan(rows: np.ndarray, order: np.ndarray, layer: np.ndarray) -> LayerPlan:
@@ -37,7 +38,9 @@ def layer_plan(rows: np.ndarray, order: np.ndarray, layer: np.ndarray) -> LayerP
     rank = np.empty(len(rows), dtype=np.int64)
     seg[sort] = seg_sorted
     rank[sort] = rank_sorted
-    return LayerPlan(uniq, sort, seg, rank, int(counts.max()) if len(rows) else 0)
+    depth = int(counts.max()) if len(rows) else 0
+    dense = depth == 1 and bool(np.all(sort == np.arange(len(rows))))
+    return LayerPlan(uniq, sort, seg, rank, depth, dense)
 
 
 def blend_layers(
@@ -46,24 +49,27 @@ def blend_layers(
     """Blend M slot outputs over their characters' base rotations.
 
     `alpha` `(M, K)` are the slots' weights per joint, `rot` `(M, K, 4)` their rotations,
-    `base` `(C, K, 4)` the rotations below. Returns the distinct rows `(U,)` and their
-    blended rotations `(U, K, 4)`.
+    `base` `(C, K, 4)` the rotations below (for a dense plan, also just its rows
+    `(U, K, 4)`). Returns the distinct rows `(U,)` and their blended rotations `(U, K, 4)`.
     """
     n_u, k = len(plan.rows), alpha.shape[1]
     if plan.depth == 1:  # one slot per row: a single blend, no stacking
         # The same arithmetic as the stacked case below, so batch contents never change a bit.
-        a, r = alpha[plan.sort], rot[plan.sort]
-        b = base[plan.rows]
-        sign = np.where(quat.dot(r, b) < 0.0, -a, a)
+        if plan.dense:
+            a, r = alpha, rot
+        else:
+            a, r = quat.take(alpha, plan.sort), quat.take(rot, plan.sort)
+        b = base if plan.dense and n_u == len(base) else quat.take(base, plan.rows)
+        sign = a * np.copysign(1.0, quat.dot(r, b))
         return plan.rows, quat.normalize((1.0 - a)[..., None] * b + sign[..., None] * r)
     a = np.zeros((n_u, plan.depth, k))
     r = np.zeros((n_u, plan.depth, k, 4))
     a[plan.seg, plan.rank] = alpha
     r[plan.seg, plan.rank] = rot
-    b = base[plan.rows]
+    b = quat.take(base, plan.rows)
     keep_from = np.cumprod((1.0 - a)[:, ::-1], axis=1)[:, ::-1]
     above = np.concatenate((keep_from[:, 1:], np.ones((n_u, 1, k))), axis=1)
     weights = a * above
-    sign = np.where(quat.dot(r, b[:, None]) < 0.0, -weights, weights)
+    sign = weights * np.copysign(1.0, quat.dot(r, b[:, None]))
     total = keep_from[:, 0, :, None] * b + np.sum(sign[..., None] * r, axis=1)
     return plan.rows, quat.normalize(total)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from gaze import quat
 from gaze.quat import EPS, Array
 
 # Columns of a limits array (..., 4), radians, magnitudes.
@@ -63,49 +64,72 @@ def twist_bound(roll: Array) -> Array:
     return np.stack((np.sin(0.5 * roll), np.cos(0.5 * roll)), axis=-1)
 
 
-def clamp(q: Array, limits: Array, bound: Array | None = None) -> Array:
-    """Rotations `(..., 4)` held inside `limits` `(..., 4)` = (pitch_up, pitch_down, heading,
-    roll) in radians: the swing moved to the nearest point of its ellipse, the twist clipped.
+def _surely_inside(q: Array, limits: Array, bound: Array) -> Array:
+    """True `(...)` where `q` `(..., 4)` (w >= 0) is certainly within its limits; no trigonometry.
 
-    `bound` is `twist_bound(limits[..., ROLL])`, when the caller has it already. Only the
-    rotations that break a limit are rebuilt; the others come back unchanged.
+    The swing's half angle h has tan h = s / n >= h (s, n the norms of the swing and twist
+    parts), so its angle is at most 2 s / n; within the ellipse at that angle means within it.
+    The scaled swing axis (u, v) = n (ax, ay) avoids dividing by n. The twist test is exact.
     """
-    if bound is None:
-        bound = twist_bound(limits[..., ROLL])
-    q = np.where(q[..., 3:4] < 0.0, -q, q)
     x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    n2 = z * z + w * w
+    u = x * w - y * z
+    v = x * z + y * w
+    # The smaller pitch limit on both sides: still conservative, and no np.where.
+    a = np.maximum(np.minimum(limits[..., PITCH_DOWN], limits[..., PITCH_UP]), MIN_AXIS)
+    b = np.maximum(limits[..., HEADING], MIN_AXIS)
+    su, sv = u / a, v / b
+    swing_in = 4.0 * (su * su + sv * sv) <= n2 * n2
+    sin_r = bound[..., 0]
+    return swing_in & (z * z <= sin_r * sin_r * n2)
+
+
+def _clamp_rows(q: Array, limits: Array, bound: Array) -> Array:
+    """`clamp` of rows `q` `(n, 4)` with w >= 0, `limits` `(n, 4)`, `bound` `(n, 2)`."""
+    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
     n = np.sqrt(z * z + w * w)
     has_twist = n > EPS
     tz = np.where(has_twist, z / np.maximum(n, EPS), 0.0)
     tw = np.where(has_twist, w / np.maximum(n, EPS), 1.0)
     # With tw >= 0 the twist's half angle grows with |tz|: compare sines, no angles needed.
-    sin_r, cos_r = bound[..., 0], bound[..., 1]
+    sin_r, cos_r = bound[:, 0], bound[:, 1]
     twist_over = np.abs(tz) > sin_r
     ax = x * tw - y * tz
     ay = x * tz + y * tw
     s = np.sqrt(ax * ax + ay * ay)
     scale = np.where(s > EPS, 2.0 * np.arctan2(s, n) / np.maximum(s, EPS), 2.0)
     sx, sy = ax * scale, ay * scale
-    a = np.maximum(np.where(sx > 0.0, limits[..., PITCH_DOWN], limits[..., PITCH_UP]), MIN_AXIS)
-    b = np.maximum(limits[..., HEADING], MIN_AXIS)
+    a = np.maximum(np.where(sx > 0.0, limits[:, PITCH_DOWN], limits[:, PITCH_UP]), MIN_AXIS)
+    b = np.maximum(limits[:, HEADING], MIN_AXIS)
     swing_over = (sx / a) ** 2 + (sy / b) ** 2 > 1.0
-    bad = np.flatnonzero((swing_over | twist_over).ravel())
-    if len(bad) == 0:
-        return q
-    flat = q.reshape(-1, 4).copy()
-    sxb, syb = sx.ravel()[bad], sy.ravel()[bad]
-    over = swing_over.ravel()[bad]
-    cx, cy = closest_on_ellipse(sxb, syb, a.ravel()[bad], b.ravel()[bad])
-    sxb, syb = np.where(over, cx, sxb), np.where(over, cy, syb)
-    tzb, twb = tz.ravel()[bad], tw.ravel()[bad]
-    tover = twist_over.ravel()[bad]
-    tzb = np.where(tover, np.copysign(sin_r.ravel()[bad], tzb), tzb)
-    twb = np.where(tover, cos_r.ravel()[bad], twb)
-    phi = np.sqrt(sxb * sxb + syb * syb)
+    cx, cy = closest_on_ellipse(sx, sy, a, b)
+    sx, sy = np.where(swing_over, cx, sx), np.where(swing_over, cy, sy)
+    tz = np.where(twist_over, np.copysign(sin_r, tz), tz)
+    tw = np.where(twist_over, cos_r, tw)
+    phi = np.sqrt(sx * sx + sy * sy)
     k = np.where(phi > EPS, np.sin(0.5 * phi) / np.maximum(phi, EPS), 0.5)
-    sa, sb, sc = sxb * k, syb * k, np.cos(0.5 * phi)
-    flat[bad, 0] = sa * twb + sb * tzb
-    flat[bad, 1] = sb * twb - sa * tzb
-    flat[bad, 2] = sc * tzb
-    flat[bad, 3] = sc * twb
-    return flat.reshape(q.shape)
+    sa, sb, sc = sx * k, sy * k, np.cos(0.5 * phi)
+    out = np.stack((sa * tw + sb * tz, sb * tw - sa * tz, sc * tz, sc * tw), axis=-1)
+    inside = ~(swing_over | twist_over)
+    return np.where(inside[:, None], q, out)
+
+
+def clamp(q: Array, limits: Array, bound: Array | None = None) -> Array:
+    """Rotations `(..., 4)` held inside `limits` `(..., 4)` = (pitch_up, pitch_down, heading,
+    roll) in radians: the swing moved to the nearest point of its ellipse, the twist clipped.
+
+    `bound` is `twist_bound(limits[..., ROLL])`, when the caller has it already. Rotations
+    come back with w >= 0; only those a cheap test cannot clear go through the exact
+    swing-twist split, and only those that break a limit are rebuilt.
+    """
+    if bound is None:
+        bound = twist_bound(limits[..., ROLL])
+    q = q * np.copysign(1.0, q[..., 3:4])
+    check = np.flatnonzero(~_surely_inside(q, limits, bound).ravel(order="F"))
+    if len(check) == 0:
+        return q
+    # q is this call's own array: the checked rows go back into it.
+    limits = np.broadcast_to(limits, q.shape)
+    bound = np.broadcast_to(bound, (*q.shape[:-1], 2))
+    rows = _clamp_rows(quat.rows(q, check), quat.rows(limits, check), quat.rows(bound, check))
+    return quat.set_rows(q, check, rows)

@@ -33,7 +33,7 @@ def weighted_goal(
         q = ray  # a shortest arc: w >= 0 already
     else:
         q = quat.mul(ray, offset)
-        q = np.where(q[..., 3:4] < 0.0, -q, q)
+        q = q * np.copysign(1.0, q[..., 3:4])
     q = quat.fast_power(q, weight)
     if bias is not None:
         q = quat.mul(q, bias)
@@ -55,26 +55,24 @@ def step_bound(speed: Array, dt: float) -> Array:
     return np.stack((np.cos(half), np.sin(half)), axis=-1)
 
 
-def _toward(a: Array, b: Array, d: Array, bound: Array) -> Array:
-    """`a` turned toward `b` (sign-aligned, 4-D dot `d`) by exactly the bounded step."""
-    p = b - d[..., None] * a
-    p /= np.maximum(np.sqrt(quat.dot(p, p)), quat.EPS)[..., None]
-    return bound[..., 0:1] * a + bound[..., 1:2] * p
-
-
 def _limit_step(a: Array, b: Array, bound: Array) -> Array:
-    """`b`, or the point at most one bounded step from `a` on the way to it."""
+    """`b`, or the point exactly one bounded step from `a` on the way to it (`(..., 4)`).
+
+    Branch-free over the whole batch (no gathers), so a crowd that all starts a shift at once
+    costs the same as one at rest: beyond the step the result is c a + s p with p the unit
+    part of b orthogonal to a, |b - (a.b) a| = sqrt(1 - (a.b)^2); within it, 0 a + 1 b = b.
+    """
     d = quat.dot(a, b)
-    b = np.where((d < 0.0)[..., None], -b, b)
-    d = np.abs(d)
-    over = np.flatnonzero((d < bound[..., 0]).ravel())
-    if len(over) == 0:
-        return b
-    out = b.reshape(-1, 4).copy()
-    out[over] = _toward(
-        a.reshape(-1, 4)[over], out[over], d.ravel()[over], bound.reshape(-1, 2)[over]
-    )
-    return out.reshape(b.shape)
+    sign = np.copysign(1.0, d)  # b's sign, aligned to a's hemisphere through its weight
+    d = d * sign
+    cos_h, sin_h = bound[..., 0], bound[..., 1]
+    over = d < cos_h
+    k_b = sin_h / np.sqrt(np.maximum(1.0 - d * d, quat.EPS))
+    k_a = (cos_h - k_b * d) * over
+    k_b = (1.0 + (k_b - 1.0) * over) * sign
+    out = k_b[..., None] * b
+    out += k_a[..., None] * a
+    return out
 
 
 def pursue(

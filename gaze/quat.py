@@ -2,6 +2,8 @@
 
 Conventions (docs/conventions.md): `mul(a, b)` applies `b` first, then `a`; Euler angles are
 degrees, composed q = Ry(heading) * Rx(pitch) * Rz(roll); positive pitch looks down.
+Arrays the functions create are in Fortran order (`empty`): any input layout works, the
+engine's own arrays are kept in that order so every component is contiguous.
 """
 
 from __future__ import annotations
@@ -19,18 +21,57 @@ def _arr(x: ArrayLike) -> Array:
     return np.asarray(x, dtype=np.float64)
 
 
+def empty(shape: tuple[int, ...], k: int = 4) -> Array:
+    """An uninitialized `shape + (k,)` array in Fortran (batch-innermost) order.
+
+    Each component `out[..., i]`, and each joint's slice of it, is then one contiguous block,
+    so the component-wise formulas below run over contiguous memory (an interleaved
+    x, y, z, w layout moves 4x the cache lines); numpy keeps that order through elementwise
+    arithmetic.
+    """
+    return np.empty((*shape, k), order="F")
+
+
+def component_major(a: ArrayLike) -> Array:
+    """A copy of `a` `(..., k)` in the storage order of `empty`."""
+    return np.array(a, dtype=np.float64, order="F")
+
+
+def take(a: Array, idx: np.ndarray) -> Array:
+    """`a[idx]` `(len(idx), ...)` gathered along the first axis into Fortran order (a plain
+    `a[idx]` comes back in C order, interleaving the components again)."""
+    return a.T[..., idx].T
+
+
+def rows(a: Array, idx: np.ndarray) -> Array:
+    """Rows `idx` of `a` `(..., k)`, flattened in Fortran order: `(len(idx), k)`, also in
+    Fortran order (each component is gathered contiguously, not row by row across them)."""
+    return a.reshape(-1, a.shape[-1], order="F").T[:, idx].T
+
+
+def set_rows(a: Array, idx: np.ndarray, values: Array) -> Array:
+    """`a` `(..., k)` with its Fortran-order rows `idx` set to `values` `(len(idx), k)`.
+
+    Written in place when `a` has Fortran-mergeable strides (the engine's arrays); the
+    result is returned either way.
+    """
+    flat = a.reshape(-1, a.shape[-1], order="F")
+    flat.T[:, idx] = values.T
+    return flat.reshape(a.shape, order="F")
+
+
 def identity(shape: int | tuple[int, ...] = ()) -> Array:
     """Identity rotations of batch shape `shape`: `shape + (4,)`."""
     shape = (shape,) if isinstance(shape, int) else tuple(shape)
-    q = np.zeros((*shape, 4))
-    q[..., 3] = 1.0
+    q = empty(shape)
+    q[...] = (0.0, 0.0, 0.0, 1.0)
     return q
 
 
 def normalize(q: ArrayLike) -> Array:
     """Unit quaternions `(..., 4)`; a zero quaternion becomes the identity."""
     q = _arr(q)
-    n = np.sqrt(q[..., 0] ** 2 + q[..., 1] ** 2 + q[..., 2] ** 2 + q[..., 3] ** 2)[..., None]
+    n = np.sqrt(dot(q, q))[..., None]
     out = q / np.maximum(n, EPS)
     zero = n[..., 0] <= EPS
     if np.any(zero):
@@ -44,12 +85,25 @@ def mul(a: ArrayLike, b: ArrayLike) -> Array:
     b = _arr(b)
     ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
     bx, by, bz, bw = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    x = aw * bx + ax * bw + ay * bz - az * by
-    out = np.empty((*x.shape, 4))
-    out[..., 0] = x
-    out[..., 1] = aw * by - ax * bz + ay * bw + az * bx
-    out[..., 2] = aw * bz + ax * by - ay * bx + az * bw
-    out[..., 3] = aw * bw - ax * bx - ay * by - az * bz
+    out = empty(np.broadcast_shapes(a.shape[:-1], b.shape[:-1]))
+    # Each component summed in place into the output: fewer temporaries, same rounding.
+    x, y, z, w = out[..., 0], out[..., 1], out[..., 2], out[..., 3]
+    np.multiply(aw, bx, out=x)
+    x += ax * bw
+    x += ay * bz
+    x -= az * by
+    np.multiply(aw, by, out=y)
+    y -= ax * bz
+    y += ay * bw
+    y += az * bx
+    np.multiply(aw, bz, out=z)
+    z += ax * by
+    z -= ay * bx
+    z += az * bw
+    np.multiply(aw, bw, out=w)
+    w -= ax * bx
+    w -= ay * by
+    w -= az * bz
     return out
 
 
@@ -57,12 +111,11 @@ def dot(a: ArrayLike, b: ArrayLike) -> Array:
     """4-D dot products `(...)` of quaternions `(..., 4)`."""
     a = _arr(a)
     b = _arr(b)
-    return (
-        a[..., 0] * b[..., 0]
-        + a[..., 1] * b[..., 1]
-        + a[..., 2] * b[..., 2]
-        + a[..., 3] * b[..., 3]
-    )
+    out = a[..., 0] * b[..., 0]
+    out += a[..., 1] * b[..., 1]
+    out += a[..., 2] * b[..., 2]
+    out += a[..., 3] * b[..., 3]
+    return out
 
 
 def conj(q: ArrayLike) -> Array:
@@ -84,7 +137,7 @@ def cross(a: ArrayLike, b: ArrayLike) -> Array:
     ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
     bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
     x = ay * bz - az * by
-    out = np.empty((*x.shape, 3))
+    out = empty(x.shape, 3)
     out[..., 0] = x
     out[..., 1] = az * bx - ax * bz
     out[..., 2] = ax * by - ay * bx
@@ -97,15 +150,42 @@ def rotate(q: ArrayLike, v: ArrayLike) -> Array:
     v = _arr(v)
     x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     vx, vy, vz = v[..., 0], v[..., 1], v[..., 2]
-    # t = 2 (u x v); v' = v + w t + u x t
-    tx = 2.0 * (y * vz - z * vy)
-    ty = 2.0 * (z * vx - x * vz)
-    tz = 2.0 * (x * vy - y * vx)
-    x_out = vx + w * tx + (y * tz - z * ty)
-    out = np.empty((*x_out.shape, 3))
-    out[..., 0] = x_out
-    out[..., 1] = vy + w * ty + (z * tx - x * tz)
-    out[..., 2] = vz + w * tz + (x * ty - y * tx)
+    # t = 2 (u x v); v' = v + w t + u x t, each component accumulated in place
+    tx = _cross_part(y, vz, z, vy)
+    tx *= 2.0
+    ty = _cross_part(z, vx, x, vz)
+    ty *= 2.0
+    tz = _cross_part(x, vy, y, vx)
+    tz *= 2.0
+    out = empty(np.broadcast_shapes(q.shape[:-1], v.shape[:-1]), 3)
+    ox, oy, oz = out[..., 0], out[..., 1], out[..., 2]
+    np.multiply(w, tx, out=ox)
+    ox += vx
+    ox += _cross_part(y, tz, z, ty)
+    np.multiply(w, ty, out=oy)
+    oy += vy
+    oy += _cross_part(z, tx, x, tz)
+    np.multiply(w, tz, out=oz)
+    oz += vz
+    oz += _cross_part(x, ty, y, tx)
+    return out
+
+
+def _cross_part(a: Array, b: Array, c: Array, d: Array) -> Array:
+    """a b - c d `(...)`, one component of a cross product."""
+    out = a * b
+    out -= c * d
+    return out
+
+
+def forward(q: ArrayLike) -> Array:
+    """`rotate(q, (0, 0, 1))` `(..., 3)`: the third column of q's rotation matrix."""
+    q = _arr(q)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    out = empty(x.shape, 3)
+    out[..., 0] = 2.0 * (x * z + w * y)
+    out[..., 1] = 2.0 * (y * z - w * x)
+    out[..., 2] = 1.0 - 2.0 * (x * x + y * y)
     return out
 
 
@@ -192,13 +272,19 @@ def fast_slerp(a: Array, b: Array, t: Array) -> Array:
     Kapoulkine, "Approximating slerp", 2015); exact at t = 0, 1/2 and 1.
     """
     d = dot(a, b)
-    b = np.where((d < 0.0)[..., None], -b, b)
-    d = np.abs(d)
+    sign = np.copysign(1.0, d)
+    b = b * sign[..., None]
+    d = d * sign
     k_a = 1.0904 + d * (-3.2452 + d * (3.55645 - d * 1.43519))
     k_b = 0.848013 + d * (-1.06021 + d * 0.215638)
     h = t - 0.5
     t = t + t * h * (t - 1.0) * (k_a * h * h + k_b)
-    return normalize(a + t[..., None] * (b - a))
+    # a + t (b - a), in place; a and b share a hemisphere, so its norm is at least 1/sqrt(2).
+    b -= a
+    b *= t[..., None]
+    b += a
+    b /= np.sqrt(dot(b, b))[..., None]
+    return b
 
 
 def fast_power(q: Array, t: Array) -> Array:
@@ -210,8 +296,8 @@ def fast_power(q: Array, t: Array) -> Array:
     t = t + t * h * (t - 1.0) * (k_a * h * h + k_b)
     out = q * t[..., None]
     out[..., 3] += 1.0 - t
-    n = np.sqrt(out[..., 0] ** 2 + out[..., 1] ** 2 + out[..., 2] ** 2 + out[..., 3] ** 2)
-    return out / n[..., None]
+    out /= np.sqrt(dot(out, out))[..., None]
+    return out
 
 
 def power(q: ArrayLike, t: ArrayLike) -> Array:
@@ -236,7 +322,7 @@ def between(u: ArrayLike, v: ArrayLike) -> Array:
     v = _arr(v)
     u = u / np.maximum(np.sqrt(u[..., 0] ** 2 + u[..., 1] ** 2 + u[..., 2] ** 2), EPS)[..., None]
     v = v / np.maximum(np.sqrt(v[..., 0] ** 2 + v[..., 1] ** 2 + v[..., 2] ** 2), EPS)[..., None]
-    q = np.empty((*np.broadcast_shapes(u.shape, v.shape)[:-1], 4))
+    q = empty(np.broadcast_shapes(u.shape, v.shape)[:-1])
     q[..., :3] = cross(u, v)
     q[..., 3] = 1.0 + u[..., 0] * v[..., 0] + u[..., 1] * v[..., 1] + u[..., 2] * v[..., 2]
     opposite = q[..., 3] < 1e-9
@@ -257,13 +343,21 @@ def between_unit(ux: Array, uy: Array, uz: Array, vx: Array, vy: Array, vz: Arra
     For unit u, v the unnormalized (u x v, 1 + u.v) has norm sqrt(2 (1 + u.v)), so no
     general normalization is needed.
     """
-    w = 1.0 + ux * vx + uy * vy + uz * vz
-    q = np.empty((*np.shape(w), 4))
-    k = 1.0 / np.sqrt(np.maximum(2.0 * w, EPS))
-    q[..., 0] = (uy * vz - uz * vy) * k
-    q[..., 1] = (uz * vx - ux * vz) * k
-    q[..., 2] = (ux * vy - uy * vx) * k
-    q[..., 3] = w * k
+    w = ux * vx
+    w += 1.0
+    w += uy * vy
+    w += uz * vz
+    q = empty(np.shape(w))
+    k = 2.0 * w
+    np.maximum(k, EPS, out=k)
+    np.sqrt(k, out=k)
+    np.divide(1.0, k, out=k)
+    for c, (a, b, e, f) in enumerate(((uy, vz, uz, vy), (uz, vx, ux, vz), (ux, vy, uy, vx))):
+        part = q[..., c]
+        np.multiply(a, b, out=part)
+        part -= e * f
+        part *= k
+    np.multiply(w, k, out=q[..., 3])
     opposite = w < 1e-9
     if np.any(opposite):
         u = np.stack((ux, uy, uz), axis=-1)

@@ -16,6 +16,10 @@ from gaze.keys import Key, parse_key
 
 BODY_KEYS: tuple[Key, ...] = (Key.BACK, Key.CHEST, Key.NECK, Key.HEAD)
 
+# Values per component that forward kinematics turns in one call: fewer calls for small
+# crowds, arrays that stay in cache for large ones (measured on the 2-core dev machine).
+FK_BLOCK = 20000
+
 
 class SkeletonError(ValueError):
     """A skeleton description that cannot be used; the message names the problem."""
@@ -37,6 +41,8 @@ class Skeleton:
     key_joints: Mapping[Key, tuple[int, ...]]
     levels: tuple[np.ndarray, ...] = field(init=False, repr=False)
     level_steps: tuple[tuple[Any, Any], ...] = field(init=False, repr=False)
+    # Parents shifted by one (0 = the root's frame), as the cheapest index (forward_kinematics).
+    parent_step: Any = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         _validate(self.names, self.parents, self.offsets, self.rest, self.key_joints)
@@ -55,6 +61,7 @@ class Skeleton:
         object.__setattr__(
             self, "level_steps", tuple(self._step(d, lvl) for d, lvl in enumerate(levels))
         )
+        object.__setattr__(self, "parent_step", cheap_index(self.parents + 1))
 
     def _step(self, depth: int, idx: np.ndarray) -> tuple[Any, Any]:
         """A depth level's (joints, parents) as the cheapest index: a slice or an int if one."""
@@ -325,13 +332,26 @@ def forward_kinematics(
         raise ValueError(f"local must have shape (N, {j}, 4), got {local.shape}")
     root_pos = np.asarray(root_pos, dtype=np.float64)
     root_rot = np.asarray(root_rot, dtype=np.float64)
-    world_pos = np.empty((n, j, 3))
-    world_rot = np.empty((n, j, 4))
+    world_pos = quat.empty((n, j), 3)
+    # World rotations with the root's in front: column p + 1 is the frame of joint p's children.
+    frames = quat.empty((n, j + 1))
+    frames[:, 0] = root_rot
+    world_rot = frames[:, 1:]
     for idx, par in skeleton.level_steps:
-        if par is None:
-            pp, pr = root_pos[:, None, :], root_rot[:, None, :]
-        else:
-            pp, pr = world_pos[:, par], world_rot[:, par]
-        world_pos[:, idx] = pp + quat.rotate(pr, skeleton.offsets[idx])
+        pr = frames[:, :1] if par is None else world_rot[:, par]
         world_rot[:, idx] = quat.mul(pr, local[:, idx])
+    # Each joint's offset turned by its parent's world rotation, many joints per call (the
+    # rotations are known now), then summed down the levels: fewer calls than per level.
+    parent_rot = frames[:, skeleton.parent_step]
+    if not isinstance(skeleton.parent_step, slice):  # a gather: back to the storage order
+        parent_rot = quat.component_major(parent_rot)
+    step = quat.empty((n, j), 3)
+    # Groups of joints of about FK_BLOCK values per component: big crowds stay in cache.
+    group = max(1, FK_BLOCK // max(n, 1))
+    for g in range(0, j, group):
+        cols = slice(g, g + group)
+        step[:, cols] = quat.rotate(parent_rot[:, cols], skeleton.offsets[cols])
+    for idx, par in skeleton.level_steps:
+        pp = root_pos[:, None, :] if par is None else world_pos[:, par]
+        world_pos[:, idx] = pp + step[:, idx]
     return world_pos, world_rot

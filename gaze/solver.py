@@ -31,27 +31,36 @@ def aim(target: Array, origin: Array) -> Array:
     ox, oy = origin[..., 0], origin[..., 1]
     r2 = ox * ox + oy * oy
     tx, ty, tz = target[..., 0], target[..., 1], target[..., 2]
-    d2 = tx * tx + ty * ty + tz * tz
+    d2 = tx * tx
+    d2 += ty * ty
+    d2 += tz * tz
     d = np.sqrt(d2)
-    inv_d = 1.0 / np.maximum(d, EPS)
+    inv_d = np.maximum(d, EPS)
+    np.divide(1.0, inv_d, out=inv_d)
     # The ray's point at the target's distance, as a unit vector u; |(ox, oy, s)| = d.
-    s = np.sqrt(np.maximum(d2 - r2, 0.0))
+    s = d2 - r2
+    np.maximum(s, 0.0, out=s)
+    np.sqrt(s, out=s)
     ux, uy, uz = ox * inv_d, oy * inv_d, s * inv_d
-    near = np.flatnonzero((d * d < BUFFER * BUFFER * r2).ravel())
+    near = np.flatnonzero((d * d < BUFFER * BUFFER * r2).ravel(order="F"))
     if len(near):
-        r = np.sqrt(r2.ravel()[near])
-        dn = d.ravel()[near]
+        r = np.sqrt(r2.ravel(order="F")[near])
+        dn = d.ravel(order="F")[near]
         lam = np.clip((BUFFER * r - dn) / np.maximum((BUFFER - 1.0) * r, EPS), 0.0, 1.0)
         inside = dn < r
-        bx = np.where(inside, 0.0, ox.ravel()[near] / np.maximum(dn, EPS))
-        by = np.where(inside, 0.0, oy.ravel()[near] / np.maximum(dn, EPS))
-        bz = np.where(inside, 1.0, uz.ravel()[near])
+        bx = np.where(inside, 0.0, ox.ravel(order="F")[near] / np.maximum(dn, EPS))
+        by = np.where(inside, 0.0, oy.ravel(order="F")[near] / np.maximum(dn, EPS))
+        bz = np.where(inside, 1.0, uz.ravel(order="F")[near])
         vx, vy, vz = (1.0 - lam) * bx, (1.0 - lam) * by, (1.0 - lam) * bz + lam
         n = np.sqrt(vx * vx + vy * vy + vz * vz)
-        ux, uy, uz = ux.copy(), uy.copy(), uz.copy()
-        ux.ravel()[near], uy.ravel()[near], uz.ravel()[near] = vx / n, vy / n, vz / n
-    far = d > MIN_DISTANCE
-    vx = np.where(far, tx * inv_d, ux)
-    vy = np.where(far, ty * inv_d, uy)
-    vz = np.where(far, tz * inv_d, uz)
+        # Fortran-ordered copies, so that their Fortran ravel is a view to write through.
+        ux, uy, uz = (np.array(u, order="F") for u in (ux, uy, uz))
+        for u, v in ((ux, vx), (uy, vy), (uz, vz)):
+            u.ravel(order="F")[near] = v / n
+    vx, vy, vz = tx * inv_d, ty * inv_d, tz * inv_d
+    close = np.flatnonzero((d <= MIN_DISTANCE).ravel(order="F"))
+    if len(close):  # rare: patch those in place rather than np.where over everything
+        vx, vy, vz = (np.array(v, order="F") for v in (vx, vy, vz))
+        for v, u in ((vx, ux), (vy, uy), (vz, uz)):
+            v.ravel(order="F")[close] = u.ravel(order="F")[close]
     return quat.between_unit(ux, uy, uz, vx, vy, vz)

@@ -1,0 +1,135 @@
+"""The engine's fast paths equal their plain reference forms: memory layout, batch size and
+the cheap tests that skip work must never change a result."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from gaze import quat
+from gaze.limits import clamp, twist_bound
+from gaze.motion import pursue, step_bound
+from gaze.skeleton import forward_kinematics, preset
+from gaze.solver import aim
+
+
+def _random_quats(rng: np.random.Generator, shape: tuple[int, ...], spread: float) -> np.ndarray:
+    rotvec = rng.normal(size=(*shape, 3)) * spread
+    return Rotation.from_rotvec(rotvec.reshape(-1, 3)).as_quat().reshape(*shape, 4)
+
+
+def test_speed_step_equals_a_slerp_by_the_allowed_angle() -> None:
+    rng = np.random.default_rng(11)
+    a = _random_quats(rng, (4000,), 1.0)
+    b = _random_quats(rng, (4000,), 1.0)
+    b[::3] *= -1.0  # the other hemisphere: the same rotations, the shortest way must be taken
+    b[1::7] = a[1::7]  # already there
+    speed = rng.uniform(0.1, 20.0, 4000)  # rad/s
+    dt = 1.0 / 60.0
+    got, _ = pursue(b, a, None, step_bound(speed, dt), None)
+    theta = quat.angle_between(a, b)
+    allowed = np.minimum(speed * dt, np.pi)
+    expected = np.where(
+        (theta <= allowed)[:, None], b, quat.slerp(a, b, allowed / np.maximum(theta, 1e-300))
+    )
+    assert np.all(quat.angle_between(got, expected) < 1e-9)
+    np.testing.assert_allclose(np.linalg.norm(got, axis=-1), 1.0, atol=1e-12)
+    within = theta <= allowed
+    assert 100 < within.sum() < 3900  # both branches are exercised
+    np.testing.assert_array_equal(np.abs(got[within]), np.abs(b[within]))  # b itself, exactly
+
+
+def test_results_do_not_depend_on_the_memory_layout() -> None:
+    rng = np.random.default_rng(12)
+    q = _random_quats(rng, (300, 6), 0.7)
+    limits = np.radians(rng.uniform([2, 2, 2, 0], [40, 40, 60, 30], size=(300, 6, 4)))
+    f_q, f_lim = quat.component_major(q), quat.component_major(limits)
+    assert f_q.flags.f_contiguous and not q.flags.f_contiguous
+    reference = clamp(q, limits)
+    for args in ((f_q, f_lim), (f_q, limits), (q, f_lim), (f_q[:, 1:4], f_lim[:, 1:4])):
+        got = clamp(*args)
+        want = reference if args[0].shape[1] == 6 else reference[:, 1:4]
+        np.testing.assert_array_equal(got, want)
+    # the bound the engine passes in gives the same as the one clamp computes itself
+    np.testing.assert_array_equal(clamp(f_q, f_lim, twist_bound(limits[..., 3])), reference)
+
+    goal = _random_quats(rng, (300, 6), 0.7)
+    bound = step_bound(rng.uniform(0.5, 10.0, (300, 6)), 1.0 / 30.0)
+    smooth = rng.uniform(0.0, 1.0, (300, 6))
+    m_ref, y_ref = pursue(goal, q, goal, bound, smooth)
+    m_f, y_f = pursue(
+        quat.component_major(goal),
+        f_q,
+        quat.component_major(goal),
+        np.asfortranarray(bound),
+        np.asfortranarray(smooth),
+    )
+    np.testing.assert_array_equal(m_f, m_ref)
+    np.testing.assert_array_equal(y_f, y_ref)
+
+    target = rng.normal(size=(300, 6, 3))
+    target[0, 0] = 0.0  # at the centre
+    target[1, 1] = (0.0, 0.0, 0.05)  # inside the ray's buffer zone
+    origin = np.broadcast_to(np.array([0.03, 0.2, 0.1]), (300, 6, 3))
+    np.testing.assert_array_equal(
+        aim(quat.component_major(target), quat.component_major(origin)), aim(target, origin)
+    )
+
+
+def test_forward_kinematics_of_a_big_crowd_equals_each_character_alone() -> None:
+    rng = np.random.default_rng(13)
+    sk = preset("smartbody")
+    n = 5000  # large enough that the offsets are turned a few joints at a time
+    local = quat.normalize(rng.normal(size=(n, len(sk.names), 4)))
+    root_pos = rng.normal(size=(n, 3))
+    root_rot = quat.normalize(rng.normal(size=(n, 4)))
+    pos, rot = forward_kinematics(sk, root_pos, root_rot, local)
+    for row in (0, 1234, n - 1):
+        one = slice(row, row + 1)
+        p1, r1 = forward_kinematics(sk, root_pos[one], root_rot[one], local[one])
+        np.testing.assert_array_equal(pos[one], p1)
+        np.testing.assert_array_equal(rot[one], r1)
+    # and the chain is composed as the definition says, joint by joint
+    j = sk.index("skullbase")
+    parent = int(sk.parents[j])
+    np.testing.assert_allclose(rot[:, j], quat.mul(rot[:, parent], local[:, j]), atol=1e-15)
+    np.testing.assert_allclose(
+        pos[:, j], pos[:, parent] + quat.rotate(rot[:, parent], sk.offsets[j]), atol=1e-12
+    )
+
+
+def _run_rig(rows_used: int, capacity: int, free: tuple[int, ...], ticks: int = 40) -> np.ndarray:
+    """The local pose of a character at row 0 gazing at a moving target, among others."""
+    from gaze.engine import GazeRig
+    from gaze.params import ControllerParams
+
+    sk = preset("smartbody")
+    rig = GazeRig(sk, layers=2, capacity=capacity)
+    for _ in range(rows_used):
+        rig.add_character()
+    for row in free:
+        rig.remove_character(row)
+    live = [r for r in range(rows_used) if r not in free]
+    for row in live:
+        rig.start(row, 0, ControllerParams(), order=0)
+    c = rig.capacity
+    targets = np.zeros((c, 2, 3))
+    base = quat.identity((c, len(sk.names)))
+    pose = np.empty(0)
+    for tick in range(ticks):
+        a = 0.1 * tick
+        for k, row in enumerate(live):
+            targets[row, 0] = (2.0 * np.sin(a + k), 1.6, 1.0 + np.cos(a + k))
+        pose = rig.step(
+            1.0 / 60.0, np.zeros((c, 3)), quat.identity(c), base, targets, np.zeros((c, 2), bool)
+        )
+    return pose[0]
+
+
+def test_a_crowd_below_capacity_or_with_gaps_moves_each_character_as_alone() -> None:
+    alone = _run_rig(1, 1, ())
+    run_of_rows = _run_rig(5, 16, ())  # rows 0-4 of 16: the slices path
+    with_gaps = _run_rig(5, 16, (1, 3))  # rows 0, 2, 4: the gathers path
+    np.testing.assert_array_equal(run_of_rows, alone)
+    np.testing.assert_array_equal(with_gaps, alone)
+    assert quat.angle(alone[preset("smartbody").index("skullbase")]) > 0.05  # it did move
