@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 import pytest
 
@@ -12,6 +13,8 @@ from realizer.errors import WorldError
 from realizer.frames import frame_dict
 from realizer.scene import DEMO_SCENE, populate
 from realizer.world import World
+
+REPO = Path(__file__).resolve().parents[1]
 
 GAZE = (
     '<bml xmlns="http://www.bml-initiative.org/bml/bml-1.0" id="b1">'
@@ -141,3 +144,14 @@ def test_the_render_command_defaults_to_the_only_character(tmp_path):
     lines = feedback.read_text().splitlines()
     assert 'id="b1:start"' in lines[0] and 'characterId="Solo"' in lines[0]
     assert 'id="b1:end"' in lines[-1]
+
+
+def test_the_example_scene_is_the_demo_scene_and_renders():
+    path = REPO / "examples" / "demo-scene.json"
+    scene = json.loads(path.read_text())
+    assert scene == json.loads(json.dumps(DEMO_SCENE))
+    bml = (REPO / "examples" / "look-at-bluebox.xml").read_text()
+    frames = offline.render(scene, [("Brad", bml)], 0.5, 60.0)
+    assert len(frames) == 30
+    eye = frames[-1]["characters"]["Brad"]["joints"]["eyeball_left"]
+    assert abs(eye[3]) < 0.9999  # the eyes have turned toward the box
