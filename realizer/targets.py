@@ -52,9 +52,21 @@ def gather_points(
 
 
 def resolve(
-    kind: np.ndarray, point: np.ndarray, referenced: np.ndarray
+    table: np.ndarray,
+    offsets: np.ndarray,
+    widths: np.ndarray,
+    kind: np.ndarray,
+    point: np.ndarray,
+    refs: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per-slot targets for GazeRig.step: kind (C, L), point (C, L, 3) fixed points or
-    directions, referenced (C, L, 3) gathered points -> (targets (C, L, 3), is_direction (C, L))."""
-    targets = np.where((kind == REFERENCE)[..., None], referenced, point)
-    return targets, kind == DIRECTION
+    directions, refs = (source, row, joint_a, joint_b) each (C, L) -> (targets (C, L, 3),
+    is_direction (C, L)). Only the slots that reference the table are gathered, so the cost
+    follows the gazes running, not the slots allocated."""
+    aims = point.copy()
+    flat = aims.reshape(-1, 3)
+    (slots,) = np.nonzero(kind.ravel() == REFERENCE)
+    if slots.size:
+        source, row, joint_a, joint_b = (r.ravel()[slots] for r in refs)
+        flat[slots] = gather_points(table, offsets, widths, source, row, joint_a, joint_b)
+    return aims, kind == DIRECTION

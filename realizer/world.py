@@ -428,10 +428,14 @@ class World:
         for group in self._groups:
             if group.members == 0:
                 continue
-            referenced = targets.gather_points(
-                table, offsets, widths, group.ref_source, group.ref_row, group.ref_a, group.ref_b
+            aims, is_direction = targets.resolve(
+                table,
+                offsets,
+                widths,
+                group.kind,
+                group.point,
+                (group.ref_source, group.ref_row, group.ref_a, group.ref_b),
             )
-            aims, is_direction = targets.resolve(group.kind, group.point, referenced)
             group.step(dt, self.time, aims, is_direction)
 
     def _report_acquired(self, out: list[Feedback]) -> None:
