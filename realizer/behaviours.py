@@ -12,7 +12,11 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
+import numpy as np
+
 from bml.plan import TargetSpec
+from gaze import quat
+from gaze.keys import Key
 
 from . import feedback as fb
 from . import targets
@@ -71,6 +75,8 @@ class Behaviours:
         seconds = spec.fade_out or (sync.get("end", 0.0) - sync.get("relax", 0.0))
         if seconds > 0:
             char.group.rig.fade(char.row, slot.layer, to=0.0, seconds=seconds)
+            if not spec.fade_out:
+                look_back(char, slot)
 
     def finish(self, char: Character, brun: BehaviourRun) -> None:
         """The behaviour's end: a gaze's slot stops (or joins the rest gaze), a head movement
@@ -182,7 +188,7 @@ class Behaviours:
             self._order += 1
             order = self._order + (REST_ORDER if spec.permanent else 0)
             group.rig.start(row, layer, params, order=order, fade_in=spec.fade_in or 0.0)
-            slot = Slot(layer, params, None, handle=spec.handle)
+            slot = Slot(layer, params, None, handle=spec.handle, order=order)
             char.slots[layer] = slot
             if spec.handle:
                 char.handles[spec.handle] = slot
@@ -264,6 +270,37 @@ def stop_slot(char: Character, slot: Slot) -> None:
     del char.slots[slot.layer]
     if slot.handle and char.handles.get(slot.handle) is slot:
         del char.handles[slot.handle]
+
+
+def look_back(char: Character, slot: Slot) -> None:
+    """Turn a relaxing slot toward what the eyes will rest on once it has faded: the target of
+    the highest slot below it that drives the eyes, else straight ahead. The return is then a
+    gaze shift of its own (eyes lead, head follows at its speed) under the fade, rather than a
+    cross-fade of two poses, in which the eyes glide back late."""
+    group, row = char.group, char.row
+    below = [
+        s
+        for s in char.slots.values()
+        if s is not slot
+        and not s.releasing
+        and s.order < slot.order
+        and s.params.low <= Key.EYES <= s.params.high
+    ]
+    if below:
+        under = max(below, key=lambda s: s.order).layer
+        tables = (
+            group.kind,
+            group.point,
+            group.ref_source,
+            group.ref_row,
+            group.ref_a,
+            group.ref_b,
+        )
+        for table in tables:
+            table[row, slot.layer] = table[row, under]
+        return
+    ahead = quat.rotate(group.root_rot[row], np.array([0.0, 0.0, 1.0]))
+    aim(char, slot.layer, Target(targets.DIRECTION, ahead, 0, 0, 0, 0))
 
 
 def aim(char: Character, layer: int, target: Target) -> None:

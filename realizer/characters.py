@@ -20,6 +20,7 @@ class Slot:
     params: ControllerParams
     owner: BehaviourRun | None
     handle: str | None = None
+    order: int = 0  # stacking order in the rig: higher sits above lower
     rest: bool = False  # a gazeShift's slot: part of the character's rest gaze
     releasing: bool = False  # fading out after an interruption
 

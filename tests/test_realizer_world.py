@@ -121,6 +121,27 @@ def test_a_gaze_returns_to_the_rest_pose_and_a_gaze_shift_changes_it():
     assert np.all(eye_errors(w, "Brad", BLUEBOX) < 1.0)
 
 
+def test_after_relax_the_eyes_lead_the_return_to_the_rest_gaze():
+    ahead = (0.0, 1.6, 1000.0)
+    for shift in (False, True):
+        w = world()
+        if shift:
+            w.submit_block(block("b0", gaze("s0", 0.0, 0.5, kind="gazeShift")), "Brad")
+            run(w, 1.0)
+        rest = BLUEBOX if shift else ahead
+        w.set_pawn("right", RIGHTBOX)
+        w.submit_block(block("b1", gaze("g1", 0.0, 2.0, target="right", relax=1.0)), "Brad")
+        run(w, 1.0)
+        away = eye_errors(w, "Brad", rest)
+        assert np.all(away > 20.0)
+        run(w, 0.2)  # a fifth of the way through the fade from relax to end
+        # The eyes have already gone most of the way back (a saccade, not a cross-fade,
+        # which would leave them about four fifths of the way out still).
+        assert np.all(eye_errors(w, "Brad", rest) < 0.3 * away)
+        run(w, 1.0)
+        assert np.all(eye_errors(w, "Brad", rest) < 1.0)
+
+
 def test_a_new_gaze_shift_that_covers_the_old_one_replaces_it():
     w = world()
     w.set_pawn("right", RIGHTBOX)
