@@ -553,6 +553,7 @@ class GazeRig:
                 off=off,
                 bias=bias,
                 tw=np.asfortranarray(self._tw[idx]),
+                tw_poly=quat.slerp_poly(self._tw[idx]),
                 speed=np.asfortranarray(self._speed[idx]),
                 keep=keep,
                 lim=quat.component_major(self._lim[idx]),
@@ -603,20 +604,30 @@ class GazeRig:
         rel = world_t[:, None, :] - centre
         if np.any(b.tdir):
             rel = np.where(b.tdir[:, None, None], world_t[:, None, :], rel)
-        local_t = quat.rotate(quat.conj(parent_rot), rel)
+        local_t = quat.rotate_inv(parent_rot, rel)
         ray = aim(local_t, b.origin[:, g])
         off = b.off[:, g] if b.has_off else None
         bias = b.bias[:, g] if b.has_bias else None
-        goal = weighted_goal(ray, off, b.tw[:, g], bias, b.lim[:, g], b.twist[:, g])
+        goal = weighted_goal(
+            ray, off, b.tw[:, g], bias, b.lim[:, g], b.twist[:, g], weight_poly=b.tw_poly[:, g]
+        )
         if b.dt != dt:
             b.step = np.asfortranarray(step_bound(b.speed, dt))
             b.smooth = np.asfortranarray(smoothing_step(b.keep, dt))
+            b.smooth_poly = quat.slerp_poly(b.smooth)
             b.dt = dt
         if b.unsmoothed[g.start]:  # eyes without smoothing: the output is the speed state
             b.m[:, g] = pursue(goal, b.m[:, g], None, b.step[:, g], None)[0]
             b.y[:, g] = b.m[:, g]
         else:
-            b.m[:, g], b.y[:, g] = pursue(goal, b.m[:, g], b.y[:, g], b.step[:, g], b.smooth[:, g])
+            b.m[:, g], b.y[:, g] = pursue(
+                goal,
+                b.m[:, g],
+                b.y[:, g],
+                b.step[:, g],
+                b.smooth[:, g],
+                s_poly=b.smooth_poly[:, g],
+            )
 
     def _layer(self, b: _Batch, g: slice, joints: np.ndarray, local: np.ndarray) -> None:
         """Blend the slots' outputs for the gaze joints `g` over the base pose held in `local`
@@ -711,6 +722,7 @@ class _Batch:
     off: np.ndarray
     bias: np.ndarray
     tw: np.ndarray
+    tw_poly: np.ndarray  # quat.slerp_poly(tw): the task weights' slerp correction, (M, G, 4)
     speed: np.ndarray
     keep: np.ndarray
     lim: np.ndarray
@@ -729,6 +741,7 @@ class _Batch:
     dt: float = 0.0  # the tick length `step` and `smooth` were computed for
     step: np.ndarray | None = None
     smooth: np.ndarray | None = None
+    smooth_poly: np.ndarray | None = None
 
 
 # Per-30 Hz-frame retention of the smoothing is capped so that a joint always moves on

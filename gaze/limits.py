@@ -51,11 +51,23 @@ def closest_on_ellipse(x: Array, y: Array, a: Array, b: Array) -> tuple[Array, A
     a2, b2 = a * a, b * b
     t = np.maximum(np.maximum(ax_ - a2, by_ - b2), 0.0)
     for _ in range(NEWTON_STEPS):
-        u = ax_ / (t + a2)
-        v = by_ / (t + b2)
-        f = u * u + v * v - 1.0
-        df = 2.0 * (u * u / (t + a2) + v * v / (t + b2))
-        t = t + np.where(df > 0.0, f / np.maximum(df, EPS), 0.0)
+        # With p = 1 / (t + a^2), q = 1 / (t + b^2): u = a|x| p, v = b|y| q,
+        # f = u^2 + v^2 - 1, f' = -2 (u^2 p + v^2 q); each temporary reused in place.
+        p = t + a2
+        np.divide(1.0, p, out=p)
+        q = t + b2
+        np.divide(1.0, q, out=q)
+        uu = ax_ * p
+        uu *= uu
+        vv = by_ * q
+        vv *= vv
+        f = uu + vv
+        f -= 1.0
+        uu *= p
+        vv *= q
+        uu += vv
+        uu *= 2.0  # -f'
+        t += np.where(uu > 0.0, f / np.maximum(uu, EPS), 0.0)
     return a2 * x / (t + a2), b2 * y / (t + b2)
 
 

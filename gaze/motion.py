@@ -22,19 +22,23 @@ def weighted_goal(
     bias: Array | None,
     limits: Array,
     bound: Array | None = None,
+    *,
+    weight_poly: Array | None = None,
 ) -> Array:
     """The joint's goal: its share `weight` of the averted aim, then its bias, within limits.
 
     The bias is applied after the task weight, so a joint's posture is offset by its full bias
     while the joints above it (and the eyes) still take up the aim. None stands for no offset
-    or no bias. The share is taken by approximate slerp from the identity.
+    or no bias. The share is taken by approximate slerp from the identity; `weight_poly`, when
+    given, is `quat.slerp_poly(weight)` computed ahead (the weights change only with the
+    parameters).
     """
     if offset is None:
         q = ray  # a shortest arc: w >= 0 already
     else:
         q = quat.mul(ray, offset)
         q = q * np.copysign(1.0, q[..., 3:4])
-    q = quat.fast_power(q, weight)
+    q = quat.fast_power_poly(q, quat.slerp_poly(weight) if weight_poly is None else weight_poly)
     if bias is not None:
         q = quat.mul(q, bias)
     return clamp(q, limits, bound)
@@ -76,17 +80,24 @@ def _limit_step(a: Array, b: Array, bound: Array) -> Array:
 
 
 def pursue(
-    goal: Array, m: Array, y: Array | None, bound: Array, s: Array | None
+    goal: Array,
+    m: Array,
+    y: Array | None,
+    bound: Array,
+    s: Array | None,
+    *,
+    s_poly: Array | None = None,
 ) -> tuple[Array, Array]:
     """One tick of motion: (new speed-limited state `m`, new smoothed output `y`).
 
     `m` turns toward `goal` by at most one step (`bound` from `step_bound`) along the
     shortest arc; `y` covers the fraction `s` (from `smoothing_step`) of its way to `m`. Both
     are frame-rate independent, and `y` never turns further than one step per tick either.
-    With no smoothing (`y`, `s` None) the output is `m` itself.
+    With no smoothing (`y`, `s` None) the output is `m` itself. `s_poly`, when given, is
+    `quat.slerp_poly(s)` computed ahead (`s` changes only with the tick length).
     """
     m = _limit_step(m, goal, bound)
     if y is None or s is None:
         return m, m
-    y_next = quat.fast_slerp(y, m, s)
+    y_next = quat.fast_slerp_poly(y, m, quat.slerp_poly(s) if s_poly is None else s_poly)
     return m, _limit_step(y, y_next, bound)

@@ -79,13 +79,17 @@ def normalize(q: ArrayLike) -> Array:
     return out
 
 
-def mul(a: ArrayLike, b: ArrayLike) -> Array:
-    """Hamilton product `a * b` `(..., 4)`: rotate by b, then by a."""
+def mul(a: ArrayLike, b: ArrayLike, out: Array | None = None) -> Array:
+    """Hamilton product `a * b` `(..., 4)`: rotate by b, then by a.
+
+    `out`, when given, receives the product (it must not overlap `a` or `b`) and is returned.
+    """
     a = _arr(a)
     b = _arr(b)
     ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
     bx, by, bz, bw = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    out = empty(np.broadcast_shapes(a.shape[:-1], b.shape[:-1]))
+    if out is None:
+        out = empty(np.broadcast_shapes(a.shape[:-1], b.shape[:-1]))
     # Each component summed in place into the output: fewer temporaries, same rounding.
     x, y, z, w = out[..., 0], out[..., 1], out[..., 2], out[..., 3]
     np.multiply(aw, bx, out=x)
@@ -146,11 +150,21 @@ def cross(a: ArrayLike, b: ArrayLike) -> Array:
 
 def rotate(q: ArrayLike, v: ArrayLike) -> Array:
     """Vectors `v` `(..., 3)` rotated by unit quaternions `q` `(..., 4)`."""
+    return _rotate(q, v, inverse=False)
+
+
+def rotate_inv(q: ArrayLike, v: ArrayLike) -> Array:
+    """`rotate(conj(q), v)` `(..., 3)`: `v` into the frame `q` `(..., 4)` turns to, no conjugate."""
+    return _rotate(q, v, inverse=True)
+
+
+def _rotate(q: ArrayLike, v: ArrayLike, *, inverse: bool) -> Array:
     q = _arr(q)
     v = _arr(v)
     x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     vx, vy, vz = v[..., 0], v[..., 1], v[..., 2]
-    # t = 2 (u x v); v' = v + w t + u x t, each component accumulated in place
+    # t = 2 (u x v); v' = v + w t + u x t, each component accumulated in place. The conjugate
+    # (-u, w) gives t' = -t and v' = v - w t + u x t.
     tx = _cross_part(y, vz, z, vy)
     tx *= 2.0
     ty = _cross_part(z, vx, x, vz)
@@ -158,16 +172,17 @@ def rotate(q: ArrayLike, v: ArrayLike) -> Array:
     tz = _cross_part(x, vy, y, vx)
     tz *= 2.0
     out = empty(np.broadcast_shapes(q.shape[:-1], v.shape[:-1]), 3)
-    ox, oy, oz = out[..., 0], out[..., 1], out[..., 2]
-    np.multiply(w, tx, out=ox)
-    ox += vx
-    ox += _cross_part(y, tz, z, ty)
-    np.multiply(w, ty, out=oy)
-    oy += vy
-    oy += _cross_part(z, tx, x, tz)
-    np.multiply(w, tz, out=oz)
-    oz += vz
-    oz += _cross_part(x, ty, y, tx)
+    for o, t, vc, cross_t in (
+        (out[..., 0], tx, vx, (y, tz, z, ty)),
+        (out[..., 1], ty, vy, (z, tx, x, tz)),
+        (out[..., 2], tz, vz, (x, ty, y, tx)),
+    ):
+        np.multiply(w, t, out=o)
+        if inverse:
+            np.subtract(vc, o, out=o)
+        else:
+            o += vc
+        o += _cross_part(*cross_t)
     return out
 
 
@@ -265,20 +280,53 @@ def slerp(a: ArrayLike, b: ArrayLike, t: ArrayLike) -> Array:
     return normalize(wa * a + wb * b)
 
 
+def slerp_poly(t: ArrayLike) -> Array:
+    """Coefficients `(..., 4)` of the corrected lerp parameter t'(d) = c0 + c1 d + c2 d^2 +
+    c3 d^3 for slerp parameter `t` `(...)`, d the quaternions' dot product.
+
+    The correction t' = t + t h (t - 1) (k_a h^2 + k_b), h = t - 0.5, with k_a, k_b the fit's
+    polynomials in d (Zeux Kapoulkine, "Approximating slerp", 2015), expanded in d; for a `t`
+    that holds over many ticks (a task weight, a smoothing step) it is computed once.
+    """
+    t = _arr(t)
+    h = t - 0.5
+    b = t * h * (t - 1.0)
+    a = b * h * h
+    out = empty(t.shape)
+    out[..., 0] = t + a * 1.0904 + b * 0.848013
+    out[..., 1] = a * -3.2452 + b * -1.06021
+    out[..., 2] = a * 3.55645 + b * 0.215638
+    out[..., 3] = a * -1.43519
+    return out
+
+
+def _poly_t(d: Array, c: Array) -> Array:
+    """t'(d) `(...)` from `slerp_poly` coefficients `c` `(..., 4)`, by Horner's rule."""
+    t = c[..., 3] * d
+    t += c[..., 2]
+    t *= d
+    t += c[..., 1]
+    t *= d
+    t += c[..., 0]
+    return t
+
+
 def fast_slerp(a: Array, b: Array, t: Array) -> Array:
     """slerp(a, b, t) `(..., 4)` within about 1e-4 rad, without trigonometry.
 
     Normalized linear interpolation with its parameter corrected by a polynomial fit (Zeux
     Kapoulkine, "Approximating slerp", 2015); exact at t = 0, 1/2 and 1.
     """
+    return fast_slerp_poly(a, b, slerp_poly(t))
+
+
+def fast_slerp_poly(a: Array, b: Array, c: Array) -> Array:
+    """`fast_slerp` `(..., 4)` with its parameter given as `slerp_poly` coefficients `c`."""
     d = dot(a, b)
     sign = np.copysign(1.0, d)
     b = b * sign[..., None]
-    d = d * sign
-    k_a = 1.0904 + d * (-3.2452 + d * (3.55645 - d * 1.43519))
-    k_b = 0.848013 + d * (-1.06021 + d * 0.215638)
-    h = t - 0.5
-    t = t + t * h * (t - 1.0) * (k_a * h * h + k_b)
+    d *= sign
+    t = _poly_t(d, c)
     # a + t (b - a), in place; a and b share a hemisphere, so its norm is at least 1/sqrt(2).
     b -= a
     b *= t[..., None]
@@ -289,13 +337,15 @@ def fast_slerp(a: Array, b: Array, t: Array) -> Array:
 
 def fast_power(q: Array, t: Array) -> Array:
     """`fast_slerp(identity, q, t)` `(..., 4)` for `q` with w >= 0 (fewer operations)."""
-    d = q[..., 3]
-    k_a = 1.0904 + d * (-3.2452 + d * (3.55645 - d * 1.43519))
-    k_b = 0.848013 + d * (-1.06021 + d * 0.215638)
-    h = t - 0.5
-    t = t + t * h * (t - 1.0) * (k_a * h * h + k_b)
+    return fast_power_poly(q, slerp_poly(t))
+
+
+def fast_power_poly(q: Array, c: Array) -> Array:
+    """`fast_power` `(..., 4)` with its parameter given as `slerp_poly` coefficients `c`."""
+    t = _poly_t(q[..., 3], c)
     out = q * t[..., None]
-    out[..., 3] += 1.0 - t
+    out[..., 3] += 1.0
+    out[..., 3] -= t
     out /= np.sqrt(dot(out, out))[..., None]
     return out
 

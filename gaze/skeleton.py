@@ -339,7 +339,10 @@ def forward_kinematics(
     world_rot = frames[:, 1:]
     for idx, par in skeleton.level_steps:
         pr = frames[:, :1] if par is None else world_rot[:, par]
-        world_rot[:, idx] = quat.mul(pr, local[:, idx])
+        if isinstance(idx, slice):  # a view: the product is written straight into it
+            quat.mul(pr, local[:, idx], out=world_rot[:, idx])
+        else:
+            world_rot[:, idx] = quat.mul(pr, local[:, idx])
     # Each joint's offset turned by its parent's world rotation, many joints per call (the
     # rotations are known now), then summed down the levels: fewer calls than per level.
     parent_rot = frames[:, skeleton.parent_step]
@@ -353,5 +356,8 @@ def forward_kinematics(
         step[:, cols] = quat.rotate(parent_rot[:, cols], skeleton.offsets[cols])
     for idx, par in skeleton.level_steps:
         pp = root_pos[:, None, :] if par is None else world_pos[:, par]
-        world_pos[:, idx] = pp + step[:, idx]
+        if isinstance(idx, slice):
+            np.add(pp, step[:, idx], out=world_pos[:, idx])
+        else:
+            world_pos[:, idx] = pp + step[:, idx]
     return world_pos, world_rot

@@ -133,3 +133,60 @@ def test_a_crowd_below_capacity_or_with_gaps_moves_each_character_as_alone() -> 
     np.testing.assert_array_equal(run_of_rows, alone)
     np.testing.assert_array_equal(with_gaps, alone)
     assert quat.angle(alone[preset("smartbody").index("skullbase")]) > 0.05  # it did move
+
+
+def test_forward_kinematics_of_levels_that_are_not_one_run_of_joints() -> None:
+    from gaze.skeleton import Skeleton
+
+    sk = preset("humanoid")
+    # A joint under the hips listed last: depth 1 is joints (1, 8), which no slice covers.
+    extra = Skeleton(
+        names=(*sk.names, "Tail"),
+        parents=np.append(sk.parents, 0),
+        offsets=np.vstack((sk.offsets, [0.0, -0.1, -0.1])),
+        rest=np.vstack((sk.rest, quat.identity())),
+        key_joints=sk.key_joints,
+    )
+    assert not isinstance(extra.level_steps[1][0], slice)
+    rng = np.random.default_rng(14)
+    n, j = 7, len(extra.names)
+    local = quat.normalize(rng.normal(size=(n, j, 4)))
+    root_pos = rng.normal(size=(n, 3))
+    root_rot = quat.normalize(rng.normal(size=(n, 4)))
+    pos, rot = forward_kinematics(extra, root_pos, root_rot, local)
+    for joint in range(j):
+        parent = int(extra.parents[joint])
+        p_rot = root_rot if parent < 0 else rot[:, parent]
+        p_pos = root_pos if parent < 0 else pos[:, parent]
+        np.testing.assert_allclose(rot[:, joint], quat.mul(p_rot, local[:, joint]), atol=1e-15)
+        np.testing.assert_allclose(
+            pos[:, joint], p_pos + quat.rotate(p_rot, extra.offsets[joint]), atol=1e-12
+        )
+
+
+def test_precomputed_and_conjugate_free_kernels_equal_their_plain_forms() -> None:
+    rng = np.random.default_rng(15)
+    q = _random_quats(rng, (500, 3), 1.5)
+    v = rng.normal(size=(500, 3, 3))
+    np.testing.assert_allclose(quat.rotate_inv(q, v), quat.rotate(quat.conj(q), v), atol=1e-14)
+    back = quat.rotate(q, quat.rotate_inv(q, v))
+    np.testing.assert_allclose(back, v, atol=1e-12)
+
+    b = _random_quats(rng, (500, 3), 1.5)
+    out = quat.empty((500, 3))
+    assert quat.mul(q, b, out=out) is out
+    np.testing.assert_array_equal(out, quat.mul(q, b))
+
+    # The slerp correction as a polynomial in the dot product, against the fit's own form.
+    t = rng.uniform(0.0, 1.0, (500, 3))
+    d = np.abs(quat.dot(q, b))
+    h = t - 0.5
+    k_a = 1.0904 + d * (-3.2452 + d * (3.55645 - d * 1.43519))
+    k_b = 0.848013 + d * (-1.06021 + d * 0.215638)
+    fit = t + t * h * (t - 1.0) * (k_a * h * h + k_b)
+    c = quat.slerp_poly(t)
+    np.testing.assert_allclose(c[..., 0] + d * (c[..., 1] + d * (c[..., 2] + d * c[..., 3])), fit)
+    pos = q * np.copysign(1.0, q[..., 3:4])
+    np.testing.assert_array_equal(quat.fast_power_poly(pos, c), quat.fast_power(pos, t))
+    np.testing.assert_array_equal(quat.fast_slerp_poly(q, b, c), quat.fast_slerp(q, b, t))
+    assert np.all(quat.angle_between(quat.fast_slerp(q, b, t), quat.slerp(q, b, t)) < 2e-3)
