@@ -38,6 +38,13 @@ from gaze.timing import hint_head_speed
 # Direction targets are aimed at as points this far away (meters).
 FAR = 1e6
 
+# The working precision of joint state and of the tick: float32, as in the engines we feed;
+# it halves the memory traffic of every pass (docs/gaze.md, "Precision").
+DTYPE = np.float32
+
+# A quaternion whose squared norm is this close to 1 counts as unit (float32 rounding).
+UNIT_TOLERANCE = 1e-6
+
 Z_AXIS = np.array([0.0, 0.0, 1.0])
 
 
@@ -47,16 +54,25 @@ def _check_finite(name: str, value: np.ndarray) -> None:
 
 
 def _unit(name: str, q: np.ndarray, live: Any) -> np.ndarray:
-    """`q` `(..., 4)` normalized, or `q` itself (read only from here on) when it is unit
-    already; ValueError naming `name` when a row `live` selects is not finite.
+    """`q` `(..., 4)` with its rows that are not unit normalized (in place), or `q` itself
+    (read only from here on) when all are unit already; ValueError naming `name` when a row
+    `live` selects is not finite.
 
     A unit norm proves finiteness (NaN and infinity fail the comparison), so the usual input,
-    all unit, is checked in this one pass.
+    all unit, is checked in this one pass. Only the rows off unit are touched, so a row's
+    result never depends on the others in the batch.
     """
-    if np.all(np.abs(quat.dot(q, q) - 1.0) < 1e-12):
+    n2 = quat.dot(q, q)
+    off = ~(np.abs(n2 - 1.0) < UNIT_TOLERANCE)  # NaN compares False: it is off too
+    if not off.any():
         return q
     _check_finite(name, q[live])
-    return quat.normalize(q)
+    idx = np.flatnonzero(off.ravel(order="F"))
+    rows = quat.rows(q, idx)
+    n = np.sqrt(n2.ravel(order="F")[idx])
+    unit = rows / np.maximum(n, quat.EPS)[:, None]
+    fixed = np.where((n > quat.EPS)[:, None], unit, quat.identity(dtype=q.dtype))
+    return quat.set_rows(q, idx, fixed.astype(q.dtype))
 
 
 def _array(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
@@ -115,18 +131,18 @@ class GazeRig:
             sk, np.zeros((1, 3)), quat.identity(1), sk.rest[None]
         )
         zero_pos, zero_rot = zero_pos[0], zero_rot[0]
-        self._zero_pos, self._zero_rot = zero_pos, zero_rot
+        self._zero_pos, self._zero_rot = zero_pos.astype(DTYPE), zero_rot.astype(DTYPE)
         parents = sk.parents[self._gj]
         self._gparent = parents
         parent_zero = np.where((parents >= 0)[:, None], zero_rot[np.maximum(parents, 0)], 0.0)
         parent_zero[parents < 0] = quat.identity()
-        self._zp = parent_zero
-        self._zj = zero_rot[self._gj]
+        self._zp = parent_zero.astype(DTYPE)
+        self._zj = zero_rot[self._gj].astype(DTYPE)
         self._aligned_rest = bool(np.allclose(np.abs(zero_rot[:, 3]), 1.0, atol=1e-12))
         left, right = zero_pos[eyes[0]], zero_pos[eyes[1]]
         iod = float(np.linalg.norm(left - right))
         forward_point = 0.5 * (left + right) + np.array([0.0, 0.0, iod])
-        self._fo = np.zeros((len(self._gj), 3))
+        self._fo = np.zeros((len(self._gj), 3), dtype=DTYPE)
         self._fo[:nb] = forward_point - zero_pos[body]
         # Joints whose world pose depends on an eye (their FK reruns after the eyes solve).
         self._below_eyes = any(
@@ -152,33 +168,34 @@ class GazeRig:
         rest = self.skeleton.rest
         zp = np.broadcast_to(self._zero_pos, (capacity, nj, 3))
         zr = np.broadcast_to(self._zero_rot, (capacity, nj, 4))
+        # Per-slot scalars stay float64; poses and per-joint state are DTYPE.
         fresh: dict[str, np.ndarray] = {
             "alive": np.zeros(capacity, dtype=bool),
             "active": np.zeros((capacity, nl), dtype=bool),
             "weight": np.zeros((capacity, nl)),
             "error_deg": np.zeros((capacity, nl)),
             "acquired": np.zeros((capacity, nl), dtype=bool),
-            "_root_pos": np.zeros((capacity, 3)),
-            "_root_rot": quat.identity(capacity),
+            "_root_pos": np.zeros((capacity, 3), dtype=DTYPE),
+            "_root_rot": quat.identity(capacity, DTYPE),
             "world_pos": zp.copy(),
             "world_rot": zr.copy(),
-            "_local": np.broadcast_to(rest, (capacity, nj, 4)).copy(),
+            "_local": np.broadcast_to(rest, (capacity, nj, 4)).astype(DTYPE),
             "_order": np.zeros((capacity, nl), dtype=np.int64),
             "_fade_to": np.zeros((capacity, nl)),
             "_fade_rate": np.zeros((capacity, nl)),
             "_hint": np.zeros((capacity, nl)),
             "_hint_pending": np.zeros((capacity, nl), dtype=bool),
             "_prio": np.zeros((capacity, nl), dtype=np.int64),
-            "_blend": np.zeros((capacity, nl, ng)),
-            "_tw": np.zeros((capacity, nl, ng)),
-            "_speed": np.zeros((capacity, nl, ng)),
-            "_keep": np.zeros((capacity, nl, ng)),
-            "_lim": np.zeros((capacity, nl, ng, 4)),
-            "_bias": quat.identity((capacity, nl, ng)),
-            "_off": quat.identity((capacity, nl, ng)),
-            "_origin": np.zeros((capacity, nl, ng, 3)),
-            "_m": quat.identity((capacity, nl, ng)),
-            "_y": quat.identity((capacity, nl, ng)),
+            "_blend": np.zeros((capacity, nl, ng), dtype=DTYPE),
+            "_tw": np.zeros((capacity, nl, ng), dtype=DTYPE),
+            "_speed": np.zeros((capacity, nl, ng), dtype=DTYPE),
+            "_keep": np.zeros((capacity, nl, ng), dtype=DTYPE),
+            "_lim": np.zeros((capacity, nl, ng, 4), dtype=DTYPE),
+            "_bias": quat.identity((capacity, nl, ng), DTYPE),
+            "_off": quat.identity((capacity, nl, ng), DTYPE),
+            "_origin": np.zeros((capacity, nl, ng, 3), dtype=DTYPE),
+            "_m": quat.identity((capacity, nl, ng), DTYPE),
+            "_y": quat.identity((capacity, nl, ng), DTYPE),
         }
         for name, arr in fresh.items():
             if arr.ndim > 1:  # batch axis innermost: each joint's components contiguous
@@ -443,8 +460,8 @@ class GazeRig:
             raise ValueError(f"dt must be > 0 seconds, got {dt!r}")
         c, nl, nj = self.capacity, self.layers, self._nj
         alive = self.alive
-        root_pos = _array("root_pos", root_pos, (c, 3))
-        root_rot = _array("root_rot", root_rot, (c, 4))
+        root_pos = _array("root_pos", root_pos, (c, 3)).astype(DTYPE)
+        root_rot = _array("root_rot", root_rot, (c, 4)).astype(DTYPE)
         base_pose = _array("base_pose", base_pose, (c, nj, 4))
         targets = _array("targets", targets, (c, nl, 3))
         try:
@@ -460,18 +477,18 @@ class GazeRig:
         # The output starts as the base pose, in the engine's storage order. Each layer reads
         # its joints' base rotations from it before it writes them, and nothing writes a gaze
         # joint before its own layer, so it serves as the base pose too.
-        local = _unit("base_pose", quat.component_major(base_pose), live)
+        local = _unit("base_pose", quat.component_major(base_pose, DTYPE), live)
         _check_finite("targets", targets[self.active])
         if additive is not None:
             additive = _array("additive", additive, (c, nj, 4))
-            additive = _unit("additive", quat.component_major(additive), live)
+            additive = _unit("additive", quat.component_major(additive, DTYPE), live)
 
         self._advance_fades(dt)
         self._follow_roots(root_pos, root_rot)
         batch = self._compiled()
         sc, tdir = batch.sc, batch.tdir
         tdir[:] = is_dir[sc, batch.sl]
-        world_t = np.asfortranarray(targets[sc, batch.sl])
+        world_t = np.asfortranarray(targets[sc, batch.sl], dtype=DTYPE)
         if tdir.any():
             norm = np.sqrt(np.sum(world_t * world_t, axis=-1, keepdims=True))
             far = world_t * (FAR / np.maximum(norm, quat.EPS))
@@ -503,7 +520,7 @@ class GazeRig:
         self._local = local
         self.world_pos, self.world_rot = world_pos, world_rot
         self._measure(batch, world_t)
-        return local.copy()
+        return local.astype(np.float64)
 
     def _follow_roots(self, root_pos: np.ndarray, root_rot: np.ndarray) -> None:
         """Carry last tick's pose along with characters whose root moved (or who are new), so
@@ -534,9 +551,9 @@ class GazeRig:
             idx = (sc, sl)
             prio = self._prio[idx]
             aim_q = quat.conj(quat.mul(self._off[sc, sl, prio], self._bias[sc, sl, prio]))
-            off = quat.component_major(self._off[idx])
-            bias = quat.component_major(self._bias[idx])
-            ident = np.array([0.0, 0.0, 0.0, 1.0])
+            off = quat.component_major(self._off[idx], DTYPE)
+            bias = quat.component_major(self._bias[idx], DTYPE)
+            ident = np.array([0.0, 0.0, 0.0, 1.0], dtype=DTYPE)
             keep = np.asfortranarray(self._keep[idx])
             nb = self._nb
             self._batch = _Batch(
@@ -549,21 +566,21 @@ class GazeRig:
                 row_run=_row_run(sc),
                 tdir=np.zeros(len(sc), dtype=bool),
                 plan=layer_plan(sc, self._order[idx], sl),
-                origin=quat.component_major(self._origin[idx]),
+                origin=quat.component_major(self._origin[idx], DTYPE),
                 off=off,
                 bias=bias,
                 tw=np.asfortranarray(self._tw[idx]),
                 tw_poly=quat.slerp_poly(self._tw[idx]),
                 speed=np.asfortranarray(self._speed[idx]),
                 keep=keep,
-                lim=quat.component_major(self._lim[idx]),
+                lim=quat.component_major(self._lim[idx], DTYPE),
                 blend=np.asfortranarray(self._blend[idx]),
-                m=quat.component_major(self._m[idx]),
-                y=quat.component_major(self._y[idx]),
+                m=quat.component_major(self._m[idx], DTYPE),
+                y=quat.component_major(self._y[idx], DTYPE),
                 hint_pending=self._hint_pending[idx],
                 prio_joint=self._gj[prio],
                 prio_fo=quat.component_major(self._fo[prio]),
-                prio_zero=quat.conj(self._zj[prio]),
+                prio_zero=quat.conj(self._zj[prio].astype(np.float64)),
                 aim=quat.component_major(aim_q),
             )
         return self._batch
@@ -634,7 +651,7 @@ class GazeRig:
         `(C, J, 4)` for these joints, writing them into `local`."""
         if len(b.sc) == 0:
             return
-        alpha = b.blend[:, g] * self.weight[b.sc, b.sl][:, None]
+        alpha = b.blend[:, g] * self.weight[b.sc, b.sl].astype(DTYPE)[:, None]
         joint_sel = self._sel["body" if g.start == 0 else "eyes"][0]
         # One slot per row over a run of rows (a crowd below capacity): slices, no gathers.
         run = b.row_run if b.plan.dense else None
@@ -688,13 +705,14 @@ class GazeRig:
         self.acquired[~self.active] = False
         if len(b.sc) == 0:
             return
+        # In float64: an arccos near 1 in float32 would blur small errors to a few 0.01 deg.
         rot = quat.component_major(self.world_rot[b.sc, b.prio_joint])
         if not self._aligned_rest:
             rot = quat.mul(rot, b.prio_zero)
         direction = quat.forward(quat.mul(rot, b.aim))
         origin = quat.rotate(rot, b.prio_fo)
         origin += self.world_pos[b.sc, b.prio_joint]
-        to_target = world_t - origin
+        to_target = world_t.astype(np.float64) - origin
         if b.tdir.any():
             to_target = np.where(b.tdir[:, None], world_t, to_target)
         tx, ty, tz = to_target[:, 0], to_target[:, 1], to_target[:, 2]
@@ -731,7 +749,7 @@ class _Batch:
     y: np.ndarray
     hint_pending: np.ndarray
     prio_joint: np.ndarray
-    prio_fo: np.ndarray
+    prio_fo: np.ndarray  # float64, like prio_zero and aim: for _measure only
     prio_zero: np.ndarray
     aim: np.ndarray
     unsmoothed: dict[int, bool]  # by the first gaze joint of a phase: no smoothing anywhere

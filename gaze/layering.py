@@ -62,13 +62,13 @@ def blend_layers(
         b = base if plan.dense and n_u == len(base) else quat.take(base, plan.rows)
         sign = a * np.copysign(1.0, quat.dot(r, b))
         return plan.rows, quat.normalize((1.0 - a)[..., None] * b + sign[..., None] * r)
-    a = np.zeros((n_u, plan.depth, k))
-    r = np.zeros((n_u, plan.depth, k, 4))
+    a = np.zeros((n_u, plan.depth, k), dtype=alpha.dtype, order="F")
+    r = np.zeros((n_u, plan.depth, k, 4), dtype=rot.dtype, order="F")  # as the depth-1 path
     a[plan.seg, plan.rank] = alpha
     r[plan.seg, plan.rank] = rot
     b = quat.take(base, plan.rows)
     keep_from = np.cumprod((1.0 - a)[:, ::-1], axis=1)[:, ::-1]
-    above = np.concatenate((keep_from[:, 1:], np.ones((n_u, 1, k))), axis=1)
+    above = np.concatenate((keep_from[:, 1:], np.ones((n_u, 1, k), dtype=a.dtype)), axis=1)
     weights = a * above
     sign = weights * np.copysign(1.0, quat.dot(r, b[:, None]))
     total = keep_from[:, 0, :, None] * b + np.sum(sign[..., None] * r, axis=1)

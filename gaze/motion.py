@@ -54,9 +54,14 @@ def smoothing_step(keep: Array, dt: float) -> Array:
 
 
 def step_bound(speed: Array, dt: float) -> Array:
-    """(cos, sin) `(..., 2)` of half the angle a joint may turn in one tick."""
+    """(cos, sin, 1 - cos) `(..., 3)` of half the angle a joint may turn in one tick.
+
+    The versine is kept separately, from 2 sin^2(h / 2): in float32 `1 - cos` of a small
+    step would be mostly rounding.
+    """
     half = np.minimum(0.5 * speed * dt, 0.5 * np.pi)
-    return np.stack((np.cos(half), np.sin(half)), axis=-1)
+    quarter = np.sin(0.5 * half)
+    return np.stack((np.cos(half), np.sin(half), 2.0 * quarter * quarter), axis=-1)
 
 
 def _limit_step(a: Array, b: Array, bound: Array) -> Array:
@@ -65,15 +70,26 @@ def _limit_step(a: Array, b: Array, bound: Array) -> Array:
     Branch-free over the whole batch (no gathers), so a crowd that all starts a shift at once
     costs the same as one at rest: beyond the step the result is c a + s p with p the unit
     part of b orthogonal to a, |b - (a.b) a| = sqrt(1 - (a.b)^2); within it, 0 a + 1 b = b.
+    The gap e = 1 - |a.b| is taken from the chord, e = |b - a|^2 / 2 (b in a's hemisphere),
+    which keeps its precision for the small steps of slow joints; 1 - (a.b)^2 = e (2 - e).
     """
-    d = quat.dot(a, b)
-    sign = np.copysign(1.0, d)  # b's sign, aligned to a's hemisphere through its weight
-    d = d * sign
-    cos_h, sin_h = bound[..., 0], bound[..., 1]
-    over = d < cos_h
-    k_b = sin_h / np.sqrt(np.maximum(1.0 - d * d, quat.EPS))
-    k_a = (cos_h - k_b * d) * over
-    k_b = (1.0 + (k_b - 1.0) * over) * sign
+    b = b * np.copysign(1.0, quat.dot(a, b))[..., None]  # into a's hemisphere
+    chord = b - a
+    e = quat.dot(chord, chord)
+    e *= 0.5
+    cos_h, sin_h, vers_h = bound[..., 0], bound[..., 1], bound[..., 2]
+    over = e > vers_h
+    s2 = 2.0 - e
+    s2 *= e
+    np.maximum(s2, quat.EPS, out=s2)
+    k_b = sin_h / np.sqrt(s2)
+    d = 1.0 - e
+    d *= k_b
+    k_a = cos_h - d
+    k_a *= over
+    k_b -= 1.0
+    k_b *= over
+    k_b += 1.0
     out = k_b[..., None] * b
     out += k_a[..., None] * a
     return out

@@ -1,9 +1,11 @@
-"""Quaternion math on float64 arrays whose last axis is [x, y, z, w]; every function broadcasts.
+"""Quaternion math on float arrays whose last axis is [x, y, z, w]; every function broadcasts.
 
 Conventions (docs/conventions.md): `mul(a, b)` applies `b` first, then `a`; Euler angles are
 degrees, composed q = Ry(heading) * Rx(pitch) * Rz(roll); positive pitch looks down.
 Arrays the functions create are in Fortran order (`empty`): any input layout works, the
 engine's own arrays are kept in that order so every component is contiguous.
+Inputs are computed in float64, except that float32 arrays stay float32 (the engine's working
+precision, docs/gaze.md), so that no kernel silently doubles the engine's memory traffic.
 """
 
 from __future__ import annotations
@@ -18,10 +20,17 @@ EPS = 1e-12
 
 
 def _arr(x: ArrayLike) -> Array:
+    if isinstance(x, np.ndarray) and x.dtype == np.float32:
+        return x
     return np.asarray(x, dtype=np.float64)
 
 
-def empty(shape: tuple[int, ...], k: int = 4) -> Array:
+def _dtype(*arrays: np.ndarray) -> np.dtype:
+    """The common float type of `arrays` (each already through `_arr`)."""
+    return np.result_type(*arrays)
+
+
+def empty(shape: tuple[int, ...], k: int = 4, dtype: np.dtype | type = np.float64) -> Array:
     """An uninitialized `shape + (k,)` array in Fortran (batch-innermost) order.
 
     Each component `out[..., i]`, and each joint's slice of it, is then one contiguous block,
@@ -29,12 +38,12 @@ def empty(shape: tuple[int, ...], k: int = 4) -> Array:
     x, y, z, w layout moves 4x the cache lines); numpy keeps that order through elementwise
     arithmetic.
     """
-    return np.empty((*shape, k), order="F")
+    return np.empty((*shape, k), order="F", dtype=dtype)
 
 
-def component_major(a: ArrayLike) -> Array:
-    """A copy of `a` `(..., k)` in the storage order of `empty`."""
-    return np.array(a, dtype=np.float64, order="F")
+def component_major(a: ArrayLike, dtype: np.dtype | type = np.float64) -> Array:
+    """A copy of `a` `(..., k)` as `dtype` in the storage order of `empty` (one pass)."""
+    return np.array(a, dtype=dtype, order="F")
 
 
 def take(a: Array, idx: np.ndarray) -> Array:
@@ -60,10 +69,10 @@ def set_rows(a: Array, idx: np.ndarray, values: Array) -> Array:
     return flat.reshape(a.shape, order="F")
 
 
-def identity(shape: int | tuple[int, ...] = ()) -> Array:
+def identity(shape: int | tuple[int, ...] = (), dtype: np.dtype | type = np.float64) -> Array:
     """Identity rotations of batch shape `shape`: `shape + (4,)`."""
     shape = (shape,) if isinstance(shape, int) else tuple(shape)
-    q = empty(shape)
+    q = empty(shape, dtype=dtype)
     q[...] = (0.0, 0.0, 0.0, 1.0)
     return q
 
@@ -89,7 +98,7 @@ def mul(a: ArrayLike, b: ArrayLike, out: Array | None = None) -> Array:
     ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
     bx, by, bz, bw = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
     if out is None:
-        out = empty(np.broadcast_shapes(a.shape[:-1], b.shape[:-1]))
+        out = empty(np.broadcast_shapes(a.shape[:-1], b.shape[:-1]), dtype=_dtype(a, b))
     # Each component summed in place into the output: fewer temporaries, same rounding.
     x, y, z, w = out[..., 0], out[..., 1], out[..., 2], out[..., 3]
     np.multiply(aw, bx, out=x)
@@ -112,20 +121,29 @@ def mul(a: ArrayLike, b: ArrayLike, out: Array | None = None) -> Array:
 
 
 def dot(a: ArrayLike, b: ArrayLike) -> Array:
-    """4-D dot products `(...)` of quaternions `(..., 4)`."""
+    """4-D dot products `(...)` of quaternions `(..., 4)`.
+
+    One einsum call; over a batch whose components lie apart (the storage order of `empty`)
+    it sums the four products in order, bit-equal to the written-out sum. A single
+    quaternion, whose components are adjacent, would take einsum's contiguous kernel and its
+    other summation order, so it is summed as written: a batch of one equals its row in any
+    batch.
+    """
     a = _arr(a)
     b = _arr(b)
-    out = a[..., 0] * b[..., 0]
-    out += a[..., 1] * b[..., 1]
-    out += a[..., 2] * b[..., 2]
-    out += a[..., 3] * b[..., 3]
-    return out
+    if a.size == 4 and b.size == 4:
+        out = a[..., 0] * b[..., 0]
+        out += a[..., 1] * b[..., 1]
+        out += a[..., 2] * b[..., 2]
+        out += a[..., 3] * b[..., 3]
+        return out
+    return np.einsum("...i,...i->...", a, b)
 
 
 def conj(q: ArrayLike) -> Array:
     """Conjugates `(..., 4)`: the inverse of a unit quaternion."""
     q = _arr(q)
-    return q * np.array([-1.0, -1.0, -1.0, 1.0])
+    return q * np.array([-1.0, -1.0, -1.0, 1.0], dtype=q.dtype)
 
 
 def inv(q: ArrayLike) -> Array:
@@ -141,7 +159,7 @@ def cross(a: ArrayLike, b: ArrayLike) -> Array:
     ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
     bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
     x = ay * bz - az * by
-    out = empty(x.shape, 3)
+    out = empty(x.shape, 3, x.dtype)
     out[..., 0] = x
     out[..., 1] = az * bx - ax * bz
     out[..., 2] = ax * by - ay * bx
@@ -171,7 +189,7 @@ def _rotate(q: ArrayLike, v: ArrayLike, *, inverse: bool) -> Array:
     ty *= 2.0
     tz = _cross_part(x, vy, y, vx)
     tz *= 2.0
-    out = empty(np.broadcast_shapes(q.shape[:-1], v.shape[:-1]), 3)
+    out = empty(np.broadcast_shapes(q.shape[:-1], v.shape[:-1]), 3, _dtype(q, v))
     for o, t, vc, cross_t in (
         (out[..., 0], tx, vx, (y, tz, z, ty)),
         (out[..., 1], ty, vy, (z, tx, x, tz)),
@@ -197,7 +215,7 @@ def forward(q: ArrayLike) -> Array:
     """`rotate(q, (0, 0, 1))` `(..., 3)`: the third column of q's rotation matrix."""
     q = _arr(q)
     x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    out = empty(x.shape, 3)
+    out = empty(x.shape, 3, q.dtype)
     out[..., 0] = 2.0 * (x * z + w * y)
     out[..., 1] = 2.0 * (y * z - w * x)
     out[..., 2] = 1.0 - 2.0 * (x * x + y * y)
@@ -292,7 +310,7 @@ def slerp_poly(t: ArrayLike) -> Array:
     h = t - 0.5
     b = t * h * (t - 1.0)
     a = b * h * h
-    out = empty(t.shape)
+    out = empty(t.shape, dtype=t.dtype)
     out[..., 0] = t + a * 1.0904 + b * 0.848013
     out[..., 1] = a * -3.2452 + b * -1.06021
     out[..., 2] = a * 3.55645 + b * 0.215638
@@ -324,15 +342,14 @@ def fast_slerp_poly(a: Array, b: Array, c: Array) -> Array:
     """`fast_slerp` `(..., 4)` with its parameter given as `slerp_poly` coefficients `c`."""
     d = dot(a, b)
     sign = np.copysign(1.0, d)
-    b = b * sign[..., None]
     d *= sign
     t = _poly_t(d, c)
-    # a + t (b - a), in place; a and b share a hemisphere, so its norm is at least 1/sqrt(2).
-    b -= a
-    b *= t[..., None]
-    b += a
-    b /= np.sqrt(dot(b, b))[..., None]
-    return b
+    # (1 - t) a + t b, b brought into a's hemisphere; its norm is at least 1/sqrt(2).
+    out = b * (t * sign)[..., None]
+    t -= 1.0
+    out -= a * t[..., None]
+    out /= np.sqrt(dot(out, out))[..., None]
+    return out
 
 
 def fast_power(q: Array, t: Array) -> Array:
@@ -390,16 +407,21 @@ def between(u: ArrayLike, v: ArrayLike) -> Array:
 def between_unit(ux: Array, uy: Array, uz: Array, vx: Array, vy: Array, vz: Array) -> Array:
     """`between` for unit vectors given by components `(...)`; returns `(..., 4)`.
 
-    For unit u, v the unnormalized (u x v, 1 + u.v) has norm sqrt(2 (1 + u.v)), so no
-    general normalization is needed.
+    For unit u, v the unnormalized (u x v, 1 + u.v) has norm sqrt(2 (1 + u.v)) = |u + v|, so
+    no general normalization is needed. 1 + u.v is taken as |u + v|^2 / 2, which keeps its
+    relative precision as the directions become opposite (where 1 + u.v loses every digit,
+    all of them in float32).
     """
-    w = ux * vx
-    w += 1.0
-    w += uy * vy
-    w += uz * vz
-    q = empty(np.shape(w))
-    k = 2.0 * w
-    np.maximum(k, EPS, out=k)
+    n2 = ux + vx
+    n2 *= n2
+    part = uy + vy
+    part *= part
+    n2 += part
+    part = uz + vz
+    part *= part
+    n2 += part
+    q = empty(np.shape(n2), dtype=n2.dtype)
+    k = np.maximum(n2, EPS)
     np.sqrt(k, out=k)
     np.divide(1.0, k, out=k)
     for c, (a, b, e, f) in enumerate(((uy, vz, uz, vy), (uz, vx, ux, vz), (ux, vy, uy, vx))):
@@ -407,8 +429,10 @@ def between_unit(ux: Array, uy: Array, uz: Array, vx: Array, vy: Array, vz: Arra
         np.multiply(a, b, out=part)
         part -= e * f
         part *= k
-    np.multiply(w, k, out=q[..., 3])
-    opposite = w < 1e-9
+    w = q[..., 3]
+    np.multiply(n2, k, out=w)
+    w *= 0.5
+    opposite = n2 < 2e-9
     if np.any(opposite):
         u = np.stack((ux, uy, uz), axis=-1)
         v = np.stack((vx, vy, vz), axis=-1)

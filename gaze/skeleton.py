@@ -324,17 +324,20 @@ def forward_kinematics(
     """World joint positions `(N, J, 3)` and rotations `(N, J, 4)` for N characters.
 
     `root_pos` `(N, 3)` and `root_rot` `(N, 4)` place each character; `local` `(N, J, 4)`
-    holds local joint rotations. One batched step per depth level of the skeleton.
+    holds local joint rotations. One batched step per depth level of the skeleton. The
+    result is float32 when `local` is (the engine's precision), float64 otherwise.
     """
-    local = np.asarray(local, dtype=np.float64)
+    local = np.asarray(local)
+    dtype = np.float32 if local.dtype == np.float32 else np.float64
+    local = local.astype(dtype, copy=False)
     n, j = local.shape[0], len(skeleton.names)
     if local.shape != (n, j, 4):
         raise ValueError(f"local must have shape (N, {j}, 4), got {local.shape}")
-    root_pos = np.asarray(root_pos, dtype=np.float64)
-    root_rot = np.asarray(root_rot, dtype=np.float64)
-    world_pos = quat.empty((n, j), 3)
+    root_pos = np.asarray(root_pos, dtype=dtype)
+    root_rot = np.asarray(root_rot, dtype=dtype)
+    world_pos = quat.empty((n, j), 3, dtype)
     # World rotations with the root's in front: column p + 1 is the frame of joint p's children.
-    frames = quat.empty((n, j + 1))
+    frames = quat.empty((n, j + 1), dtype=dtype)
     frames[:, 0] = root_rot
     world_rot = frames[:, 1:]
     for idx, par in skeleton.level_steps:
@@ -347,13 +350,14 @@ def forward_kinematics(
     # rotations are known now), then summed down the levels: fewer calls than per level.
     parent_rot = frames[:, skeleton.parent_step]
     if not isinstance(skeleton.parent_step, slice):  # a gather: back to the storage order
-        parent_rot = quat.component_major(parent_rot)
-    step = quat.empty((n, j), 3)
+        parent_rot = quat.component_major(parent_rot, dtype)
+    offsets = skeleton.offsets.astype(dtype)
+    step = quat.empty((n, j), 3, dtype)
     # Groups of joints of about FK_BLOCK values per component: big crowds stay in cache.
     group = max(1, FK_BLOCK // max(n, 1))
     for g in range(0, j, group):
         cols = slice(g, g + group)
-        step[:, cols] = quat.rotate(parent_rot[:, cols], skeleton.offsets[cols])
+        step[:, cols] = quat.rotate(parent_rot[:, cols], offsets[cols])
     for idx, par in skeleton.level_steps:
         pp = root_pos[:, None, :] if par is None else world_pos[:, par]
         if isinstance(idx, slice):

@@ -41,6 +41,9 @@ MAX_NAME = 200
 MAX_COORDINATE = 1e6
 # The parser's own default size cap; a server passes its configured limit instead.
 MAX_BML_BYTES = 1_000_000
+# Beyond this many row ranges (characters removed and re-added out of row order) a snapshot
+# gathers by index instead of concatenating slices.
+MAX_SNAPSHOT_RUNS = 8
 
 
 class World:
@@ -313,7 +316,7 @@ class World:
         """The state after the last tick, for streaming."""
         if self._order_cache is None:
             self._order_cache = self._snapshot_order()
-        names, joint_names, rows, joint_rows, starts = self._order_cache
+        names, joint_names, rows, joint_rows, starts, runs = self._order_cache
         if not self._groups:
             return Snapshot(
                 self.tick_index,
@@ -325,10 +328,17 @@ class World:
                 starts,
                 joint_names,
             )
-        # One gather per array over all rig groups: no loop over characters.
-        positions = np.concatenate([g.root_pos for g in self._groups])[rows]
-        rotations = np.concatenate([g.root_rot for g in self._groups])[rows]
-        stacked = np.concatenate([g.pose.reshape(-1, 4) for g in self._groups])[joint_rows]
+        if runs is not None:
+            # Characters in creation order fill a few row ranges (usually one group's first
+            # rows): slices copied once, instead of a concatenation then a gather.
+            positions = np.concatenate([g.root_pos[a:b] for g, a, b in runs])
+            rotations = np.concatenate([g.root_rot[a:b] for g, a, b in runs])
+            stacked = np.concatenate([g.pose[a:b].reshape(-1, 4) for g, a, b in runs])
+        else:
+            # One gather per array over all rig groups: no loop over characters.
+            positions = np.concatenate([g.root_pos for g in self._groups])[rows]
+            rotations = np.concatenate([g.root_rot for g in self._groups])[rows]
+            stacked = np.concatenate([g.pose.reshape(-1, 4) for g in self._groups])[joint_rows]
         return Snapshot(
             self.tick_index, self.time, names, positions, rotations, stacked, starts, joint_names
         )
@@ -336,8 +346,15 @@ class World:
     def _snapshot_order(self) -> tuple:
         """Names, joint names and the gather indices of a snapshot, rebuilt only when
         characters come or go: rows into the groups' stacked root arrays, rows into their
-        stacked `(C_g * J_g, 4)` poses, and each character's start in the result."""
+        stacked `(C_g * J_g, 4)` poses, each character's start in the result, and the same
+        order as at most `MAX_SNAPSHOT_RUNS` (group, first row, end row) ranges, or None."""
         chars = list(self._chars.values())
+        runs: list[tuple[RigGroup, int, int]] = []
+        for c in chars:
+            if runs and runs[-1][0] is c.group and runs[-1][2] == c.row:
+                runs[-1] = (c.group, runs[-1][1], c.row + 1)
+            else:
+                runs.append((c.group, c.row, c.row + 1))
         row_base, joint_base, r, j = {}, {}, 0, 0
         for group in self._groups:
             row_base[group.source], joint_base[group.source] = r, j
@@ -355,6 +372,7 @@ class World:
             rows,
             np.concatenate(joint_rows) if joint_rows else np.zeros(0, dtype=np.intp),
             np.concatenate(([0], np.cumsum(counts, dtype=np.intp))).astype(np.intp),
+            runs if 0 < len(runs) <= MAX_SNAPSHOT_RUNS else None,
         )
 
     # ----- targets and stepping -----------------------------------------------------------

@@ -39,6 +39,7 @@ from realizer.scene import DEMO_SCENE, populate
 from realizer.world import World
 from server import coords, protocol, streams, vhmsg
 from server.config import ServerConfig, add_arguments, config_from_args
+from server.latency import LatencyStats
 
 __all__ = ["RealizerServer", "ServerConfig", "add_arguments", "config_from_args", "run"]
 
@@ -101,6 +102,12 @@ class RealizerServer:
         self._tick_task: asyncio.Task[None] | None = None
         self._schedule: TickSchedule | None = None
         self._tick_ms: deque[float] = deque(maxlen=600)
+        # The tick's two parts: World.tick (the gaze engine, mostly) and the streaming after it.
+        self._world_ms: deque[float] = deque(maxlen=600)
+        self._stream_ms: deque[float] = deque(maxlen=600)
+        self._latency = LatencyStats() if config.latency_stats else None
+        # When the message being handled arrived (handle_text never awaits, so it is that one's).
+        self._arrived = 0.0
         self.dropped_clients = 0
         self.port: int | None = None
         self._stopped = False
@@ -185,7 +192,26 @@ class RealizerServer:
 
     def tick(self) -> None:
         """One step of the world: feedback to whoever wants it, then the newest frame."""
-        self._route(self.world.tick())
+        latency = self._latency
+        tick_started = time.monotonic()
+        started = time.perf_counter()
+        feedback = self.world.tick()
+        world_done = time.perf_counter()
+        self._world_ms.append((world_done - started) * 1000.0)
+        if latency is not None:
+            for fb in feedback:
+                if fb.kind == "block_start" and fb.block_id is not None:
+                    latency.started(fb.character, fb.block_id, self.world.tick_index, tick_started)
+        self._stream(feedback)
+        self._stream_ms.append((time.perf_counter() - world_done) * 1000.0)
+
+    def _stream(self, feedback: Sequence[Feedback]) -> None:
+        """A tick's frame to every subscriber, then its feedback.
+
+        Frames are offered first so that the subscribers' senders wake, and send, before those
+        of clients that only get feedback; a client that gets both still receives the tick's
+        feedback before its frame (an Outbox sends its control messages first).
+        """
         for client in list(self.clients.values()):
             if client.outbox.check_stuck():
                 self.dropped_clients += 1
@@ -196,10 +222,17 @@ class RealizerServer:
             and c.subscription is not None
             and c.subscription.frames != "none"
         ]
-        if not streaming:
-            # Nobody takes frames: no snapshot, no encoding. A binary subscriber that comes
-            # later gets the then current schema on its first tick, before any frame using it.
-            return
+        # Nobody takes frames: no snapshot, no encoding. A binary subscriber that comes later
+        # gets the then current schema on its first tick, before any frame using it.
+        if streaming:
+            self._offer_frames(streaming)
+        self._route(feedback)
+        if self._latency is not None:
+            self._latency.tick_done(
+                self.world.tick_index, [(c.number, sub.characters) for c, sub in streaming]
+            )
+
+    def _offer_frames(self, streaming: list[tuple[Client, Subscription]]) -> None:
         snapshot = self.world.snapshot()
         if self._schema.update(snapshot):
             message = self._schema.current.message()
@@ -209,9 +242,10 @@ class RealizerServer:
         encoder = streams.FrameEncoder(snapshot, self._schema.current)
         for client, sub in streaming:
             if sub.frames == "binary":
-                client.outbox.offer_frame(encoder.binary_frame(sub.coords, sub.characters))
+                frame = encoder.binary_frame(sub.coords, sub.characters)
             else:
-                client.outbox.offer_frame(encoder.json_frame(sub.coords, sub.characters))
+                frame = encoder.json_frame(sub.coords, sub.characters)
+            client.outbox.offer_frame(frame, snapshot.tick)
 
     def _route(self, feedback: Sequence[Feedback], submitter: Origin | None = None) -> None:
         """Sends each feedback to its subscribers and to whoever submitted its block."""
@@ -264,10 +298,18 @@ class RealizerServer:
             response = connection.respond(HTTPStatus.OK, json.dumps(self.health()) + "\n")
             response.headers["Content-Type"] = "application/json"
             return response
-        if self.config.token is not None:
-            offered = parse_qs(url.query).get("token")
-            if offered is not None and offered[0] != self.config.token:
-                return connection.respond(HTTPStatus.UNAUTHORIZED, "wrong token\n")
+        offered = parse_qs(url.query).get("token")
+        token = self.config.token
+        if token is not None and offered is not None and offered[0] != token:
+            return connection.respond(HTTPStatus.UNAUTHORIZED, "wrong token\n")
+        if url.path == "/latency" and self._latency is not None:
+            # Block ids and character names: with a token, only for whoever holds it.
+            if token is not None and offered is None:
+                return connection.respond(HTTPStatus.UNAUTHORIZED, "token required\n")
+            body = json.dumps({"blocks": self._latency.blocks()}) + "\n"
+            response = connection.respond(HTTPStatus.OK, body)
+            response.headers["Content-Type"] = "application/json"
+            return response
         if len(self.clients) >= self.config.max_clients:
             return connection.respond(
                 HTTPStatus.SERVICE_UNAVAILABLE,
@@ -277,8 +319,7 @@ class RealizerServer:
 
     def health(self) -> dict[str, Any]:
         """The body of GET /healthz."""
-        ticks = np.array(self._tick_ms) if self._tick_ms else np.zeros(1)
-        return {
+        body = {
             "status": "ok",
             "protocol": protocol.PROTOCOL_VERSION,
             "tick": self.world.tick_index,
@@ -290,13 +331,20 @@ class RealizerServer:
             "overruns": self._schedule.overruns if self._schedule else 0,
             "skipped_ticks": self._schedule.skipped if self._schedule else 0,
             "dropped_clients": self.dropped_clients,
-            "tick_ms": {
-                "p50": round(float(np.percentile(ticks, 50)), 4),
-                "p99": round(float(np.percentile(ticks, 99)), 4),
-                "max": round(float(ticks.max()), 4),
-                "samples": len(self._tick_ms),
-            },
+            "tick_ms": _percentiles(self._tick_ms),
+            "world_ms": _percentiles(self._world_ms),
+            "stream_ms": _percentiles(self._stream_ms),
         }
+        if self._latency is not None:
+            body["latency"] = self._latency.summary()
+        return body
+
+    def register(self, client: Client) -> None:
+        """Counts `client` among the connected ones (its frames stamped with --latency-stats)."""
+        self.clients[client.number] = client
+        if self._latency is not None:
+            stats, number = self._latency, client.number
+            client.outbox.on_frame_sent = lambda tick: stats.frame_sent(number, tick)
 
     async def _handle(self, connection: ServerConnection) -> None:
         number = next(self._numbers)
@@ -308,7 +356,7 @@ class RealizerServer:
             streams.Outbox(connection, stuck_seconds=self.config.stuck_seconds),
             authenticated,
         )
-        self.clients[number] = client
+        self.register(client)
         log.info("client %d connected from %s", number, connection.remote_address)
         client.send_json(
             {
@@ -328,11 +376,13 @@ class RealizerServer:
                         )
                     )
                     continue
-                self.handle_text(client, message)
+                self.handle_text(client, message, time.monotonic())
         except ConnectionClosed:
             pass
         finally:
             self.clients.pop(number, None)
+            if self._latency is not None:
+                self._latency.client_gone(number)
             for key in [k for k, o in self._origins.items() if o.client is client]:
                 del self._origins[key]
             await client.outbox.close()
@@ -340,8 +390,10 @@ class RealizerServer:
 
     # ---------------------------------------------------------------- messages
 
-    def handle_text(self, client: Client, text: str) -> None:
-        """Answers one text frame; every failure is an error reply to this client only."""
+    def handle_text(self, client: Client, text: str, arrived: float | None = None) -> None:
+        """Answers one text frame (received at `arrived`, time.monotonic(), default now); every
+        failure is an error reply to this client only."""
+        self._arrived = time.monotonic() if arrived is None else arrived
         request_id = None
         try:
             stripped = text.lstrip()
@@ -520,6 +572,8 @@ class RealizerServer:
             )
         # Registered only once accepted; the block's later feedback is routed by this key.
         self._origins[(name, block.id)] = origin
+        if self._latency is not None:
+            self._latency.queued(name, block.id, self._arrived, self.world.tick_index + 1)
         if origin.style == "json":
             client.send_json(protocol.ok(origin.request_id, character=name, block=block.id))
         self._route(immediate, origin)
@@ -584,6 +638,17 @@ class RealizerServer:
         if msg.run:
             self._submit(client, bml, character, Origin(client, "json", msg.id))
         return None
+
+
+def _percentiles(values: deque[float]) -> dict[str, float | int]:
+    """p50 / p99 / max (ms) of a deque of millisecond figures, and their count."""
+    a = np.array(values) if values else np.zeros(1)
+    return {
+        "p50": round(float(np.percentile(a, 50)), 4),
+        "p99": round(float(np.percentile(a, 99)), 4),
+        "max": round(float(a.max()), 4),
+        "samples": len(values),
+    }
 
 
 def _position_in(coords_name: str, p: Sequence[float]) -> tuple[float, ...]:

@@ -2,11 +2,16 @@
 
 Two scenarios, each bounded in time:
 - latency: N characters (100) and S binary subscribers (10) at 60 Hz; a BML gaze is sent to a
-  character at rest and the time until the first streamed frame in which its joints moved is
-  taken, once per character. Goal: p99 <= one tick + 5 ms.
+  character at rest, once per character. Goal: p99 <= one tick + 5 ms from the BML message
+  arriving at the server to the first streamed frame showing the motion. Two figures:
+  server-side (the server runs with --latency-stats and stamps, on its monotonic clock, each
+  message's arrival and the send of the frame of the tick that started the block to each
+  subscriber; the verdict uses the send to the last of the S subscribers), and client-observed
+  (a probe subscriber's send of the message to its decoding the first frame in which the
+  character's joints moved: adds the loopback both ways and the Python client's decoding).
 - fan-out: M characters (1000), all gazing, to S binary subscribers at 60 Hz; the server's own
-  tick time (GET /healthz, the last 600 ticks) against half the tick period, and the frame rate
-  each subscriber received.
+  tick time (GET /healthz, the last 600 ticks; split into World.tick and the streaming after
+  it) against half the tick period, and the frame rate each subscriber received.
 Figures are wall-clock and depend on the machine; they are never asserted by tests.
 """
 
@@ -49,44 +54,77 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _p(stats: dict) -> str:
+    return f"p50={stats['p50']:.2f} p99={stats['p99']:.2f}"
+
+
+def _pct(values: np.ndarray) -> str:
+    return f"p50={np.percentile(values, 50):.2f} p99={np.percentile(values, 99):.2f}"
+
+
 @dataclass
 class LatencyResult:
-    samples_ms: list[float]
-    tick_p50_ms: float
-    tick_p99_ms: float
+    samples_ms: list[float]  # client-observed, one per block
+    sent: dict[str, float]  # block id -> the probe's time.monotonic() just before sending it
+    blocks: list[dict]  # GET /latency: the server's stamps of each block
+    health: dict
 
-    def line(self, rate: float) -> str:
-        a = np.asarray(self.samples_ms)
+    def lines(self, rate: float, subscribers: int) -> list[str]:
         goal = 1000.0 / rate + 5.0
-        p50, p99 = np.percentile(a, 50), np.percentile(a, 99)
-        verdict = "meets" if p99 <= goal else "misses"
-        return (
-            f"latency BML->first moving frame: n={len(a)} p50={p50:.2f} ms p99={p99:.2f} ms "
-            f"max={a.max():.2f} ms ({verdict} the goal p99 <= {goal:.2f} ms); server tick "
-            f"p50={self.tick_p50_ms:.2f} ms p99={self.tick_p99_ms:.2f} ms"
+        stamps = [b for b in self.blocks if b["block"] in self.sent]
+        at = np.array([self.sent[b["block"]] for b in stamps])
+
+        def ms(key: str, since: np.ndarray) -> np.ndarray:
+            return (np.array([b[key] for b in stamps]) - since) * 1000.0
+
+        last, first = ms("last_sent", at), ms("first_sent", at)
+        read = ms("arrived", at)
+        verdict = "meets" if np.percentile(last, 99) <= goal else "misses"
+        server = self.health["latency"]
+        stages = ", ".join(
+            f"{name} {_p(server[name])}" for name in ("parse", "wait", "tick", "send_first")
         )
+        return [
+            f"latency, the goal's definition (BML message reaching the server's socket -> "
+            f"frame showing it sent to the last of {subscribers} subscribers): n={len(last)} "
+            f"{_pct(last)} max={last.max():.2f} ms ({verdict} the goal p99 <= {goal:.2f} ms, "
+            f"judged on this figure); to the first subscriber {_pct(first)} ms",
+            "  (reaching the socket = the probe's monotonic stamp as it sends, on this host; "
+            "sent = the server's stamp as the websocket send returns)",
+            f"  stages (ms): in the socket until the server's loop reads it {_pct(read)}, "
+            f"{stages}, send_last {_p(server['send_last'])}; started a tick late: "
+            f"{server['late_starts']}, incomplete: {server['incomplete']}",
+            f"latency, server stamps only (from the loop reading the message; misses the time "
+            f"it waited in the socket during a tick): {_p(server['total_last'])} "
+            f"max={server['total_last']['max']:.2f} ms",
+            f"latency, client-observed (probe sends BML -> decodes the first moving frame; adds "
+            f"the way back and the client's decoding): {_pct(np.asarray(self.samples_ms))} "
+            f"max={max(self.samples_ms):.2f} ms",
+            f"  server tick {_p(self.health['tick_ms'])} ms (World.tick "
+            f"{_p(self.health['world_ms'])}, streaming {_p(self.health['stream_ms'])})",
+        ]
 
 
 @dataclass
 class FanoutResult:
     characters: int
     frame_bytes: int
-    tick_p50_ms: float
-    tick_p99_ms: float
-    tick_max_ms: float
-    overruns: int
+    health: dict
     frames_per_second: list[float]
 
-    def line(self, rate: float) -> str:
+    def lines(self, rate: float) -> list[str]:
         half = 500.0 / rate
-        verdict = "under" if self.tick_p99_ms <= half else "over"
+        ticks = self.health["tick_ms"]
+        verdict = "under" if ticks["p99"] <= half else "over"
         fps = ", ".join(f"{f:.1f}" for f in self.frames_per_second)
-        return (
+        return [
             f"fan-out {self.characters} characters, {len(self.frames_per_second)} binary "
-            f"subscribers, {self.frame_bytes} B/frame: tick p50={self.tick_p50_ms:.2f} ms "
-            f"p99={self.tick_p99_ms:.2f} ms max={self.tick_max_ms:.2f} ms ({verdict} half the "
-            f"period, {half:.2f} ms); overruns={self.overruns}; frames/s per subscriber: {fps}"
-        )
+            f"subscribers, {self.frame_bytes} B/frame: tick {_p(ticks)} ms "
+            f"max={ticks['max']:.2f} ms ({verdict} half the period, {half:.2f} ms, judged on "
+            f"p99); overruns={self.health['overruns']}",
+            f"  tick parts (ms): World.tick {_p(self.health['world_ms'])}, streaming "
+            f"{_p(self.health['stream_ms'])}; frames/s per subscriber: {fps}",
+        ]
 
 
 def _free_port() -> int:
@@ -114,13 +152,14 @@ async def server_process(rate: float, max_characters: int) -> AsyncIterator[int]
             str(max_characters),
             "--log-level",
             "WARNING",
+            "--latency-stats",
         ],
     )
     try:
         async with asyncio.timeout(30):
             while True:
                 try:
-                    await _health(port)
+                    await _get(port, "/healthz")
                     break
                 except OSError:
                     if proc.poll() is not None:
@@ -135,12 +174,15 @@ async def server_process(rate: float, max_characters: int) -> AsyncIterator[int]
             proc.kill()
 
 
-async def _health(port: int) -> dict:
+async def _get(port: int, path: str) -> dict:
     reader, writer = await asyncio.open_connection("127.0.0.1", port)
     try:
-        writer.write(b"GET /healthz HTTP/1.1\r\nHost: localhost\r\n\r\n")
+        writer.write(f"GET {path} HTTP/1.1\r\nHost: localhost\r\n\r\n".encode())
         await writer.drain()
         head = await reader.readuntil(b"\r\n\r\n")
+        if not head.startswith(b"HTTP/1.1 200"):
+            status = head.split(b"\r\n")[0].decode(errors="replace")
+            raise RuntimeError(f"GET {path}: {status} (is the server run with --latency-stats?)")
         length = next(
             int(line.split(b":")[1])
             for line in head.split(b"\r\n")
@@ -215,6 +257,7 @@ async def measure_latency(port: int, characters: int, subscribers: int) -> Laten
         if isinstance(message, str) and json.loads(message).get("type") == "schema":
             index = {c["name"]: i for i, c in enumerate(json.loads(message)["characters"])}
     samples: list[float] = []
+    sent_at: dict[str, float] = {}
     rng = random.Random(1)
     for k, name in enumerate(names):
         row = index[name]
@@ -224,18 +267,19 @@ async def measure_latency(port: int, characters: int, subscribers: int) -> Laten
             if isinstance(message, bytes):
                 baseline = decode_binary(message).joints[row].copy()
         await asyncio.sleep(rng.uniform(0.0, 0.02))  # de-correlate from the tick phase
-        sent = time.perf_counter()
+        sent = sent_at[f"b{k}"] = time.monotonic()
         await control.send(json.dumps({"type": "bml", "character": name, "bml": _gaze(f"b{k}", 2)}))
         while True:
             message = await probe.recv()
             if isinstance(message, bytes):
                 joints = decode_binary(message).joints[row]
                 if np.max(np.abs(joints - baseline)) > 1e-6:
-                    samples.append((time.perf_counter() - sent) * 1000.0)
+                    samples.append((time.monotonic() - sent) * 1000.0)
                     break
-    ticks = (await _health(port))["tick_ms"]
+    health = await _get(port, "/healthz")
+    blocks = (await _get(port, "/latency"))["blocks"]
     _hang_up(tasks, [control, probe, *loads])
-    return LatencyResult(samples, ticks["p50"], ticks["p99"])
+    return LatencyResult(samples, sent_at, blocks, health)
 
 
 async def measure_fanout(
@@ -272,18 +316,9 @@ async def measure_fanout(
     await asyncio.sleep(seconds)
     elapsed = time.perf_counter() - started
     fps = [(c[0] - b) / elapsed for c, b in zip(counters, before, strict=True)]
-    health = await _health(port)
+    health = await _get(port, "/healthz")
     _hang_up(tasks, [control, *subs])
-    ticks = health["tick_ms"]
-    return FanoutResult(
-        characters,
-        sizes[0],
-        ticks["p50"],
-        ticks["p99"],
-        ticks["max"],
-        health["overruns"],
-        fps,
-    )
+    return FanoutResult(characters, sizes[0], health, fps)
 
 
 async def _run(args: argparse.Namespace) -> int:
@@ -292,12 +327,12 @@ async def _run(args: argparse.Namespace) -> int:
         latency = await measure_latency(
             port, args.server_latency_characters, args.server_subscribers
         )
-    print(latency.line(rate), flush=True)
+    print("\n".join(latency.lines(rate, args.server_subscribers)), flush=True)
     async with server_process(rate, args.server_fanout_characters + 10) as port:
         fanout = await measure_fanout(
             port, args.server_fanout_characters, args.server_subscribers, args.server_fanout_seconds
         )
-    print(fanout.line(rate), flush=True)
+    print("\n".join(fanout.lines(rate)), flush=True)
     return 0
 
 

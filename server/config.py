@@ -29,6 +29,7 @@ class ServerConfig:
     speech_rate_wpm: float = 150.0
     shutdown_grace: float = 2.0
     nvbg_rules: str | None = None  # a directory of extra NVBG rule stylesheets
+    latency_stats: bool = False  # stamp BML arrival and frame sends for GET /healthz
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -81,6 +82,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="DIR",
         help="also include every *.xsl of DIR over the shipped NVBG rules (docs/nvbg.md)",
     )
+    parser.add_argument(
+        "--latency-stats",
+        action="store_true",
+        help="stamp each BML message's arrival and the sends of the first frame showing it; "
+        "GET /healthz reports the latency (benchmarks)",
+    )
     parser.add_argument("--log-level", default="INFO", help="DEBUG, INFO, WARNING, ERROR")
 
 
@@ -105,4 +112,5 @@ def config_from_args(args: argparse.Namespace) -> ServerConfig:
         stuck_seconds=args.stuck_seconds,
         time_scale=args.time_scale,
         nvbg_rules=args.nvbg_rules,
+        latency_stats=args.latency_stats,
     )

@@ -165,26 +165,26 @@ class FrameEncoder:
         )
         counts = self._counts[rows]
         parts = [header]
-        # Characters sharing a joint count are packed together as one structured array.
+        # Characters sharing a joint count are packed together: a record is 8 + 4 J 32-bit
+        # words (the two u16 as one little-endian u32, then floats), one row per character.
         for count in np.unique(counts).tolist():
             group = rows[counts == count]
-            record = np.dtype(
-                [
-                    ("index", "<u2"),
-                    ("count", "<u2"),
-                    ("position", "<f4", (3,)),
-                    ("rotation", "<f4", (4,)),
-                    ("joints", "<f4", (count, 4)),
-                ]
-            )
-            out = np.empty(len(group), dtype=record)
-            out["index"] = group
-            out["count"] = count
-            out["position"] = conv.positions[group]
-            out["rotation"] = conv.rotations[group]
-            if count:
-                gather = self._starts[group][:, None] + np.arange(count)
-                out["joints"] = conv.joints[gather]
+            n = len(group)
+            out = np.empty((n, 8 + 4 * count), dtype="<f4")
+            out[:, :1].view("<u4")[:, 0] = (group & 0xFFFF) + (count << 16)
+            if group[-1] - group[0] == n - 1:
+                # Consecutive rows (every character, or a run of them): slices, no gather.
+                first = int(group[0])
+                start = int(self._starts[first])
+                out[:, 1:4] = conv.positions[first : first + n]
+                out[:, 4:8] = conv.rotations[first : first + n]
+                out[:, 8:] = conv.joints[start : start + n * count].reshape(n, 4 * count)
+            else:
+                out[:, 1:4] = conv.positions[group]
+                out[:, 4:8] = conv.rotations[group]
+                if count:
+                    gather = self._starts[group][:, None] + np.arange(count)
+                    out[:, 8:] = conv.joints[gather].reshape(n, 4 * count)
             parts.append(out.tobytes())
         return b"".join(parts)
 
@@ -246,6 +246,9 @@ class Outbox:
         self._connection = connection
         self._control: deque[str | bytes] = deque()
         self._frame: str | bytes | None = None
+        self._frame_tick = 0
+        # Called with a frame's tick once its send returned (`serve --latency-stats`).
+        self.on_frame_sent: Callable[[int], None] | None = None
         self._wake = asyncio.Event()
         self._idle = asyncio.Event()
         self._idle.set()
@@ -273,13 +276,14 @@ class Outbox:
         self._wake.set()
         self._idle.clear()
 
-    def offer_frame(self, frame: str | bytes) -> None:
-        """Replaces any frame not yet sent by `frame`."""
+    def offer_frame(self, frame: str | bytes, tick: int = 0) -> None:
+        """Replaces any frame not yet sent by `frame`, the frame of `tick`."""
         if self.closed:
             return
         if self._frame is not None:
             self.frames_dropped += 1
         self._frame = frame
+        self._frame_tick = tick
         self._wake.set()
         self._idle.clear()
 
@@ -327,8 +331,11 @@ class Outbox:
                         await self._send(self._control.popleft())
                     else:
                         frame, self._frame = self._frame, None
+                        tick = self._frame_tick
                         await self._send(frame)
                         self.frames_sent += 1
+                        if self.on_frame_sent is not None:
+                            self.on_frame_sent(tick)
                 self._idle.set()
         except ConnectionClosed:
             self._idle.set()

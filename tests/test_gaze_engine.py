@@ -15,6 +15,10 @@ from gaze.limits import swing_twist
 from gaze.params import Bias, ControllerParams, Offset
 from gaze.skeleton import preset
 
+# The engine computes in float32 (docs/gaze.md, "Precision"): agreement to this, in radians
+# or meters, is agreement to its working precision.
+F32 = 1e-6
+
 Z = np.array([0.0, 0.0, 1.0])
 
 
@@ -157,7 +161,7 @@ def test_limits_and_speeds_hold_on_every_tick(skeleton: str) -> None:
         worst_limit = max(worst_limit, float(np.max(ellipse - 1.0)))
         assert np.all(np.abs(tw) <= limits[:, 3] + 1e-6), (tick, np.degrees(tw))
         prev = pose
-    assert worst_speed <= 1e-9
+    assert worst_speed <= F32
     assert worst_limit <= 1e-6
 
 
@@ -302,7 +306,7 @@ def test_target_circling_behind_is_tracked_without_a_jump() -> None:
         prev = g
         head_rots.append(scene.rig.world_rot[0, head])
         headings.append(float(quat.to_euler(head_rots[-1])[1]))
-    assert worst <= 1e-9
+    assert worst <= F32
     steps = np.degrees(quat.angle_between(np.array(head_rots[:-1]), np.array(head_rots[1:])))
     assert np.max(steps) < 180.0 / rate + 1e-6  # the whole head turns at most 180 deg/s
     assert max(headings) > 60 and min(headings) < -60  # it really follows round both sides

@@ -12,6 +12,9 @@ from gaze.motion import pursue, step_bound
 from gaze.skeleton import forward_kinematics, preset
 from gaze.solver import aim
 
+# A few float64 ulps of a unit quantity: what reordering a sum can change.
+ROUNDING = 1e-15
+
 
 def _random_quats(rng: np.random.Generator, shape: tuple[int, ...], spread: float) -> np.ndarray:
     rotvec = rng.normal(size=(*shape, 3)) * spread
@@ -39,7 +42,9 @@ def test_speed_step_equals_a_slerp_by_the_allowed_angle() -> None:
     np.testing.assert_array_equal(np.abs(got[within]), np.abs(b[within]))  # b itself, exactly
 
 
-def test_results_do_not_depend_on_the_memory_layout() -> None:
+def test_results_agree_across_memory_layouts() -> None:
+    # quat.dot's einsum sums in an order that follows the memory layout, so layouts agree to
+    # rounding; within the engine's one layout results are exact (the batch-of-one tests).
     rng = np.random.default_rng(12)
     q = _random_quats(rng, (300, 6), 0.7)
     limits = np.radians(rng.uniform([2, 2, 2, 0], [40, 40, 60, 30], size=(300, 6, 4)))
@@ -49,9 +54,11 @@ def test_results_do_not_depend_on_the_memory_layout() -> None:
     for args in ((f_q, f_lim), (f_q, limits), (q, f_lim), (f_q[:, 1:4], f_lim[:, 1:4])):
         got = clamp(*args)
         want = reference if args[0].shape[1] == 6 else reference[:, 1:4]
-        np.testing.assert_array_equal(got, want)
+        np.testing.assert_allclose(got, want, rtol=0, atol=ROUNDING)
     # the bound the engine passes in gives the same as the one clamp computes itself
-    np.testing.assert_array_equal(clamp(f_q, f_lim, twist_bound(limits[..., 3])), reference)
+    np.testing.assert_allclose(
+        clamp(f_q, f_lim, twist_bound(limits[..., 3])), reference, rtol=0, atol=ROUNDING
+    )
 
     goal = _random_quats(rng, (300, 6), 0.7)
     bound = step_bound(rng.uniform(0.5, 10.0, (300, 6)), 1.0 / 30.0)
@@ -64,15 +71,18 @@ def test_results_do_not_depend_on_the_memory_layout() -> None:
         np.asfortranarray(bound),
         np.asfortranarray(smooth),
     )
-    np.testing.assert_array_equal(m_f, m_ref)
-    np.testing.assert_array_equal(y_f, y_ref)
+    np.testing.assert_allclose(m_f, m_ref, rtol=0, atol=ROUNDING)
+    np.testing.assert_allclose(y_f, y_ref, rtol=0, atol=ROUNDING)
 
     target = rng.normal(size=(300, 6, 3))
     target[0, 0] = 0.0  # at the centre
     target[1, 1] = (0.0, 0.0, 0.05)  # inside the ray's buffer zone
     origin = np.broadcast_to(np.array([0.03, 0.2, 0.1]), (300, 6, 3))
-    np.testing.assert_array_equal(
-        aim(quat.component_major(target), quat.component_major(origin)), aim(target, origin)
+    np.testing.assert_allclose(
+        aim(quat.component_major(target), quat.component_major(origin)),
+        aim(target, origin),
+        rtol=0,
+        atol=ROUNDING,
     )
 
 

@@ -12,6 +12,10 @@ from gaze import quat
 from gaze.keys import Key
 from gaze.params import ControllerParams
 
+# The engine computes in float32 (docs/gaze.md, "Precision"): agreement to this, in radians
+# or meters, is agreement to its working precision.
+F32 = 1e-6
+
 Z = np.array([0.0, 0.0, 1.0])
 
 
@@ -32,7 +36,7 @@ def test_glance_overrides_only_its_keys_and_the_base_takes_them_back() -> None:
     scene.rig.start(0, 1, ControllerParams(low=Key.NECK), order=1)
     scene.targets[0, 1] = glance_target
     with_glance = scene.run(3.0)[0].copy()
-    np.testing.assert_allclose(with_glance[low], alone[low], atol=1e-9)  # untouched below
+    np.testing.assert_allclose(with_glance[low], alone[low], atol=F32)  # untouched below
     assert np.all(np.degrees(quat.angle_between(with_glance[high[:-2]], alone[high[:-2]])) > 1)
     assert np.all(scene.eye_errors(layer=1) < 0.5)  # the glance owns the eyes
 
@@ -72,7 +76,7 @@ def test_two_controllers_on_mutually_exclusive_joints() -> None:
     alone.rig.start(0, 0, torso, order=0)
     alone.targets[0, 0] = scene.targets[0, 0]
     low = _joint_names(scene, (Key.BACK, Key.CHEST))
-    np.testing.assert_allclose(alone.run(3.0)[0][low], pose[low], atol=1e-9)
+    np.testing.assert_allclose(alone.run(3.0)[0][low], pose[low], atol=F32)
 
 
 def test_fade_in_ramps_the_weight_over_the_given_time() -> None:

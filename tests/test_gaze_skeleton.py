@@ -16,6 +16,10 @@ from gaze.limits import swing_twist
 from gaze.params import ControllerParams, Limits
 from gaze.skeleton import Skeleton, SkeletonError, forward_kinematics, preset
 
+# The engine computes in float32 (docs/gaze.md, "Precision"): agreement to this, in radians
+# or meters, is agreement to its working precision.
+F32 = 1e-6
+
 Z = np.array([0.0, 0.0, 1.0])
 
 
@@ -135,10 +139,10 @@ def test_rest_rotations_do_not_change_the_motion() -> None:
     a_sk, b_sk = Skeleton.from_json(plain), Skeleton.from_json(rotated)
     a, _ = _run(a_sk, ControllerParams(), target)
     b, _ = _run(b_sk, ControllerParams(), target)
-    np.testing.assert_allclose(a.world_pos, b.world_pos, atol=1e-9)
+    np.testing.assert_allclose(a.world_pos, b.world_pos, atol=F32)
     _, zero_b = forward_kinematics(b_sk, np.zeros((1, 3)), quat.identity(1), b_sk.rest[None])
     aligned_b = quat.mul(b.world_rot, quat.conj(zero_b))
-    assert np.all(quat.angle_between(a.world_rot, aligned_b) < 1e-9)
+    assert np.all(quat.angle_between(a.world_rot, aligned_b) < F32)
 
 
 BAD: list[tuple[Any, str]] = [
@@ -227,6 +231,6 @@ def test_joints_below_the_eyes_follow_them() -> None:
     eye, lid = sk.index("eyeL"), sk.index("lidL")
     assert quat.angle(pose[0, eye]) > 0.1  # the eye turned
     expected = quat.mul(rig.world_rot[0, eye], pose[0, lid])
-    assert quat.angle_between(rig.world_rot[0, lid], expected) < 1e-12
+    assert quat.angle_between(rig.world_rot[0, lid], expected) < F32
     offset = quat.rotate(rig.world_rot[0, eye], sk.offsets[lid])
-    np.testing.assert_allclose(rig.world_pos[0, lid], rig.world_pos[0, eye] + offset, atol=1e-12)
+    np.testing.assert_allclose(rig.world_pos[0, lid], rig.world_pos[0, eye] + offset, atol=F32)

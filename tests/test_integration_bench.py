@@ -5,20 +5,34 @@ from __future__ import annotations
 
 import argparse
 
+import pytest
 from test_integration_harness import running_server
 
 from server import bench_server
 
 
 async def test_latency_takes_one_sample_per_character() -> None:
-    async with running_server() as srv:
+    async with running_server(latency_stats=True) as srv:
         assert srv.port is not None
         result = await bench_server.measure_latency(srv.port, characters=3, subscribers=2)
     assert len(result.samples_ms) == 3
     assert all(s > 0 for s in result.samples_ms)
-    line = result.line(60.0)
-    assert line.startswith("latency BML->first moving frame: n=3 ") and "goal p99 <= 21.67" in line
-    assert result.tick_p99_ms >= result.tick_p50_ms > 0
+    # The server stamped each of the three blocks, every send after the probe's own send.
+    assert sorted(b["block"] for b in result.blocks) == ["b0", "b1", "b2"]
+    assert all(b["last_sent"] >= b["first_sent"] > result.sent[b["block"]] for b in result.blocks)
+    assert result.health["latency"]["samples"] == 3
+    lines = result.lines(60.0, 2)
+    assert lines[0].startswith("latency, the goal's definition (BML message reaching the server")
+    assert "n=3 " in lines[0] and "goal p99 <= 21.67 ms, judged on this figure" in lines[0]
+    assert any(line.startswith("latency, client-observed") for line in lines)
+    assert result.health["tick_ms"]["p99"] >= result.health["tick_ms"]["p50"] > 0
+
+
+async def test_latency_needs_a_server_that_stamps() -> None:
+    async with running_server() as srv:
+        assert srv.port is not None
+        with pytest.raises(RuntimeError, match="--latency-stats"):
+            await bench_server.measure_latency(srv.port, characters=1, subscribers=1)
 
 
 async def test_fanout_reports_ticks_and_every_subscribers_rate() -> None:
@@ -31,8 +45,10 @@ async def test_fanout_reports_ticks_and_every_subscribers_rate() -> None:
     # header + (4 new + 2 demo) smartbody characters of 10 joints
     assert result.frame_bytes == 24 + 6 * (32 + 16 * 10)
     assert all(f > 0 for f in result.frames_per_second)
-    assert result.tick_p99_ms >= result.tick_p50_ms > 0
-    assert "half the period, 8.33 ms" in result.line(60.0)
+    ticks = result.health["tick_ms"]
+    assert ticks["p99"] >= ticks["p50"] > 0
+    assert result.health["world_ms"]["samples"] == result.health["stream_ms"]["samples"] > 0
+    assert "half the period, 8.33 ms" in "\n".join(result.lines(60.0))
 
 
 def test_bench_options_are_checked() -> None:

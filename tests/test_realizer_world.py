@@ -21,6 +21,10 @@ from bml.errors import BMLError
 from gaze import quat
 from realizer.world import World, WorldError
 
+# The engine computes in float32 (docs/gaze.md, "Precision"): agreement to this, in radians
+# or meters, is agreement to its working precision.
+F32 = 1e-6
+
 LEFTBOX = (1.5, 1.6, 1.0)  # far to Brad's left: needs the body
 RIGHTBOX = (-0.8, 1.2, 1.5)
 
@@ -288,8 +292,32 @@ def test_snapshot_gathers_each_characters_own_rows_across_rigs():
         skel = w.skeleton(name)
         assert snap.joint_names[i] == skel.names
         spine, bend = bends[name]
-        assert quat.angle_between(snap.joints[i][skel.index(spine)], bend) < 1e-9
+        assert quat.angle_between(snap.joints[i][skel.index(spine)], bend) < F32
         assert np.array_equal(snap.stacked[snap.starts[i] : snap.starts[i + 1]], snap.joints[i])
+
+
+@pytest.mark.parametrize("removed", [0, 10])
+def test_snapshot_follows_creation_order_whatever_the_rows(removed):
+    # Re-added characters take freed rows: creation order then crosses the rig's rows in many
+    # short ranges (gathered by index) instead of one (copied as a slice).
+    w = World()
+    for k in range(20):
+        w.add_character(f"c{k}", "smartbody", position=(float(k), 0, 0))
+    for k in range(1, 2 * removed, 2):
+        w.remove_character(f"c{k}")
+    for k in range(removed):
+        w.add_character(f"n{k}", "smartbody", position=(100.0 + k, 0, 0))
+    skel = w.skeleton("c0")
+    spine = skel.names[skel.key_joints[next(iter(skel.key_joints))][0]]
+    bends = {name: quat.from_euler(1.0 + i, 0.0, 0.0) for i, name in enumerate(w.characters)}
+    for name, bend in bends.items():
+        w.set_pose(name, {spine: bend})
+    w.tick()
+    snap = w.snapshot()
+    assert snap.characters == w.characters and len(snap.characters) == 20
+    for i, name in enumerate(snap.characters):
+        assert snap.positions[i, 0] == (100.0 + int(name[1:]) if name[0] == "n" else int(name[1:]))
+        assert quat.angle_between(snap.joints[i][skel.index(spine)], bends[name]) < F32
 
 
 def test_scene_lists_characters_and_pawns():

@@ -69,6 +69,18 @@ def test_binary_header_is_byte_exact() -> None:
     assert len(data) == 24 + 32 + 16 * 5
 
 
+def test_a_subset_of_scattered_characters_holds_the_same_records_as_the_full_frame() -> None:
+    # Brad and Utah share a joint count but are not consecutive rows: the gathering path.
+    encoder = _encoder(_snapshot())
+    full = streams.decode_binary(encoder.binary_frame("unity", None))
+    part = streams.decode_binary(encoder.binary_frame("unity", frozenset({"Brad", "Utah"})))
+    assert sorted(part.joints) == [0, 2]
+    for i in (0, 2):
+        assert np.array_equal(part.joints[i], full.joints[i])
+        assert np.array_equal(part.positions[i], full.positions[i])
+        assert np.array_equal(part.rotations[i], full.rotations[i])
+
+
 def test_json_frame_holds_local_rotations_by_joint_name() -> None:
     snap = _snapshot()
     frame = json.loads(_encoder(snap).json_frame("unity", frozenset({"Utah", "Nobody"})))
@@ -147,6 +159,21 @@ async def test_a_slow_client_loses_frames_but_no_control_message() -> None:
     await asyncio.wait_for(box.flush(), 2)
     assert conn.sent == ["reply-1", "feedback-1", "frame-49"]
     assert box.frames_dropped == 49 and box.frames_sent == 1
+    await box.close()
+
+
+async def test_the_frame_sent_hook_gets_the_tick_of_each_frame_actually_sent() -> None:
+    conn = _SlowConnection()
+    box = streams.Outbox(conn, stuck_seconds=60)
+    ticks: list[int] = []
+    box.on_frame_sent = ticks.append
+    box.offer_frame("frame-1", 1)
+    await asyncio.sleep(0)  # frame-1 is being sent
+    box.offer_frame("frame-2", 2)
+    box.offer_frame("frame-3", 3)  # replaces frame-2, which is never sent
+    conn.gate.set()
+    await asyncio.wait_for(box.flush(), 2)
+    assert conn.sent == ["frame-1", "frame-3"] and ticks == [1, 3]
     await box.close()
 
 
