@@ -19,8 +19,11 @@ skeleton's rest rotations are.
 
 from __future__ import annotations
 
+import itertools
 import math
-from dataclasses import dataclass
+import os
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -44,6 +47,11 @@ DTYPE = np.float32
 
 # A quaternion whose squared norm is this close to 1 counts as unit (float32 rounding).
 UNIT_TOLERANCE = 1e-6
+
+# A tick is split over worker threads only with at least this many active slots per worker:
+# numpy releases the GIL inside its loops, but on smaller arrays the threads would mostly
+# queue for it (measured: 1000 characters in two threads took twice as long as in one).
+CHUNK_SLOTS = 3000
 
 Z_AXIS = np.array([0.0, 0.0, 1.0])
 
@@ -92,13 +100,26 @@ class GazeRig:
     are `(C, L)`; poses `(C, J, 4)` local rotations, `world_pos` `(C, J, 3)`.
     """
 
-    def __init__(self, skeleton: Skeleton, *, layers: int = 8, capacity: int = 16) -> None:
+    def __init__(
+        self,
+        skeleton: Skeleton,
+        *,
+        layers: int = 8,
+        capacity: int = 16,
+        threads: int | None = None,
+    ) -> None:
         if not isinstance(skeleton, Skeleton):
             raise ValueError(f"skeleton must be a Skeleton, got {type(skeleton).__name__}")
         if not isinstance(layers, int) or layers < 1:
             raise ValueError(f"layers must be an integer >= 1, got {layers!r}")
         if not isinstance(capacity, int) or capacity < 1:
             raise ValueError(f"capacity must be an integer >= 1, got {capacity!r}")
+        if threads is None:
+            threads = min(2, os.cpu_count() or 1)
+        if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+            raise ValueError(f"threads must be an integer >= 1, got {threads!r}")
+        self._threads = threads
+        self._pool: ThreadPoolExecutor | None = None
         self.skeleton = skeleton
         self.layers = layers
         self.capacity = 0
@@ -488,6 +509,7 @@ class GazeRig:
         batch = self._compiled()
         sc, tdir = batch.sc, batch.tdir
         tdir[:] = is_dir[sc, batch.sl]
+        batch.weight[:] = self.weight[sc, batch.sl]
         world_t = np.asfortranarray(targets[sc, batch.sl], dtype=DTYPE)
         if tdir.any():
             norm = np.sqrt(np.sum(world_t * world_t, axis=-1, keepdims=True))
@@ -496,31 +518,76 @@ class GazeRig:
         if np.any(batch.hint_pending):
             self._apply_time_hints(batch, world_t)
 
-        nb, sk = self._nb, self.skeleton
-        body, eyes = slice(0, nb), slice(nb, nb + 2)
-        # The body solves against last tick's pose (SmartBody's frame-to-frame relaxation).
-        self._solve(batch, body, world_t, self.world_pos, self.world_rot, dt)
-        self._layer(batch, body, self._body, local)
-        if additive is not None:
-            local[:, self._not_eyes] = quat.mul(
-                local[:, self._not_eyes], additive[:, self._not_eyes]
-            )
-        world_pos, world_rot = forward_kinematics(sk, root_pos, root_rot, local)
-        # The eyes solve against this tick's head: they hold the target as it moves (VOR).
-        self._solve(batch, eyes, world_t, world_pos, world_rot, dt)
-        self._layer(batch, eyes, self._eyes, local)
-        if additive is not None:
-            local[:, self._eyes] = quat.mul(local[:, self._eyes], additive[:, self._eyes])
-        if self._below_eyes:
-            world_pos, world_rot = forward_kinematics(sk, root_pos, root_rot, local)
+        if batch.dt != dt:
+            batch.step = np.asfortranarray(step_bound(batch.speed, dt))
+            batch.smooth = np.asfortranarray(smoothing_step(batch.keep, dt))
+            batch.smooth_poly = quat.slerp_poly(batch.smooth)
+            batch.dt = dt
+            batch.chunks = None
+        chunks = self._chunks(batch)
+        prev = (self.world_pos, self.world_rot)
+        frame = (root_pos, root_rot, local, additive, world_t, prev)
+        if len(chunks) == 1:
+            world_pos, world_rot = self._advance(chunks[0], frame)
         else:
-            world_rot[:, self._eyes] = quat.mul(
-                world_rot[:, self._eye_parent], local[:, self._eyes]
-            )
+            world_pos, world_rot = quat.empty((c, nj), 3, DTYPE), quat.empty((c, nj), 4, DTYPE)
+            done = self._workers().map(lambda chunk: self._advance(chunk, frame), chunks)
+            for (rows, _, _), (pos, rot) in zip(chunks, done, strict=True):
+                world_pos[rows], world_rot[rows] = pos, rot
         self._local = local
         self.world_pos, self.world_rot = world_pos, world_rot
         self._measure(batch, world_t)
         return local.astype(np.float64)
+
+    def _advance(self, chunk: _Chunk, frame: tuple[Any, ...]) -> tuple[np.ndarray, np.ndarray]:
+        """One tick of the rows and slots of `chunk`: writes their local pose into `local`
+        and returns their world positions and rotations."""
+        root_pos, root_rot, local, additive, world_t, (prev_pos, prev_rot) = frame
+        rows, b, slots = chunk
+        nb, sk = self._nb, self.skeleton
+        body, eyes = slice(0, nb), slice(nb, nb + 2)
+        local, world_t = local[rows], world_t[slots]
+        # The body solves against last tick's pose (SmartBody's frame-to-frame relaxation).
+        self._solve(b, body, world_t, prev_pos[rows], prev_rot[rows])
+        self._layer(b, body, self._body, local)
+        if additive is not None:
+            additive = additive[rows]
+            local[:, self._not_eyes] = quat.mul(
+                local[:, self._not_eyes], additive[:, self._not_eyes]
+            )
+        world_pos, world_rot = forward_kinematics(sk, root_pos[rows], root_rot[rows], local)
+        # The eyes solve against this tick's head: they hold the target as it moves (VOR).
+        self._solve(b, eyes, world_t, world_pos, world_rot)
+        self._layer(b, eyes, self._eyes, local)
+        if additive is not None:
+            local[:, self._eyes] = quat.mul(local[:, self._eyes], additive[:, self._eyes])
+        if self._below_eyes:
+            return forward_kinematics(sk, root_pos[rows], root_rot[rows], local)
+        world_rot[:, self._eyes] = quat.mul(world_rot[:, self._eye_parent], local[:, self._eyes])
+        return world_pos, world_rot
+
+    def _chunks(self, b: _Batch) -> list[_Chunk]:
+        """The batch split into runs of character rows with their slots, one per worker, for
+        crowds of at least CHUNK_SLOTS active slots per worker; one chunk (the whole rig)
+        otherwise. Every operation of a tick is row-local, so the split changes no result."""
+        if b.chunks is not None:
+            return b.chunks
+        m = len(b.sc)
+        count = max(1, min(self._threads, m // CHUNK_SLOTS))
+        if count == 1:
+            b.chunks = [(slice(None), b, slice(None))]
+            return b.chunks
+        bounds = [0] + [int(b.sc[k * m // count]) for k in range(1, count)] + [self.capacity]
+        b.chunks = []
+        for lo, hi in itertools.pairwise(bounds):
+            m0, m1 = np.searchsorted(b.sc, [lo, hi])
+            b.chunks.append((slice(lo, hi), _sub_batch(b, int(m0), int(m1), lo), slice(m0, m1)))
+        return b.chunks
+
+    def _workers(self) -> ThreadPoolExecutor:
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(self._threads, thread_name_prefix="gaze-rig")
+        return self._pool
 
     def _follow_roots(self, root_pos: np.ndarray, root_rot: np.ndarray) -> None:
         """Carry last tick's pose along with characters whose root moved (or who are new), so
@@ -565,6 +632,8 @@ class GazeRig:
                 sl=sl,
                 row_run=_row_run(sc),
                 tdir=np.zeros(len(sc), dtype=bool),
+                weight=np.zeros(len(sc), dtype=DTYPE),
+                order=self._order[idx],
                 plan=layer_plan(sc, self._order[idx], sl),
                 origin=quat.component_major(self._origin[idx], DTYPE),
                 off=off,
@@ -604,7 +673,6 @@ class GazeRig:
         world_t: np.ndarray,
         world_pos: np.ndarray,
         world_rot: np.ndarray,
-        dt: float,
     ) -> None:
         """Advance the motion state of the gaze joints `g` of every active slot by one tick."""
         if len(b.sc) == 0:
@@ -628,11 +696,6 @@ class GazeRig:
         goal = weighted_goal(
             ray, off, b.tw[:, g], bias, b.lim[:, g], b.twist[:, g], weight_poly=b.tw_poly[:, g]
         )
-        if b.dt != dt:
-            b.step = np.asfortranarray(step_bound(b.speed, dt))
-            b.smooth = np.asfortranarray(smoothing_step(b.keep, dt))
-            b.smooth_poly = quat.slerp_poly(b.smooth)
-            b.dt = dt
         if b.unsmoothed[g.start]:  # eyes without smoothing: the output is the speed state
             b.m[:, g] = pursue(goal, b.m[:, g], None, b.step[:, g], None)[0]
             b.y[:, g] = b.m[:, g]
@@ -651,7 +714,7 @@ class GazeRig:
         `(C, J, 4)` for these joints, writing them into `local`."""
         if len(b.sc) == 0:
             return
-        alpha = b.blend[:, g] * self.weight[b.sc, b.sl].astype(DTYPE)[:, None]
+        alpha = b.blend[:, g] * b.weight[:, None]
         joint_sel = self._sel["body" if g.start == 0 else "eyes"][0]
         # One slot per row over a run of rows (a crowd below capacity): slices, no gathers.
         run = b.row_run if b.plan.dense else None
@@ -659,7 +722,7 @@ class GazeRig:
         rows, blended = blend_layers(b.plan, alpha, b.y[:, g], base)
         if run is not None:
             local[run, joint_sel] = self._from_aligned_g(blended, g)
-        elif len(rows) == self.capacity:
+        elif len(rows) == len(local):
             local[:, joint_sel] = self._from_aligned_g(blended, g)
         else:
             local[rows[:, None], joints[None, :]] = self._from_aligned_g(blended, g)
@@ -735,6 +798,8 @@ class _Batch:
     sl: np.ndarray
     row_run: slice | None  # sc is one run of consecutive rows: gathers become slices
     tdir: np.ndarray
+    weight: np.ndarray  # the slots' fade weights, refreshed in place every tick
+    order: np.ndarray
     plan: LayerPlan
     origin: np.ndarray
     off: np.ndarray
@@ -760,6 +825,26 @@ class _Batch:
     step: np.ndarray | None = None
     smooth: np.ndarray | None = None
     smooth_poly: np.ndarray | None = None
+    chunks: list[_Chunk] | None = None  # for this dt: `step` and `smooth` are sliced
+
+
+# Character rows, their slots' batch (rows counted from the chunk's first), and the slots.
+_Chunk = tuple[slice, _Batch, slice]
+
+# The _Batch fields that hold one entry per slot along their first axis.
+_PER_SLOT = (
+    "sl", "tdir", "weight", "order", "origin", "off", "bias", "tw", "tw_poly", "speed",
+    "keep", "lim", "blend", "m", "y", "hint_pending", "prio_joint", "prio_fo", "prio_zero",
+    "aim", "twist", "step", "smooth", "smooth_poly",
+)  # fmt: skip
+
+
+def _sub_batch(b: _Batch, m0: int, m1: int, row0: int) -> _Batch:
+    """Slots `m0:m1` of `b` as views (writes reach `b`), their rows counted from `row0`."""
+    sc = b.sc[m0:m1] - row0
+    part = {name: getattr(b, name)[m0:m1] for name in _PER_SLOT}
+    plan = layer_plan(sc, part["order"], part["sl"])
+    return replace(b, sc=sc, row_run=_row_run(sc), plan=plan, chunks=None, **part)
 
 
 # Per-30 Hz-frame retention of the smoothing is capped so that a joint always moves on

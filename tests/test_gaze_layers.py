@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from test_gaze_engine import Scene, _point
 
-from gaze import quat
+from gaze import engine, quat
 from gaze.keys import Key
 from gaze.params import ControllerParams
 
@@ -174,6 +174,41 @@ def test_a_character_in_a_batch_of_100_moves_exactly_as_alone() -> None:
         pose_alone = alone.run(1.0)
         assert np.array_equal(pose_alone[0], pose_batch[row])
         assert np.array_equal(alone.rig.world_rot[0], batch.rig.world_rot[row])
+
+
+def test_a_tick_split_over_threads_equals_one_thread(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(engine, "CHUNK_SLOTS", 10)
+    rng = np.random.default_rng(11)
+    scenes = [Scene(n=60, threads=1), Scene(n=60, threads=3)]
+    for scene in scenes:
+        scene.rig.remove_character(17)  # a gap in the rows
+        nod = quat.identity((scene.rig.capacity, len(scene.sk.names)))
+        nod[:, scene.sk.key_joints[Key.HEAD][0]] = quat.from_euler(8.0, 0.0, 0.0)
+        scene.additive = nod
+    for row in range(60):
+        if row == 17:
+            continue
+        seed = int(rng.integers(0, 1000))
+        local = np.random.default_rng(seed)
+        aim = _point(local.uniform(-120, 120), local.uniform(-30, 30), 2.0, 1.6)
+        glance = _point(local.uniform(-90, 90), 0.0, 1.0, 1.6)
+        for scene in scenes:
+            scene.rig.start(row, 0, ControllerParams(), order=0)
+            scene.targets[row, 0] = aim
+            scene.root_pos[row] = (0.3 * row, 0.0, 0.0)
+            if seed % 3 == 0:
+                scene.rig.start(row, 1, ControllerParams(low=Key.NECK), order=1, fade_in=0.3)
+                scene.targets[row, 1] = glance
+            if seed % 5 == 0:
+                scene.is_dir[row, 0] = True
+    poses = [scene.run(0.5) for scene in scenes]
+    chunks = scenes[1].rig._batch.chunks
+    assert chunks is not None and len(chunks) == 3  # the split really happened
+    np.testing.assert_array_equal(poses[1], poses[0])
+    one, three = (scene.rig for scene in scenes)
+    np.testing.assert_array_equal(three.world_rot, one.world_rot)
+    np.testing.assert_array_equal(three.world_pos, one.world_pos)
+    np.testing.assert_array_equal(three.error_deg, one.error_deg)
 
 
 def test_rows_grow_and_are_reused() -> None:
