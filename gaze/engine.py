@@ -618,16 +618,15 @@ class GazeRig:
             idx = (sc, sl)
             prio = self._prio[idx]
             aim_q = quat.conj(quat.mul(self._off[sc, sl, prio], self._bias[sc, sl, prio]))
-            off = quat.component_major(self._off[idx], DTYPE)
-            bias = quat.component_major(self._bias[idx], DTYPE)
+            off, bias = _slots(self._off, sc, sl), _slots(self._bias, sc, sl)
             ident = np.array([0.0, 0.0, 0.0, 1.0], dtype=DTYPE)
-            keep = np.asfortranarray(self._keep[idx])
+            keep, lim, tw = (_slots(a, sc, sl) for a in (self._keep, self._lim, self._tw))
             nb = self._nb
             self._batch = _Batch(
                 unsmoothed={0: not np.any(keep[:, :nb]), nb: not np.any(keep[:, nb:])},
                 has_off=not np.all(off == ident),
                 has_bias=not np.all(bias == ident),
-                twist=np.asfortranarray(twist_bound(self._lim[idx][..., ROLL])),
+                twist=np.asfortranarray(twist_bound(lim[..., ROLL])),
                 sc=sc,
                 sl=sl,
                 row_run=_row_run(sc),
@@ -635,35 +634,40 @@ class GazeRig:
                 weight=np.zeros(len(sc), dtype=DTYPE),
                 order=self._order[idx],
                 plan=layer_plan(sc, self._order[idx], sl),
-                origin=quat.component_major(self._origin[idx], DTYPE),
+                origin=_slots(self._origin, sc, sl),
                 off=off,
                 bias=bias,
-                tw=np.asfortranarray(self._tw[idx]),
-                tw_poly=quat.slerp_poly(self._tw[idx]),
-                speed=np.asfortranarray(self._speed[idx]),
+                tw=tw,
+                tw_poly=quat.slerp_poly(tw),
+                speed=_slots(self._speed, sc, sl),
                 keep=keep,
-                lim=quat.component_major(self._lim[idx], DTYPE),
-                blend=np.asfortranarray(self._blend[idx]),
-                m=quat.component_major(self._m[idx], DTYPE),
-                y=quat.component_major(self._y[idx], DTYPE),
+                lim=lim,
+                blend=_slots(self._blend, sc, sl),
+                m=_slots(self._m, sc, sl),
+                y=_slots(self._y, sc, sl),
                 hint_pending=self._hint_pending[idx],
-                prio_joint=self._gj[prio],
-                prio_fo=quat.component_major(self._fo[prio]),
-                prio_zero=quat.conj(self._zj[prio].astype(np.float64)),
-                aim=quat.component_major(aim_q),
+                prio_flat=self._gj[prio] * self.capacity + sc,
+                prio_vectors=self._prio_vectors(prio, aim_q),
             )
         return self._batch
+
+    def _prio_vectors(self, prio: np.ndarray, aim_q: np.ndarray) -> np.ndarray:
+        """`(M, 2, 3)`: each slot's aim direction and ray origin in its priority joint's frame
+        (the rest rotation folded in), so `_measure` needs one rotation per slot."""
+        to_joint = quat.conj(self._zj[prio].astype(np.float64))
+        vectors = np.empty((len(prio), 2, 3))
+        vectors[:, 0] = quat.rotate(to_joint, quat.forward(aim_q))
+        vectors[:, 1] = quat.rotate(to_joint, self._fo[prio])
+        return quat.component_major(vectors, DTYPE)
 
     def _flush(self) -> None:
         """Write the compiled motion state back to the per-slot arrays and drop the batch."""
         b = self._batch
         if b is None:
             return
-        idx = (b.sc, b.sl)
-        self._m[idx] = b.m
-        self._y[idx] = b.y
-        self._speed[idx] = b.speed
-        self._hint_pending[idx] = b.hint_pending
+        for name in ("_m", "_y", "_speed"):
+            _set_slots(getattr(self, name), b.sc, b.sl, getattr(b, name[1:]))
+        self._hint_pending[b.sc, b.sl] = b.hint_pending
         self._batch = None
 
     def _solve(
@@ -768,21 +772,19 @@ class GazeRig:
         self.acquired[~self.active] = False
         if len(b.sc) == 0:
             return
-        # In float64: an arccos near 1 in float32 would blur small errors to a few 0.01 deg.
-        rot = quat.component_major(self.world_rot[b.sc, b.prio_joint])
-        if not self._aligned_rest:
-            rot = quat.mul(rot, b.prio_zero)
-        direction = quat.forward(quat.mul(rot, b.aim))
-        origin = quat.rotate(rot, b.prio_fo)
-        origin += self.world_pos[b.sc, b.prio_joint]
-        to_target = world_t.astype(np.float64) - origin
+        flat = self.world_rot.T.reshape(4, -1)  # (4, J C), a view of the storage order
+        rot = np.take(flat, b.prio_flat, axis=1).T
+        pos = np.take(self.world_pos.T.reshape(3, -1), b.prio_flat, axis=1).T
+        turned = quat.rotate(rot[:, None, :], b.prio_vectors)
+        to_target = world_t - pos
+        to_target -= turned[:, 1]
         if b.tdir.any():
             to_target = np.where(b.tdir[:, None], world_t, to_target)
-        tx, ty, tz = to_target[:, 0], to_target[:, 1], to_target[:, 2]
-        dist = np.sqrt(tx * tx + ty * ty + tz * tz)
-        along = direction[:, 0] * tx + direction[:, 1] * ty + direction[:, 2] * tz
-        cos = along / np.maximum(dist, quat.EPS)
-        err = np.where(dist < 1e-6, 0.0, np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+        # atan2(|d x t|, d.t) keeps small errors exact in float32, where arccos would not.
+        sine = np.sqrt(_norm2(quat.cross(turned[:, 0], to_target)))
+        along = np.einsum("...i,...i->...", turned[:, 0], to_target)
+        err = np.degrees(np.arctan2(sine, along))
+        err[_norm2(to_target) < 1e-12] = 0.0
         self.error_deg[b.sc, b.sl] = err
         self.acquired[b.sc, b.sl] = err <= defaults.ACQUIRED_DEG
 
@@ -813,10 +815,8 @@ class _Batch:
     m: np.ndarray
     y: np.ndarray
     hint_pending: np.ndarray
-    prio_joint: np.ndarray
-    prio_fo: np.ndarray  # float64, like prio_zero and aim: for _measure only
-    prio_zero: np.ndarray
-    aim: np.ndarray
+    prio_flat: np.ndarray  # priority joint * capacity + row: the index into world arrays' .T
+    prio_vectors: np.ndarray
     unsmoothed: dict[int, bool]  # by the first gaze joint of a phase: no smoothing anywhere
     has_off: bool
     has_bias: bool
@@ -834,8 +834,8 @@ _Chunk = tuple[slice, _Batch, slice]
 # The _Batch fields that hold one entry per slot along their first axis.
 _PER_SLOT = (
     "sl", "tdir", "weight", "order", "origin", "off", "bias", "tw", "tw_poly", "speed",
-    "keep", "lim", "blend", "m", "y", "hint_pending", "prio_joint", "prio_fo", "prio_zero",
-    "aim", "twist", "step", "smooth", "smooth_poly",
+    "keep", "lim", "blend", "m", "y", "hint_pending", "prio_flat", "prio_vectors", "twist",
+    "step", "smooth", "smooth_poly",
 )  # fmt: skip
 
 
@@ -850,6 +850,25 @@ def _sub_batch(b: _Batch, m0: int, m1: int, row0: int) -> _Batch:
 # Per-30 Hz-frame retention of the smoothing is capped so that a joint always moves on
 # (SmartBody's 0.01 per-frame floor, made independent of the frame rate).
 MAX_KEEP = 0.99
+
+
+def _slots(a: np.ndarray, rows: np.ndarray, layers: np.ndarray) -> np.ndarray:
+    """`a[rows, layers]` `(M, ...)` for a per-slot array `a` `(C, L, ...)` in Fortran order,
+    gathered straight into Fortran order (a plain gather comes back in C order)."""
+    t = a.T  # (..., L, C), C order
+    return np.take(t.reshape(*t.shape[:-2], -1), layers * a.shape[0] + rows, axis=-1).T
+
+
+def _norm2(v: np.ndarray) -> np.ndarray:
+    """Squared lengths `(...)` of vectors `(..., 3)`."""
+    return np.einsum("...i,...i->...", v, v)
+
+
+def _set_slots(a: np.ndarray, rows: np.ndarray, layers: np.ndarray, values: np.ndarray) -> None:
+    """`a[rows, layers] = values`, the inverse of `_slots`, written in Fortran order."""
+    flat = a.T.view()
+    flat.shape = (*flat.shape[:-2], -1)  # raises rather than copy: the write must reach `a`
+    flat[..., layers * a.shape[0] + rows] = values.T
 
 
 def _row_run(rows: np.ndarray) -> slice | None:
