@@ -214,6 +214,9 @@ class GazeRig:
             "_lim": np.zeros((capacity, nl, ng, 4), dtype=DTYPE),
             "_bias": quat.identity((capacity, nl, ng), DTYPE),
             "_off": quat.identity((capacity, nl, ng), DTYPE),
+            "_tw_poly": np.zeros((capacity, nl, ng, 4), dtype=DTYPE),
+            "_twist": np.zeros((capacity, nl, ng, 2), dtype=DTYPE),
+            "_pvec": np.zeros((capacity, nl, 2, 3), dtype=DTYPE),
             "_origin": np.zeros((capacity, nl, ng, 3), dtype=DTYPE),
             "_m": quat.identity((capacity, nl, ng), DTYPE),
             "_y": quat.identity((capacity, nl, ng), DTYPE),
@@ -442,9 +445,21 @@ class GazeRig:
             bias[g] = quat.power(bq, 1.0 / self._serial[g])
             if in_range[g] and (o.keys is None or k in o.keys):
                 off[g] = offset_q
+        aim_q = quat.conj(quat.mul(off[prio], bias[prio]))
+        to_joint = quat.conj(self._zj[prio].astype(np.float64))
         return {
             "_blend": np.where(in_range, blend, 0.0),
             "_tw": weights,
+            "_tw_poly": quat.slerp_poly(weights),
+            "_twist": twist_bound(lim[:, ROLL]),
+            # The aim direction and ray origin in the priority joint's frame (rest rotation
+            # folded in): `_measure` then needs one rotation per slot.
+            "_pvec": np.stack(
+                (
+                    quat.rotate(to_joint, quat.forward(aim_q)),
+                    quat.rotate(to_joint, self._fo[prio].astype(np.float64)),
+                )
+            ),
             "_speed": speed,
             "_keep": np.minimum(smooth, MAX_KEEP),
             "_lim": lim,
@@ -616,17 +631,16 @@ class GazeRig:
         if self._batch is None:
             sc, sl = np.nonzero(self.active)
             idx = (sc, sl)
-            prio = self._prio[idx]
-            aim_q = quat.conj(quat.mul(self._off[sc, sl, prio], self._bias[sc, sl, prio]))
             off, bias = _slots(self._off, sc, sl), _slots(self._bias, sc, sl)
             ident = np.array([0.0, 0.0, 0.0, 1.0], dtype=DTYPE)
             keep, lim, tw = (_slots(a, sc, sl) for a in (self._keep, self._lim, self._tw))
+            joint = self._gj[self._prio[idx]]
             nb = self._nb
             self._batch = _Batch(
                 unsmoothed={0: not np.any(keep[:, :nb]), nb: not np.any(keep[:, nb:])},
                 has_off=not np.all(off == ident),
                 has_bias=not np.all(bias == ident),
-                twist=np.asfortranarray(twist_bound(lim[..., ROLL])),
+                twist=_slots(self._twist, sc, sl),
                 sc=sc,
                 sl=sl,
                 row_run=_row_run(sc),
@@ -638,7 +652,7 @@ class GazeRig:
                 off=off,
                 bias=bias,
                 tw=tw,
-                tw_poly=quat.slerp_poly(tw),
+                tw_poly=_slots(self._tw_poly, sc, sl),
                 speed=_slots(self._speed, sc, sl),
                 keep=keep,
                 lim=lim,
@@ -646,19 +660,10 @@ class GazeRig:
                 m=_slots(self._m, sc, sl),
                 y=_slots(self._y, sc, sl),
                 hint_pending=self._hint_pending[idx],
-                prio_flat=self._gj[prio] * self.capacity + sc,
-                prio_vectors=self._prio_vectors(prio, aim_q),
+                prio_flat=joint * self.capacity + sc,
+                prio_vectors=_slots(self._pvec, sc, sl),
             )
         return self._batch
-
-    def _prio_vectors(self, prio: np.ndarray, aim_q: np.ndarray) -> np.ndarray:
-        """`(M, 2, 3)`: each slot's aim direction and ray origin in its priority joint's frame
-        (the rest rotation folded in), so `_measure` needs one rotation per slot."""
-        to_joint = quat.conj(self._zj[prio].astype(np.float64))
-        vectors = np.empty((len(prio), 2, 3))
-        vectors[:, 0] = quat.rotate(to_joint, quat.forward(aim_q))
-        vectors[:, 1] = quat.rotate(to_joint, self._fo[prio])
-        return quat.component_major(vectors, DTYPE)
 
     def _flush(self) -> None:
         """Write the compiled motion state back to the per-slot arrays and drop the batch."""

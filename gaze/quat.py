@@ -88,35 +88,31 @@ def normalize(q: ArrayLike) -> Array:
     return out
 
 
+# The Hamilton product as a matrix on b: component i of a * b is the sum over j of
+# _H_SIGN[i, j] * a[_H_INDEX[i, j]] * b[j] (x = aw bx - az by + ay bz + ax bw, and so on).
+_H_INDEX = np.array([[3, 2, 1, 0], [2, 3, 0, 1], [1, 0, 3, 2], [0, 1, 2, 3]])
+_H_SIGN = np.array([[1, -1, 1, 1], [1, 1, -1, 1], [-1, 1, 1, 1], [-1, -1, -1, 1]], dtype=float)
+
+
 def mul(a: ArrayLike, b: ArrayLike, out: Array | None = None) -> Array:
     """Hamilton product `a * b` `(..., 4)`: rotate by b, then by a.
 
     `out`, when given, receives the product (it must not overlap `a` or `b`) and is returned.
+    Four numpy calls whatever the batch (a's signed matrix gathered, its products with b, one
+    sum over j in order), where writing out the 16 products costs 28: small batches, such as
+    forward kinematics' one joint per level, are dominated by the calls.
     """
     a = _arr(a)
     b = _arr(b)
-    ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
-    bx, by, bz, bw = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    dtype = _dtype(a, b)
+    a, b = a.astype(dtype, copy=False), b.astype(dtype, copy=False)
+    shape = a.shape if a.shape == b.shape else np.broadcast_shapes(a.shape, b.shape)
     if out is None:
-        out = empty(np.broadcast_shapes(a.shape[:-1], b.shape[:-1]), dtype=_dtype(a, b))
-    # Each component summed in place into the output: fewer temporaries, same rounding.
-    x, y, z, w = out[..., 0], out[..., 1], out[..., 2], out[..., 3]
-    np.multiply(aw, bx, out=x)
-    x += ax * bw
-    x += ay * bz
-    x -= az * by
-    np.multiply(aw, by, out=y)
-    y -= ax * bz
-    y += ay * bw
-    y += az * bx
-    np.multiply(aw, bz, out=z)
-    z += ax * by
-    z -= ay * bx
-    z += az * bw
-    np.multiply(aw, bw, out=w)
-    w -= ax * bx
-    w -= ay * by
-    w -= az * bz
+        out = empty(shape[:-1], dtype=dtype)
+    terms = (a if a.shape == shape else np.broadcast_to(a, shape)).T[_H_INDEX]
+    terms *= _H_SIGN.astype(dtype).reshape(4, 4, *(1,) * (len(shape) - 1))
+    terms *= (b if b.shape == shape else np.broadcast_to(b, shape)).T[None]
+    np.add.reduce(terms, axis=1, out=out.T)
     return out
 
 
