@@ -10,6 +10,8 @@ precision, docs/gaze.md), so that no kernel silently doubles the engine's memory
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -104,16 +106,23 @@ def mul(a: ArrayLike, b: ArrayLike, out: Array | None = None) -> Array:
     """
     a = _arr(a)
     b = _arr(b)
-    dtype = _dtype(a, b)
-    a, b = a.astype(dtype, copy=False), b.astype(dtype, copy=False)
+    if a.dtype != b.dtype:
+        dtype = _dtype(a, b)
+        a, b = a.astype(dtype), b.astype(dtype)
     shape = a.shape if a.shape == b.shape else np.broadcast_shapes(a.shape, b.shape)
     if out is None:
-        out = empty(shape[:-1], dtype=dtype)
+        out = empty(shape[:-1], dtype=a.dtype)
     terms = (a if a.shape == shape else np.broadcast_to(a, shape)).T[_H_INDEX]
-    terms *= _H_SIGN.astype(dtype).reshape(4, 4, *(1,) * (len(shape) - 1))
+    terms *= _h_sign(a.dtype, len(shape) - 1)
     terms *= (b if b.shape == shape else np.broadcast_to(b, shape)).T[None]
     np.add.reduce(terms, axis=1, out=out.T)
     return out
+
+
+@functools.cache
+def _h_sign(dtype: np.dtype, batch_dims: int) -> Array:
+    """`_H_SIGN` as `dtype`, shaped to broadcast over `batch_dims` trailing batch axes."""
+    return _H_SIGN.astype(dtype).reshape(4, 4, *(1,) * batch_dims)
 
 
 def dot(a: ArrayLike, b: ArrayLike) -> Array:
