@@ -35,7 +35,7 @@ from gaze.limits import ROLL, twist_bound
 from gaze.motion import pursue, smoothing_step, step_bound, weighted_goal
 from gaze.params import ControllerParams
 from gaze.skeleton import Skeleton, cheap_index, forward_kinematics
-from gaze.solver import aim
+from gaze.solver import aim, aim_from_centre
 from gaze.timing import hint_head_speed
 
 # Direction targets are aimed at as points this far away (meters).
@@ -57,7 +57,7 @@ Z_AXIS = np.array([0.0, 0.0, 1.0])
 
 
 def _check_finite(name: str, value: np.ndarray) -> None:
-    if not np.all(np.isfinite(value)):
+    if not np.isfinite(value).all():
         raise ValueError(f"{name} contains non-finite values (NaN or infinity); expected finite")
 
 
@@ -530,7 +530,7 @@ class GazeRig:
             norm = np.sqrt(np.sum(world_t * world_t, axis=-1, keepdims=True))
             far = world_t * (FAR / np.maximum(norm, quat.EPS))
             world_t = np.where(tdir[:, None], far, world_t)
-        if np.any(batch.hint_pending):
+        if batch.hint_pending.any():
             self._apply_time_hints(batch, world_t)
 
         if batch.dt != dt:
@@ -608,7 +608,7 @@ class GazeRig:
         """Carry last tick's pose along with characters whose root moved (or who are new), so
         the body solves against where the character is now."""
         moved = np.flatnonzero(
-            np.any(root_pos != self._root_pos, axis=1) | np.any(root_rot != self._root_rot, axis=1)
+            (root_pos != self._root_pos).any(axis=1) | (root_rot != self._root_rot).any(axis=1)
         )
         if len(moved) == 0:
             return
@@ -696,10 +696,11 @@ class GazeRig:
         if not self._aligned_rest:
             parent_rot = quat.mul(parent_rot, quat.conj(self._zp[g]))
         rel = world_t[:, None, :] - centre
-        if np.any(b.tdir):
+        if b.tdir.any():
             rel = np.where(b.tdir[:, None, None], world_t[:, None, :], rel)
         local_t = quat.rotate_inv(parent_rot, rel)
-        ray = aim(local_t, b.origin[:, g])
+        # The eyes' rays start at their centres (their origin offset is always zero).
+        ray = aim(local_t, b.origin[:, g]) if g.start == 0 else aim_from_centre(local_t)
         off = b.off[:, g] if b.has_off else None
         bias = b.bias[:, g] if b.has_bias else None
         goal = weighted_goal(

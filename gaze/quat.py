@@ -85,7 +85,7 @@ def normalize(q: ArrayLike) -> Array:
     n = np.sqrt(dot(q, q))[..., None]
     out = q / np.maximum(n, EPS)
     zero = n[..., 0] <= EPS
-    if np.any(zero):
+    if zero.any():
         out[zero] = (0.0, 0.0, 0.0, 1.0)
     return out
 
@@ -438,7 +438,7 @@ def between_unit(ux: Array, uy: Array, uz: Array, vx: Array, vy: Array, vz: Arra
     np.multiply(n2, k, out=w)
     w *= 0.5
     opposite = n2 < 2e-9
-    if np.any(opposite):
+    if opposite.any():
         u = np.stack((ux, uy, uz), axis=-1)
         v = np.stack((vx, vy, vz), axis=-1)
         q[opposite] = between(u[opposite], v[opposite])

@@ -64,3 +64,43 @@ def aim(target: Array, origin: Array) -> Array:
         for v, u in ((vx, ux), (vy, uy), (vz, uz)):
             v.ravel(order="F")[close] = u.ravel(order="F")[close]
     return quat.between_unit(ux, uy, uz, vx, vy, vz)
+
+
+def aim_from_centre(target: Array) -> Array:
+    """`aim(target, 0)` `(..., 4)` for a ray that starts at the joint centre (the eyes): the
+    shortest arc from +Z to the target's direction, in a third of the calls.
+
+    With v the unit direction, the arc (+Z x v, 1 + v_z) normalized is (-v_y, v_x, 0, 1 + v_z)
+    over |(+Z) + v|; 1 + v_z is taken as |(+Z) + v|^2 / 2, as in `quat.between_unit`, and a
+    target exactly behind turns about +Y, as `quat.between` does.
+    """
+    tx, ty, tz = target[..., 0], target[..., 1], target[..., 2]
+    d2 = tx * tx
+    d2 += ty * ty
+    d2 += tz * tz
+    inv_d = np.sqrt(d2)
+    close = inv_d <= MIN_DISTANCE
+    np.maximum(inv_d, EPS, out=inv_d)
+    np.divide(1.0, inv_d, out=inv_d)
+    vx, vy = tx * inv_d, ty * inv_d
+    up = tz * inv_d
+    up += 1.0  # 1 + v_z, the sum's z
+    n2 = vx * vx
+    n2 += vy * vy
+    n2 += up * up
+    q = quat.empty(np.shape(n2), dtype=n2.dtype)
+    k = np.maximum(n2, EPS)
+    np.sqrt(k, out=k)
+    np.divide(1.0, k, out=k)
+    np.multiply(vy, k, out=q[..., 0])
+    np.negative(q[..., 0], out=q[..., 0])
+    np.multiply(vx, k, out=q[..., 1])
+    q[..., 2] = 0.0
+    np.multiply(n2, k, out=q[..., 3])
+    q[..., 3] *= 0.5
+    if close.any():  # no direction: aim ahead
+        q[close] = (0.0, 0.0, 0.0, 1.0)
+    behind = n2 < 2e-9
+    if behind.any():
+        q[behind & ~close] = (0.0, 1.0, 0.0, 0.0)
+    return q

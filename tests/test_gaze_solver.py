@@ -7,7 +7,7 @@ from scipy.spatial.transform import Rotation
 
 from gaze import quat
 from gaze.limits import clamp, closest_on_ellipse, swing_twist
-from gaze.solver import aim
+from gaze.solver import aim, aim_from_centre
 
 Z = np.array([0.0, 0.0, 1.0])
 
@@ -78,3 +78,16 @@ def test_clamp_matches_a_brute_force_nearest_point() -> None:
         axis=1,
     )
     assert np.all(np.hypot(cx - x, cy - y)[outside] <= brute[outside] + 1e-9)
+
+
+def test_the_eyes_aim_from_their_centre_as_the_general_solve_does() -> None:
+    rng = np.random.default_rng(5)
+    target = rng.normal(size=(400, 2, 3))
+    target[0, 0] = 0.0  # at the centre: aim ahead
+    target[1, 1] = (0.0, 0.0, -2.0)  # exactly behind: turn about +Y
+    target[2, 0] = (1e-12, 0.0, -1.0)  # all but behind
+    got = aim_from_centre(target)
+    want = aim(target, np.zeros_like(target))
+    assert np.all(quat.angle_between(got, want) < 1e-12)
+    np.testing.assert_allclose(quat.dot(got, got), 1.0, atol=1e-12)
+    np.testing.assert_array_equal(got[1, 1], [0.0, 1.0, 0.0, 0.0])
