@@ -141,7 +141,9 @@ def clamp(q: Array, limits: Array, bound: Array | None = None) -> Array:
     if len(check) == 0:
         return q
     # q is this call's own array: the checked rows go back into it.
-    limits = np.broadcast_to(limits, q.shape)
-    bound = np.broadcast_to(bound, (*q.shape[:-1], 2))
+    if limits.shape != q.shape:  # (np.broadcast_to costs as much as a dozen array passes)
+        limits = np.broadcast_to(limits, q.shape)
+    if bound.shape[:-1] != q.shape[:-1]:
+        bound = np.broadcast_to(bound, (*q.shape[:-1], 2))
     rows = _clamp_rows(quat.rows(q, check), quat.rows(limits, check), quat.rows(bound, check))
     return quat.set_rows(q, check, rows)
