@@ -64,7 +64,7 @@ def read_gaze(
             f"{attrs.what}: sbm:fade-in and sbm:fade-out cannot both be given; neither is used",
         )
         fade_in = fade_out = None
-    direction, angle, roll = _offset(attrs)
+    direction, angle, roll, offset_given = _offset(attrs)
     return GazeSpec(
         target=target,
         low=low,
@@ -78,6 +78,7 @@ def read_gaze(
         offset_direction=direction,
         offset_angle=angle,
         offset_roll=roll,
+        offset_given=offset_given,
         fade_in=fade_in,
         fade_out=fade_out,
         handle=handle or None,
@@ -180,15 +181,20 @@ def _smoothing(attrs: Attrs) -> dict[KeyName, float]:
     return out
 
 
-def _offset(attrs: Attrs) -> tuple[float, float, float]:
+def _offset(attrs: Attrs) -> tuple[float, float, float, bool]:
+    """(direction, angle, roll, given): given when the element sets an offset at all, an
+    explicit NONE or an angle of 0 included (they clear a handled gaze's offset)."""
     direction = angle = roll = 0.0
+    given = False
     raw_dir = attrs.text("offsetDirection")
     if raw_dir is not None and raw_dir.strip().upper() == "NONE":
         attrs.ignore("offsetAngle")
+        given = True
     elif raw_dir is not None:
         try:
             direction = parse_direction(raw_dir)
             angle = attrs.number("offsetAngle") or 0.0
+            given = True
         except ValueError as exc:
             attrs.warn(PARSING_FAILURE, f"{attrs.what}: offsetDirection: {exc}; no offset used")
             attrs.ignore("offsetAngle")
@@ -196,6 +202,7 @@ def _offset(attrs: Attrs) -> tuple[float, float, float]:
         # BML 1.0's offsetDirection defaults to RIGHT (RAGE BMLGaze.cs).
         direction = 90.0
         angle = attrs.number("offsetAngle") or 0.0
+        given = True
     raw_sbm = attrs.text("direction")
     if raw_sbm is not None:
         try:
@@ -203,6 +210,7 @@ def _offset(attrs: Attrs) -> tuple[float, float, float]:
             value = attrs.number("angle")
             angle = SBM_DEFAULT_ANGLE if value is None else value
             roll = attrs.number("sbm:roll") or 0.0
+            given = True
         except ValueError as exc:
             attrs.warn(PARSING_FAILURE, f"{attrs.what}: direction: {exc}; no offset used")
             attrs.ignore("angle", "sbm:roll")
@@ -214,7 +222,7 @@ def _offset(attrs: Attrs) -> tuple[float, float, float]:
                     CUSTOM_ATTRIBUTE_NOT_SUPPORTED,
                     f"{attrs.what}: {name} is only used together with direction; ignored",
                 )
-    return direction, angle, roll
+    return direction, angle, roll, given
 
 
 def _key_elements(element: etree._Element, what: str, warn: Warn) -> dict[KeyName, KeySettings]:

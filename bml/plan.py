@@ -61,6 +61,7 @@ class GazeSpec(_Frozen):
     offset_direction: float = 0.0
     offset_angle: float = 0.0
     offset_roll: float = 0.0
+    offset_given: bool = False  # the element set an offset, NONE or 0 included
     fade_in: float | None = None
     fade_out: float | None = None
     handle: str | None = None

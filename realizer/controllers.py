@@ -45,8 +45,9 @@ def offset_of(spec: GazeSpec) -> Offset:
 
 
 def has_offset(spec: GazeSpec) -> bool:
-    """Whether the spec names an offset at all (a handle keeps its offset otherwise)."""
-    return bool(spec.offset_angle or spec.offset_roll)
+    """Whether the spec sets an offset at all, an angle of 0 included (which clears it); a
+    handle keeps its offset otherwise."""
+    return spec.offset_given or bool(spec.offset_angle or spec.offset_roll)
 
 
 def retarget_params(current: ControllerParams, spec: GazeSpec) -> ControllerParams:

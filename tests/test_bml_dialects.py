@@ -143,6 +143,20 @@ def test_offsets_map_onto_polar_degrees(attrs: str, expected) -> None:
     assert block.warnings == []
 
 
+@pytest.mark.parametrize(
+    ("attrs", "given"),
+    [
+        ('offsetAngle="0"', True),
+        ('offsetDirection="NONE"', True),
+        ('offsetDirection="UP" offsetAngle="0"', True),
+        ('sbm:handle="h"', False),
+    ],
+)
+def test_an_offset_set_to_nothing_is_still_given(attrs: str, given: bool) -> None:
+    spec, _ = one_gaze(attrs)
+    assert spec.offset_angle == 0 and spec.offset_given is given
+
+
 def test_unknown_direction_warns_naming_the_attribute() -> None:
     spec, block = one_gaze('offsetDirection="SIDEWAYS" offsetAngle="10"')
     assert spec.offset_angle == 0

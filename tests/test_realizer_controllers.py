@@ -68,6 +68,8 @@ def test_a_handle_retarget_keeps_range_and_offset_unless_given():
     assert (again.head_speed, again.eye_speed) == (100.0, 300.0)
     moved = retarget_params(first, GazeSpec(target=None, offset_direction=0.0, offset_angle=5.0))
     assert moved.offset == Offset(direction=0.0, angle=5.0)
+    cleared = retarget_params(first, GazeSpec(target=None, offset_angle=0.0, offset_given=True))
+    assert cleared.offset == Offset()
 
 
 def test_covers_needs_the_whole_range_at_full_blend():
