@@ -67,7 +67,10 @@ def closest_on_ellipse(x: Array, y: Array, a: Array, b: Array) -> tuple[Array, A
         vv *= q
         uu += vv
         uu *= 2.0  # -f'
-        t += np.where(uu > 0.0, f / np.maximum(uu, EPS), 0.0)
+        # -f' is 0 only at the centre (inside, so never taken): the floor keeps it finite.
+        np.maximum(uu, EPS, out=uu)
+        f /= uu
+        t += f
     return a2 * x / (t + a2), b2 * y / (t + b2)
 
 
@@ -100,9 +103,12 @@ def _clamp_rows(q: Array, limits: Array, bound: Array) -> Array:
     """`clamp` of rows `q` `(n, 4)` with w >= 0, `limits` `(n, 4)`, `bound` `(n, 2)`."""
     x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
     n = np.sqrt(z * z + w * w)
-    has_twist = n > EPS
-    tz = np.where(has_twist, z / np.maximum(n, EPS), 0.0)
-    tw = np.where(has_twist, w / np.maximum(n, EPS), 1.0)
+    inv = np.maximum(n, EPS)
+    np.divide(1.0, inv, out=inv)
+    tz, tw = z * inv, w * inv
+    flat = n <= EPS  # a half turn of pure swing: no twist axis, the identity twist
+    if flat.any():
+        tz[flat], tw[flat] = 0.0, 1.0
     # With tw >= 0 the twist's half angle grows with |tz|: compare sines, no angles needed.
     sin_r, cos_r = bound[:, 0], bound[:, 1]
     twist_over = np.abs(tz) > sin_r
