@@ -41,3 +41,10 @@ BLEND: dict[Key, float] = {k: 1.0 for k in Key}
 # Within this angle a controller counts as having acquired its target (BML `ready` feedback).
 # Source: design choice of this project (SmartBody reports no acquisition).
 ACQUIRED_DEG = 1.0
+
+# A running controller whose gaze direction has turned slower than SETTLED_DEG_PER_S for
+# SETTLED_SECONDS, fully faded in, has stopped: if it has not acquired its target, its limits
+# hold it short (BML `ready` then). Source: design choice of this project; the rate is far
+# below any head or eye movement, and the hold outlasts the instant a chasing gaze reverses.
+SETTLED_DEG_PER_S = 1.0
+SETTLED_SECONDS = 0.1

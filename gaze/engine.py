@@ -196,6 +196,9 @@ class GazeRig:
             "weight": np.zeros((capacity, nl)),
             "error_deg": np.zeros((capacity, nl)),
             "acquired": np.zeros((capacity, nl), dtype=bool),
+            "settled": np.zeros((capacity, nl), dtype=bool),
+            "_still_for": np.zeros((capacity, nl)),
+            "_gaze_dir": np.zeros((capacity, nl, 3), dtype=DTYPE),
             "_root_pos": np.zeros((capacity, 3), dtype=DTYPE),
             "_root_rot": quat.identity(capacity, DTYPE),
             "world_pos": zp.copy(),
@@ -253,6 +256,7 @@ class GazeRig:
         self.weight[row] = 0.0
         self.error_deg[row] = 0.0
         self.acquired[row] = False
+        self.settled[row] = False
         self._hint_pending[row] = False
         self._local[row] = self.skeleton.rest
         self.world_pos[row] = self._zero_pos
@@ -328,6 +332,9 @@ class GazeRig:
         self.active[row, layer] = True
         self.error_deg[row, layer] = 180.0
         self.acquired[row, layer] = False
+        self.settled[row, layer] = False
+        self._still_for[row, layer] = 0.0
+        self._gaze_dir[row, layer] = 0.0  # no direction yet: the first tick is never still
 
     def update(self, row: int, layer: int, params: ControllerParams) -> None:
         """Change the parameters of a running slot, keeping its motion state.
@@ -340,6 +347,7 @@ class GazeRig:
         self._flush()
         old = self._params[(row, layer)]
         self._configure(row, layer, params)
+        self._still_for[row, layer] = 0.0  # a new shift: it must stop again to settle
         added = (self._in_range(params)) & ~self._in_range(old)
         if np.any(added):
             current = self._aligned_current(row)
@@ -366,6 +374,7 @@ class GazeRig:
         self.active[row, layer] = False
         self.weight[row, layer] = 0.0
         self.acquired[row, layer] = False
+        self.settled[row, layer] = False
         self._hint_pending[row, layer] = False
         self._params.pop((row, layer), None)
 
@@ -551,7 +560,7 @@ class GazeRig:
                 world_pos[rows], world_rot[rows] = pos, rot
         self._local = local
         self.world_pos, self.world_rot = world_pos, world_rot
-        self._measure(batch, world_t)
+        self._measure(batch, world_t, dt)
         return local.astype(np.float64)
 
     def _advance(self, chunk: _Chunk, frame: tuple[Any, ...]) -> tuple[np.ndarray, np.ndarray]:
@@ -772,10 +781,11 @@ class GazeRig:
         b.dt = 0.0
         b.hint_pending[pend] = False
 
-    def _measure(self, b: _Batch, world_t: np.ndarray) -> None:
-        """error_deg and acquired of the active slots, from this tick's final pose."""
+    def _measure(self, b: _Batch, world_t: np.ndarray, dt: float) -> None:
+        """error_deg, acquired and settled of the active slots, from this tick's final pose."""
         self.error_deg[~self.active] = 0.0
         self.acquired[~self.active] = False
+        self.settled[~self.active] = False
         if len(b.sc) == 0:
             return
         flat = self.world_rot.T.reshape(4, -1)  # (4, J C), a view of the storage order
@@ -792,7 +802,17 @@ class GazeRig:
         err = np.degrees(np.arctan2(sine, along))
         err[_norm2(to_target) < 1e-12] = 0.0
         self.error_deg[b.sc, b.sl] = err
-        self.acquired[b.sc, b.sl] = err <= defaults.ACQUIRED_DEG
+        acquired = err <= defaults.ACQUIRED_DEG
+        self.acquired[b.sc, b.sl] = acquired
+        # Settled: the gaze direction has all but stopped turning (its chord this tick is the
+        # angle turned) for a while, the slot fully faded in.
+        chord = turned[:, 0] - _slots(self._gaze_dir, b.sc, b.sl)
+        still = _norm2(chord) <= (math.radians(defaults.SETTLED_DEG_PER_S) * dt) ** 2
+        still &= b.weight >= 1.0
+        still_for = np.where(still, self._still_for[b.sc, b.sl] + dt, 0.0)
+        self._still_for[b.sc, b.sl] = still_for
+        _set_slots(self._gaze_dir, b.sc, b.sl, turned[:, 0])
+        self.settled[b.sc, b.sl] = (still_for >= defaults.SETTLED_SECONDS - 1e-9) & ~acquired
 
 
 @dataclass

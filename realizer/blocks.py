@@ -164,7 +164,7 @@ class Director:
             for name, local in behaviour.sync.items():
                 last = max(last, local)
                 if behaviour.kind == "gaze" and name == "ready":
-                    continue  # reported when the gaze acquires its target, or at relax
+                    continue  # reported on acquisition or stopping short, or at relax
                 self._events.push(
                     due_tick(tick, local, self._rate), RANK_SYNC, "sync", (brun, name)
                 )

@@ -457,11 +457,13 @@ class World:
             group.step(dt, self.time, aims, is_direction)
 
     def _report_acquired(self, out: list[Feedback]) -> None:
+        """`ready` for the gazes whose shift is complete: on target, or stopped short of it by
+        their joint limits (GazeRig.settled)."""
         for group in self._groups:
             if not group.awaiting.any():
                 continue
-            acquired = np.asarray(group.rig.acquired, dtype=bool)
-            for row, layer in np.argwhere(group.awaiting & acquired):
+            done = np.asarray(group.rig.acquired | group.rig.settled, dtype=bool)
+            for row, layer in np.argwhere(group.awaiting & done):
                 group.awaiting[row, layer] = False
                 char = self._by_row[(group.source, int(row))]
                 slot = char.slots.get(int(layer))

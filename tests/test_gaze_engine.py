@@ -403,3 +403,30 @@ def test_a_new_character_placed_away_from_the_origin_gazes_from_its_place() -> N
     scene.targets[0, 0] = scene.root_pos[0] + _point(0, 0, 2.0, 1.607)
     scene.step(1.0 / 60.0)
     assert np.all(scene.eye_errors() < 0.5)  # no tick spent aiming from the origin
+
+
+def test_settled_marks_a_gaze_its_limits_stop_short_and_only_that() -> None:
+    reach, behind, chase = Scene(), Scene(), Scene()
+    for scene in (reach, behind):
+        scene.rig.start(0, 0, ControllerParams(low=Key.NECK), order=0)
+    slow = ControllerParams(low=Key.NECK, head_speed=30.0, eye_speed=30.0)
+    chase.rig.start(0, 0, slow, order=0)
+    reach.targets[0, 0] = _point(30.0, 10.0, 2.0, 1.6)
+    behind.targets[0, 0] = _point(179.0, 0.0, 2.0, 1.6)  # far past the neck's and eyes' limits
+    settled_at = None
+    chasing = 0
+    for tick in range(120):
+        # Swinging 40 degrees either way at up to 250 deg/s: chased, reversing, seldom caught.
+        chase.targets[0, 0] = _point(40.0 * math.cos(2 * math.pi * tick / 60), 0.0, 2.0, 1.6)
+        for scene in (reach, behind, chase):
+            scene.step(1.0 / 60.0)
+        assert not reach.rig.settled[0, 0] or reach.rig.acquired[0, 0]
+        assert not chase.rig.settled[0, 0]
+        chasing += not chase.rig.acquired[0, 0]
+        if behind.rig.settled[0, 0] and settled_at is None:
+            settled_at = tick
+    assert reach.rig.acquired[0, 0] and not reach.rig.settled[0, 0]
+    assert settled_at is not None and settled_at > 5
+    assert behind.rig.settled[0, 0] and not behind.rig.acquired[0, 0]
+    assert behind.rig.error_deg[0, 0] > 30.0
+    assert chasing > 100

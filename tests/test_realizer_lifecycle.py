@@ -4,8 +4,11 @@ from __future__ import annotations
 
 from collections import Counter
 
+import numpy as np
 import pytest
-from test_realizer_support import block, gaze, nod, run, syncs, world
+from test_realizer_support import block, eye_errors, gaze, nod, run, syncs, world, world_joints
+
+from gaze import quat
 
 TICK = 1.0 / 60.0
 
@@ -164,15 +167,27 @@ def test_a_block_id_already_running_is_refused():
     assert _ids(run(w, 1.0)) == ["b1:start", "b1:end"]
 
 
-def test_a_gaze_that_never_acquires_reports_ready_at_relax():
+def test_a_gaze_its_limits_stop_short_reports_ready_when_it_stops():
     w = world()
     # Straight behind Brad, beyond every joint limit: never within 1 degree.
     w.set_pawn("behind", (0.0, 1.6, -3.0))
-    w.submit_block(block("b1", gaze("g1", 0.0, 2.0, target="behind", relax=1.5)), "Brad")
-    feedback = run(w, 2.5)
+    w.submit_block(block("b1", gaze("g1", 0.0, 4.0, target="behind", relax=3.5)), "Brad")
+    feedback: list = []
+    poses = []
+    for _ in range(round(3.0 * w.rate)):
+        run(w, TICK, feedback)
+        poses.append(world_joints(w, "Brad")[1])
     names = syncs(feedback, "b1:g1")
-    assert [s for s, _ in names] == ["start", "ready", "relax", "end"]
-    assert dict(names)["ready"] == pytest.approx(1.5, abs=TICK)
+    assert [s for s, _ in names] == ["start", "ready"]
+    ready = dict(names)["ready"]
+    assert 0.2 < ready < 1.5  # the shift itself, not the planned relax at 3.5 s
+    at = round(ready * w.rate) - 1
+    # By then the body had stopped: over the next half second no joint turns 1 degree more,
+    # while in the fifth of a second before, it was still turning.
+    later = np.degrees(quat.angle_between(poses[at], poses[at + 30]))
+    before = np.degrees(quat.angle_between(poses[at - 12], poses[at]))
+    assert later.max() < 1.0 < before.max()
+    assert eye_errors(w, "Brad", (0.0, 1.6, -3.0)).min() > 10.0  # and never got there
 
 
 def test_a_prediction_follows_each_block_start():
