@@ -592,22 +592,19 @@ class RealizerServer:
         return names[0] if len(names) == 1 else None
 
     def _handle_vh(self, client: Client, line: str) -> None:
-        if line.startswith("vrExpress "):
-            engine = self._nvbg_engine()
-            try:
-                speaker, msg_id, bml = engine.vrexpress(line)
-            except NVBGError as exc:
-                raise protocol.ProtocolError("bad_nvbg", str(exc)) from None
-        else:
-            try:
-                speaker, msg_id, xml = vhmsg.parse_header(line)
-            except vhmsg.VHMessageError as exc:
-                raise protocol.ProtocolError("bad_message", str(exc)) from None
-            try:
+        # A line whose header cannot be read has no agent and msgId to answer in VH form.
+        try:
+            speaker, msg_id, xml = vhmsg.parse_header(line)
+        except vhmsg.VHMessageError as exc:
+            raise protocol.ProtocolError("bad_message", str(exc)) from None
+        try:
+            if line.startswith("vrExpress "):
+                bml = self._nvbg_engine().vrexpress(line)[2]
+            else:
                 bml = vhmsg.extract_bml(xml, msg_id)
-            except vhmsg.VHMessageError as exc:
-                client.outbox.send(vhmsg.ended(speaker, msg_id, "error", str(exc)))
-                return
+        except (NVBGError, vhmsg.VHMessageError) as exc:
+            client.outbox.send(vhmsg.ended(speaker, msg_id, "error", str(exc)))
+            return
         origin = Origin(client, "vh", agent=speaker, msg_id=msg_id)
         try:
             self._submit(client, bml, speaker, origin)

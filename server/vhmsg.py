@@ -28,12 +28,13 @@ def is_vh_line(text: str) -> bool:
 
 
 def parse_header(line: str) -> tuple[str, str, str]:
-    """(agent, msgId, xml payload) of a `vrSpeak` or `vrAgentBML ... request` line."""
+    """(agent, msgId, xml payload) of a `vrSpeak`, `vrExpress` or `vrAgentBML ... request`
+    line (a `vrExpress` agent is its speaker)."""
     kind, _, rest = line.partition(" ")
-    if kind == "vrSpeak":
+    if kind in ("vrSpeak", "vrExpress"):
         parts = rest.split(None, 3)
         if len(parts) < 4:
-            raise VHMessageError("expected 'vrSpeak <agent> <addressee> <msgId> <xml>'")
+            raise VHMessageError(f"expected '{kind} <agent> <addressee> <msgId> <xml>'")
         agent, _addressee, msg_id, xml = parts
         return agent, msg_id, xml
     if kind == "vrAgentBML":
@@ -44,7 +45,7 @@ def parse_header(line: str) -> tuple[str, str, str]:
                 "expected 'vrAgentBML <agent> [<recipient>] <msgId> request <xml>'"
             )
         return words[0], words[-1], xml
-    raise VHMessageError(f"expected a vrSpeak or vrAgentBML line, got {kind!r}")
+    raise VHMessageError(f"expected a vrSpeak, vrExpress or vrAgentBML line, got {kind!r}")
 
 
 def extract_bml(xml: str, block_id: str) -> str:

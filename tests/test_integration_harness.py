@@ -521,6 +521,19 @@ async def test_vrexpress_line_runs_through_nvbg(peer: Peer) -> None:
     assert await peer.wait(lambda m: m == "vrAgentBML Rachel ex1 end complete", start)
 
 
+async def test_a_bad_vrexpress_line_gets_a_vh_error_reply(peer: Peer) -> None:
+    start = len(peer.messages)
+    await peer.ws.send("vrExpress Rachel Brad ex2 <act><fml>")  # the header reads, the xml not
+    assert await peer.wait(
+        lambda m: isinstance(m, str) and m.startswith("vrAgentBML Rachel ex2 end error "), start
+    )
+    # No header to answer in VH form: a JSON error saying what was expected.
+    start = len(peer.messages)
+    await peer.ws.send("vrExpress Rachel")
+    reply = await peer.wait(lambda m: isinstance(m, dict) and m.get("type") == "error", start)
+    assert reply["code"] == "bad_message" and "vrExpress <agent>" in reply["message"]
+
+
 async def test_permessage_deflate_is_refused_even_when_offered(server: RealizerServer) -> None:
     async with connect(url_of(server)) as ws:  # the client offers deflate by default
         assert ws.response is not None
