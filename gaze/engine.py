@@ -789,8 +789,8 @@ class GazeRig:
         if len(b.sc) == 0:
             return
         flat = self.world_rot.T.reshape(4, -1)  # (4, J C), a view of the storage order
-        rot = np.take(flat, b.prio_flat, axis=1).T
-        pos = np.take(self.world_pos.T.reshape(3, -1), b.prio_flat, axis=1).T
+        rot = flat.take(b.prio_flat, axis=1).T
+        pos = self.world_pos.T.reshape(3, -1).take(b.prio_flat, axis=1).T
         turned = quat.rotate(rot[:, None, :], b.prio_vectors)
         to_target = world_t - pos
         to_target -= turned[:, 1]
@@ -882,7 +882,7 @@ def _slots(a: np.ndarray, rows: np.ndarray, layers: np.ndarray) -> np.ndarray:
     """`a[rows, layers]` `(M, ...)` for a per-slot array `a` `(C, L, ...)` in Fortran order,
     gathered straight into Fortran order (a plain gather comes back in C order)."""
     t = a.T  # (..., L, C), C order
-    return np.take(t.reshape(*t.shape[:-2], -1), layers * a.shape[0] + rows, axis=-1).T
+    return t.reshape(*t.shape[:-2], -1).take(layers * a.shape[0] + rows, axis=-1).T
 
 
 def _norm2(v: np.ndarray) -> np.ndarray:

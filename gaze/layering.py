@@ -31,7 +31,11 @@ class LayerPlan:
 def layer_plan(rows: np.ndarray, order: np.ndarray, layer: np.ndarray) -> LayerPlan:
     """The stacking of slots `(M,)` by row, then `order`, then layer index."""
     sort = np.lexsort((layer, order, rows))
-    uniq, start, counts = np.unique(rows[sort], return_index=True, return_counts=True)
+    ranked = rows[sort]
+    # The runs of equal rows in sorted order (np.unique would sort them again).
+    start = np.flatnonzero(np.concatenate((ranked[:1] == ranked[:1], ranked[1:] != ranked[:-1])))
+    uniq = ranked[start]
+    counts = np.diff(np.append(start, len(ranked)))
     seg_sorted = np.repeat(np.arange(len(uniq)), counts)
     rank_sorted = np.arange(len(rows)) - start[seg_sorted]
     seg = np.empty(len(rows), dtype=np.int64)

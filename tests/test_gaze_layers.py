@@ -10,6 +10,7 @@ from test_gaze_engine import Scene, _point
 
 from gaze import engine, quat
 from gaze.keys import Key
+from gaze.layering import layer_plan
 from gaze.params import ControllerParams
 
 # The engine computes in float32 (docs/gaze.md, "Precision"): agreement to this, in radians
@@ -241,3 +242,19 @@ def test_update_keeps_the_motion_state() -> None:
     assert 0.0 < first <= math.radians(50.0 / 60.0) + 1e-9  # the head starts at its new speed
     with pytest.raises(ValueError, match="not running"):
         scene.rig.update(0, 1, ControllerParams())
+
+
+def test_the_layer_plan_stacks_each_rows_slots_by_order_then_layer() -> None:
+    rng = np.random.default_rng(21)
+    for _ in range(200):
+        m = int(rng.integers(0, 25))
+        rows = np.sort(rng.integers(0, 8, m))
+        order, layer = rng.integers(0, 3, m), rng.permutation(m)
+        plan = layer_plan(rows, order, layer)
+        assert list(plan.rows) == sorted(set(rows.tolist()))
+        assert plan.depth == (max(np.bincount(rows)) if m else 0)
+        for k in range(m):  # the slot sits in its row's stack below every slot above it
+            assert plan.rows[plan.seg[k]] == rows[k]
+            same = rows == rows[k]
+            below = same & ((order < order[k]) | ((order == order[k]) & (layer < layer[k])))
+            assert plan.rank[k] == np.count_nonzero(below)
