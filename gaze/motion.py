@@ -116,4 +116,9 @@ def pursue(
     if y is None or s is None:
         return m, m
     y_next = quat.fast_slerp_poly(y, m, quat.slerp_poly(s) if s_poly is None else s_poly)
+    # y_next lies in y's hemisphere, so the chord tells whether any joint would outrun its
+    # step; usually none does, and `_limit_step` would return y_next bit for bit.
+    chord = y_next - y
+    if not (quat.dot(chord, chord) > 2.0 * bound[..., 2]).any():
+        return m, y_next
     return m, _limit_step(y, y_next, bound)

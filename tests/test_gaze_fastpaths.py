@@ -8,7 +8,7 @@ from scipy.spatial.transform import Rotation
 
 from gaze import quat
 from gaze.limits import clamp, twist_bound
-from gaze.motion import pursue, step_bound
+from gaze.motion import _limit_step, pursue, step_bound
 from gaze.skeleton import forward_kinematics, preset
 from gaze.solver import aim
 
@@ -200,3 +200,16 @@ def test_precomputed_and_conjugate_free_kernels_equal_their_plain_forms() -> Non
     np.testing.assert_array_equal(quat.fast_power_poly(pos, c), quat.fast_power(pos, t))
     np.testing.assert_array_equal(quat.fast_slerp_poly(q, b, c), quat.fast_slerp(q, b, t))
     assert np.all(quat.angle_between(quat.fast_slerp(q, b, t), quat.slerp(q, b, t)) < 2e-3)
+
+
+def test_the_smoothed_output_skips_its_speed_step_only_where_it_would_change_nothing() -> None:
+    rng = np.random.default_rng(31)
+    y = quat.component_major(_random_quats(rng, (500, 6), 0.7))
+    m = quat.component_major(quat.mul(y, _random_quats(rng, (500, 6), 0.02)))  # a small lag
+    smooth = np.asfortranarray(rng.uniform(0.1, 0.9, (500, 6)))
+    for speed, skipped in ((20.0, True), (0.2, False)):
+        bound = np.asfortranarray(step_bound(np.full((500, 6), speed), 1.0 / 60.0))
+        _, got = pursue(m, m, y, bound, smooth)
+        y_next = quat.fast_slerp_poly(y, m, quat.slerp_poly(smooth))
+        np.testing.assert_array_equal(got, _limit_step(y, y_next, bound))
+        assert np.array_equal(got, y_next) is skipped  # slow joints are held to their step
