@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -11,8 +12,24 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def shared_dir() -> Path:
-    """The workplace's shared/ folder: beside the checkout, or named by GAZE_REALIZER_SHARED."""
-    return Path(os.environ.get("GAZE_REALIZER_SHARED", REPO.parent / "shared"))
+    """The workplace's shared/ folder: named by GAZE_REALIZER_SHARED, else beside the checkout,
+    else beside the local repository it was cloned from (a fresh clone in a temporary folder)."""
+    if "GAZE_REALIZER_SHARED" in os.environ:
+        return Path(os.environ["GAZE_REALIZER_SHARED"])
+    beside = REPO.parent / "shared"
+    if beside.is_dir():
+        return beside
+    origin = subprocess.run(
+        ["git", "-C", str(REPO), "config", "--get", "remote.origin.url"],
+        capture_output=True,
+        text=True,
+        check=False,
+    ).stdout.strip()
+    if origin and "://" not in origin and not origin.startswith("git@"):
+        cloned_from = Path(origin).expanduser().resolve().parent / "shared"
+        if cloned_from.is_dir():
+            return cloned_from
+    return beside
 
 
 @pytest.fixture(scope="session")
