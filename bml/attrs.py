@@ -3,7 +3,6 @@ and a warning for every attribute nobody read."""
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 
 from lxml import etree
@@ -75,7 +74,7 @@ class Attrs:
         except ValueError:
             self.bad(name, raw, "numbers separated by spaces")
             return None
-        if not tokens or not all(math.isfinite(v) for v in values):
+        if not tokens:  # (parse_number refuses non-finite values)
             self.bad(name, raw, "numbers separated by spaces")
             return None
         return values

@@ -108,7 +108,7 @@ def _sync_refs(attrs: Attrs, syncs: tuple[str, ...], warn: Warn) -> dict[str, Sy
     refs: dict[str, SyncRef] = {}
     for name, raw in attrs.values.items():
         sync = _SYNC_ALIASES.get(name, name)
-        if sync not in syncs or sync.startswith("stroke:"):
+        if sync not in syncs:
             continue
         attrs.ignore(name)
         try:

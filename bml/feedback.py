@@ -9,9 +9,8 @@ from typing import Literal
 
 from lxml import etree
 
+from bml.names import BML_NS
 from bml.plan import Block
-
-BML_NS = "http://www.bml-initiative.org/bml/bml-1.0"
 
 # Characters XML 1.0 cannot carry at all; text from bad input may contain them.
 _NOT_XML = re.compile("[^\u0009\u000a\u000d\u0020-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]")

@@ -21,11 +21,11 @@ from lxml import etree
 
 import nvbg_xslt
 from bml.errors import BMLError
+from bml.parser import MAX_BML_BYTES
 from bml.xmlsafe import decode, load
 
 RULES_DIR = Path(nvbg_xslt.__file__).resolve().parent
 MAIN_STYLESHEET = "nvbg.xsl"
-MAX_BYTES = 1_000_000
 _VREXPRESS = re.compile(r"^\s*vrExpress\s+(\S+)\s+(\S+)\s+(\S+)\s+(<.*)$", re.DOTALL)
 _XSL = "http://www.w3.org/1999/XSL/Transform"
 
@@ -118,7 +118,7 @@ class NVBG:
 
     def _run(self, xml: str, *, character: str, block_id: str, **extra: str) -> str:
         try:
-            doc = load(decode(xml, MAX_BYTES))
+            doc = load(decode(xml, MAX_BML_BYTES))
         except BMLError as exc:
             raise NVBGError(f"the request is not usable XML: {exc}") from None
         params = {"character": character or "", "block-id": block_id, **extra}

@@ -34,13 +34,16 @@ from bml.overlap import covered_gazes
 from bml.plan import Behaviour, Block, PlanWarning
 from bml.quote import quote
 from bml.schedule import Constraint, Draft, Unsettled, solve
-from bml.timing import Segment
+from bml.timing import SPEECH_RATE_WPM, Segment
 from bml.xmlsafe import decode, load
 
 _auto_ids = itertools.count(1)
 # No real block comes near this; it bounds the work one message can cause.
 MAX_BEHAVIOURS = 1000
 _COMPOSITIONS = ("MERGE", "APPEND", "REPLACE")
+
+# The largest BML document parse_block reads, in bytes, unless told otherwise.
+MAX_BML_BYTES = 1_000_000
 
 
 class _Warnings:
@@ -57,7 +60,10 @@ class _Warnings:
 
 
 def parse_block(
-    text: str | bytes, *, speech_rate_wpm: float = 150.0, max_bytes: int = 1_000_000
+    text: str | bytes,
+    *,
+    speech_rate_wpm: float = SPEECH_RATE_WPM,
+    max_bytes: int = MAX_BML_BYTES,
 ) -> Block:
     """Parse, validate and schedule one BML block.
 

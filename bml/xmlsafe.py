@@ -12,9 +12,8 @@ import re
 from lxml import etree
 
 from bml.errors import PARSING_FAILURE, BMLError
+from bml.names import SBM_NS_PREFIX
 from bml.quote import quote
-
-SBM_NS = "http://ict.usc.edu"
 
 _DECL_TEXT = re.compile(r"^\ufeff?\s*<\?xml[^>]*\?>", re.IGNORECASE)
 _ENCODING = re.compile(rb"^\s*<\?xml[^>]*encoding\s*=\s*[\"']([A-Za-z0-9._-]+)[\"']")
@@ -22,7 +21,7 @@ _PROLOG_DOCTYPE = re.compile(r"^(?:\s|<\?.*?\?>|<!--.*?-->)*<!DOCTYPE", re.DOTAL
 # Wrapping is harmless where "sbm:" only occurs in text, so a plain search is enough.
 _SBM_PREFIX = re.compile(r"\bsbm:")
 _SBM_DECLARED = re.compile(r"xmlns:sbm\s*=")
-_WRAPPER = f'<sbm-wrapper xmlns:sbm="{SBM_NS}">'
+_WRAPPER = f'<sbm-wrapper xmlns:sbm="{SBM_NS_PREFIX}">'
 
 
 def _make_parser() -> etree.XMLParser:

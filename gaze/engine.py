@@ -154,8 +154,7 @@ class GazeRig:
         zero_pos, zero_rot = zero_pos[0], zero_rot[0]
         self._zero_pos, self._zero_rot = zero_pos.astype(DTYPE), zero_rot.astype(DTYPE)
         parents = sk.parents[self._gj]
-        self._gparent = parents
-        parent_zero = np.where((parents >= 0)[:, None], zero_rot[np.maximum(parents, 0)], 0.0)
+        parent_zero = zero_rot[np.maximum(parents, 0)]
         parent_zero[parents < 0] = quat.identity()
         self._zp = parent_zero.astype(DTYPE)
         self._zj = zero_rot[self._gj].astype(DTYPE)
@@ -373,6 +372,7 @@ class GazeRig:
         self._flush()
         self.active[row, layer] = False
         self.weight[row, layer] = 0.0
+        self.error_deg[row, layer] = 0.0
         self.acquired[row, layer] = False
         self.settled[row, layer] = False
         self._hint_pending[row, layer] = False
@@ -497,7 +497,8 @@ class GazeRig:
         `root_pos` `(C, 3)` and `root_rot` `(C, 4)` place the characters, `base_pose`
         `(C, J, 4)` is the underlying local pose, `targets` `(C, L, 3)` world points (world
         directions where `target_is_direction` `(C, L)` is True), `additive` `(C, J, 4)` local
-        rotations applied over the gaze output (in each joint's frame) before the eyes solve.
+        rotations applied over the gaze output (in each joint's frame): on the body before the
+        eyes solve, on the eyes after it.
         """
         if isinstance(dt, bool) or not isinstance(dt, int | float) or not math.isfinite(dt):
             raise ValueError(f"dt must be a finite number of seconds, got {dt!r}")
@@ -523,20 +524,22 @@ class GazeRig:
         # its joints' base rotations from it before it writes them, and nothing writes a gaze
         # joint before its own layer, so it serves as the base pose too.
         local = _unit("base_pose", quat.component_major(base_pose, DTYPE), live)
-        _check_finite("targets", targets[self.active])
+        # The active slots' targets (compiling the batch changes no state): checked, then cast.
+        batch = self._compiled()
+        sc, tdir = batch.sc, batch.tdir
+        world_t = targets[sc, batch.sl]
+        _check_finite("targets", world_t)
         if additive is not None:
             additive = _array("additive", additive, (c, nj, 4))
             additive = _unit("additive", quat.component_major(additive, DTYPE), live)
 
         self._advance_fades(dt)
         self._follow_roots(root_pos, root_rot)
-        batch = self._compiled()
-        sc, tdir = batch.sc, batch.tdir
         tdir[:] = is_dir[sc, batch.sl]
         batch.weight[:] = self.weight[sc, batch.sl]
-        world_t = np.asfortranarray(targets[sc, batch.sl], dtype=DTYPE)
+        world_t = np.asfortranarray(world_t, dtype=DTYPE)
         if tdir.any():
-            norm = np.sqrt(np.sum(world_t * world_t, axis=-1, keepdims=True))
+            norm = np.sqrt(_norm2(world_t))[:, None]
             far = world_t * (FAR / np.maximum(norm, quat.EPS))
             world_t = np.where(tdir[:, None], far, world_t)
         if batch.hint_pending.any():
@@ -641,7 +644,7 @@ class GazeRig:
             sc, sl = np.nonzero(self.active)
             idx = (sc, sl)
             off, bias = _slots(self._off, sc, sl), _slots(self._bias, sc, sl)
-            ident = np.array([0.0, 0.0, 0.0, 1.0], dtype=DTYPE)
+            ident = quat.identity(dtype=DTYPE)
             keep, lim, tw = (_slots(a, sc, sl) for a in (self._keep, self._lim, self._tw))
             joint = self._gj[self._prio[idx]]
             nb = self._nb
@@ -715,7 +718,7 @@ class GazeRig:
         goal = weighted_goal(
             ray, off, b.tw[:, g], bias, b.lim[:, g], b.twist[:, g], weight_poly=b.tw_poly[:, g]
         )
-        if b.unsmoothed[g.start]:  # eyes without smoothing: the output is the speed state
+        if b.unsmoothed[g.start]:  # no smoothing in this phase: the output is the speed state
             b.m[:, g] = pursue(goal, b.m[:, g], None, b.step[:, g], None)[0]
             b.y[:, g] = b.m[:, g]
         else:
@@ -782,10 +785,8 @@ class GazeRig:
         b.hint_pending[pend] = False
 
     def _measure(self, b: _Batch, world_t: np.ndarray, dt: float) -> None:
-        """error_deg, acquired and settled of the active slots, from this tick's final pose."""
-        self.error_deg[~self.active] = 0.0
-        self.acquired[~self.active] = False
-        self.settled[~self.active] = False
+        """error_deg, acquired and settled of the active slots, from this tick's final pose
+        (`stop` and `_reset_row` clear them for the others)."""
         if len(b.sc) == 0:
             return
         flat = self.world_rot.T.reshape(4, -1)  # (4, J C), a view of the storage order
@@ -857,11 +858,11 @@ class _Batch:
 # Character rows, their slots' batch (rows counted from the chunk's first), and the slots.
 _Chunk = tuple[slice, _Batch, slice]
 
-# The _Batch fields that hold one entry per slot along their first axis.
+# The _Batch fields that hold one entry per slot along their first axis and a chunk uses
+# (`_measure`'s prio_flat and prio_vectors index the whole rig: it runs on the whole batch).
 _PER_SLOT = (
     "sl", "tdir", "weight", "order", "origin", "off", "bias", "tw", "tw_poly", "speed",
-    "keep", "lim", "blend", "m", "y", "hint_pending", "prio_flat", "prio_vectors", "twist",
-    "step", "smooth", "smooth_poly",
+    "keep", "lim", "blend", "m", "y", "hint_pending", "twist", "step", "smooth", "smooth_poly",
 )  # fmt: skip
 
 

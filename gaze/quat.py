@@ -4,8 +4,9 @@ Conventions (docs/conventions.md): `mul(a, b)` applies `b` first, then `a`; Eule
 degrees, composed q = Ry(heading) * Rx(pitch) * Rz(roll); positive pitch looks down.
 Arrays the functions create are in Fortran order (`empty`): any input layout works, the
 engine's own arrays are kept in that order so every component is contiguous.
-Inputs are computed in float64, except that float32 arrays stay float32 (the engine's working
-precision, docs/gaze.md), so that no kernel silently doubles the engine's memory traffic.
+Inputs are computed in float64, except that the kernels of the engine's tick keep float32
+arrays float32 (its working precision, docs/gaze.md), so that none silently doubles its memory
+traffic; the constructors and conversions (`between`, `power`, `from_euler`, ...) are float64.
 """
 
 from __future__ import annotations
@@ -335,7 +336,7 @@ def _poly_t(d: Array, c: Array) -> Array:
 
 
 def fast_slerp(a: Array, b: Array, t: Array) -> Array:
-    """slerp(a, b, t) `(..., 4)` within about 1e-4 rad, without trigonometry.
+    """slerp(a, b, t) `(..., 4)` within about 1e-3 rad, without trigonometry.
 
     Normalized linear interpolation with its parameter corrected by a polynomial fit (Zeux
     Kapoulkine, "Approximating slerp", 2015); exact at t = 0, 1/2 and 1.

@@ -64,7 +64,7 @@ class Skeleton:
         object.__setattr__(self, "parent_step", cheap_index(self.parents + 1))
 
     def _step(self, depth: int, idx: np.ndarray) -> tuple[Any, Any]:
-        """A depth level's (joints, parents) as the cheapest index: a slice or an int if one."""
+        """A depth level's (joints, parents) as the cheapest index: a slice where possible."""
         par = None if depth == 0 else self.parents[idx]
         return cheap_index(idx), None if par is None else cheap_index(par)
 

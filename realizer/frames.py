@@ -15,21 +15,28 @@ def frame_dict(snapshot: Snapshot, characters: set[str] | None = None) -> dict:
     "rotation":[x,y,z,w],"joints":{joint:[x,y,z,w],...}}}}` in our own conventions (glTF: +Y up,
     +Z forward, meters), every joint's local rotation; only `characters` when given."""
     out: dict[str, dict] = {}
-    positions = np.round(snapshot.positions, DECIMALS).tolist()
-    rotations = np.round(snapshot.rotations, DECIMALS).tolist()
-    # One rounding and one conversion for every joint of every character: far cheaper than one
-    # per character.
-    joints = np.round(snapshot.stacked, DECIMALS).tolist()
-    starts = snapshot.starts.tolist()
-    for i, name in enumerate(snapshot.characters):
-        if characters is None or name in characters:
-            out[name] = {
-                "position": positions[i],
-                "rotation": rotations[i],
-                "joints": dict(
-                    zip(snapshot.joint_names[i], joints[starts[i] : starts[i + 1]], strict=True)
-                ),
-            }
+    names, starts = snapshot.characters, snapshot.starts
+    if characters is None:
+        rows: list[int] = list(range(len(names)))
+        joints, local_starts = snapshot.stacked, starts
+    else:  # only the characters asked for are rounded and converted
+        rows = [i for i, name in enumerate(names) if name in characters]
+        spans = [np.arange(starts[i], starts[i + 1]) for i in rows]
+        joints = snapshot.stacked[np.concatenate(spans) if spans else np.zeros(0, np.intp)]
+        local_starts = np.concatenate(([0], np.cumsum(np.diff(starts)[rows], dtype=np.intp)))
+    # One rounding and one conversion for all their joints: far cheaper than one per character.
+    positions = np.round(snapshot.positions[rows], DECIMALS).tolist()
+    rotations = np.round(snapshot.rotations[rows], DECIMALS).tolist()
+    joint_list = np.round(joints, DECIMALS).tolist()
+    bounds = np.asarray(local_starts).tolist()
+    for k, i in enumerate(rows):
+        out[names[i]] = {
+            "position": positions[k],
+            "rotation": rotations[k],
+            "joints": dict(
+                zip(snapshot.joint_names[i], joint_list[bounds[k] : bounds[k + 1]], strict=True)
+            ),
+        }
     return {
         "type": "frame",
         "tick": snapshot.tick,

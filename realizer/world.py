@@ -17,8 +17,9 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from bml.errors import BMLError
-from bml.parser import parse_block
+from bml.parser import MAX_BML_BYTES, parse_block
 from bml.plan import Block, TargetSpec
+from bml.timing import SPEECH_RATE_WPM
 from gaze import quat
 from gaze.skeleton import Skeleton, SkeletonError, preset
 
@@ -40,7 +41,6 @@ MAX_NAME = 200
 # sums of joint offsets and targets stay finite.
 MAX_COORDINATE = 1e6
 # The parser's own default size cap; a server passes its configured limit instead.
-MAX_BML_BYTES = 1_000_000
 # Beyond this many row ranges (characters removed and re-added out of row order) a snapshot
 # gathers by index instead of concatenating slices.
 MAX_SNAPSHOT_RUNS = 8
@@ -55,7 +55,7 @@ class World:
         rate: float = 60.0,
         max_characters: int = 1000,
         max_controllers: int = 8,
-        speech_rate_wpm: float = 150.0,
+        speech_rate_wpm: float = SPEECH_RATE_WPM,
     ) -> None:
         if not (isinstance(rate, int | float) and math.isfinite(rate) and rate > 0):
             raise WorldError("bad_value", f"rate must be a finite tick rate > 0 Hz, got {rate!r}")

@@ -8,6 +8,8 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from bml.timing import SPEECH_RATE_WPM
+
 
 @dataclass
 class ServerConfig:
@@ -26,7 +28,7 @@ class ServerConfig:
     max_clients: int = 256
     stuck_seconds: float = 5.0
     time_scale: float = 1.0
-    speech_rate_wpm: float = 150.0
+    speech_rate_wpm: float = SPEECH_RATE_WPM
     shutdown_grace: float = 2.0
     nvbg_rules: str | None = None  # a directory of extra NVBG rule stylesheets
     latency_stats: bool = False  # stamp BML arrival and frame sends for GET /healthz

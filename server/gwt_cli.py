@@ -18,14 +18,13 @@ from pathlib import Path
 
 import numpy as np
 
-import nvbg_xslt
+from bml.nvbg import RULES_DIR
 from gaze import gwt, quat
 from gaze.gwt import GWTError
 from gaze.keys import Key
 from gaze.skeleton import PRESETS, Skeleton, forward_kinematics
 from realizer import bvh
 
-RULES_DIR = Path(nvbg_xslt.__file__).resolve().parent
 SHIFTS_DIR = RULES_DIR / "shifts"
 PARAMS_XSL = RULES_DIR / "gwt_params.xsl"
 # Paper Table 3: physical component -> possible behaviours.
