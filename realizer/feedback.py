@@ -16,7 +16,7 @@ class Feedback:
     """One feedback element. `xml` is a complete BML 1.0 feedback document.
 
     `block_id` names the block it is about (None for a warning about no block);
-    `status` is set for `block_end` ("complete", "interrupted" or "error") and for the warning
+    `status` is set for `block_end` ("complete" or "interrupted") and for the warning
     of a block refused as a whole ("rejected": it was never queued and gets no other feedback).
     """
 

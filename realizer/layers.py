@@ -16,9 +16,9 @@ LEXEMES = ("NOD", "SHAKE", "TILT")
 NOD, SHAKE, TILT = 0, 1, 2
 
 # Hale, Ward, Buccheri, Oliver & Hamilton 2020 (J Nonverbal Behav 44:63): slow nods 0.2–1.1 Hz,
-# fast nods 2.6–6.5 Hz; a cycle is kept between the two extremes.
+# fast nods 2.6–6.5 Hz; a cycle lasts no longer than the slowest nod (a behaviour with less time
+# than its repetitions need nods faster, as it asks).
 SLOWEST_CYCLE_S = 1.0 / 1.1
-FASTEST_CYCLE_S = 1.0 / 6.5
 
 # Active neck range of motion, gaze-physiology.md §2.5 (learnmuscles.com): flexion 50°,
 # rotation 80° each side, lateral flexion 45° each side; as (pitch, heading, roll).
@@ -40,8 +40,7 @@ def lexeme_code(name: str) -> int:
 def cycle_seconds(duration: float, repetition: int) -> float:
     """Length of one cycle when `repetition` cycles share `duration` s, at a human pace."""
     reps = max(1, repetition)
-    natural = min(max(duration / reps, FASTEST_CYCLE_S), SLOWEST_CYCLE_S)
-    return min(natural, duration / reps) if duration > 0 else 0.0
+    return min(duration / reps, SLOWEST_CYCLE_S) if duration > 0 else 0.0
 
 
 def window_start(start: float, end: float, stroke: float, length: float) -> float:

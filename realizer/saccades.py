@@ -5,8 +5,9 @@ and short looks away from it. Each look away has a random direction and magnitud
 statistics of Lee, Badler & Badler 2002, as shipped in SmartBody's me_ct_saccade.cpp
 (gaze-physiology.md §1.4); each move is a saccade whose duration follows the main sequence.
 A behaviour's whole schedule is drawn when it starts, from a seed fixed by its character,
-block and behaviour ids, so a render is repeatable. The offsets are added over the gaze
-output on the eye joints (the additive layer), so they ride on whatever the gaze does.
+block and behaviour ids and its start tick, so a render is repeatable. The offsets are added
+over the gaze output on the eye joints (the additive layer), so they ride on whatever the gaze
+does.
 """
 
 from __future__ import annotations

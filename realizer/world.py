@@ -3,7 +3,7 @@
 No sockets, no asyncio, no clock: `tick()` advances simulation time by 1/rate s. A tick
 admits the blocks submitted since the last one (MERGE and REPLACE start now, APPEND after
 everything the character has planned), pops the events that fell due (sync points, block ends,
-slot releases), resolves every gaze target from the joint table in one gather, steps each rig
+slot releases), resolves every gaze target from the joint table (one gather per rig), steps each rig
 (one per distinct skeleton) once for all its characters, then reports the gazes that acquired
 their targets. Feedback comes back from the call that caused it, in order.
 """
@@ -330,7 +330,7 @@ class World:
             )
         if runs is not None:
             # Characters in creation order fill a few row ranges (usually one group's first
-            # rows): slices copied once, instead of a concatenation then a gather.
+            # rows): slices concatenated, instead of a concatenation then a gather.
             positions = np.concatenate([g.root_pos[a:b] for g, a, b in runs])
             rotations = np.concatenate([g.root_rot[a:b] for g, a, b in runs])
             stacked = np.concatenate([g.pose[a:b].reshape(-1, 4) for g, a, b in runs])
@@ -403,10 +403,9 @@ class World:
             return targets.Target(
                 targets.REFERENCE, None, char.group.source, char.row, index, index
             ), ""
-        for pawn in (name, f"{name}:{joint}" if joint else None):
-            if pawn is not None and pawn in self._pawns.rows:
-                row = self._pawns.rows[pawn]
-                return targets.Target(targets.REFERENCE, None, targets.PAWN_SOURCE, row, 0, 0), ""
+        if name in self._pawns.rows:  # a pawn has no joints: "box:part" is the pawn itself
+            row = self._pawns.rows[name]
+            return targets.Target(targets.REFERENCE, None, targets.PAWN_SOURCE, row, 0, 0), ""
         shown = f"{name}:{joint}" if joint else name
         known = _listing(sorted(self._chars) + sorted(self._pawns.rows))
         return None, f"no character or pawn named {shown!r}; known: {known}"

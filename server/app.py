@@ -39,7 +39,7 @@ from realizer.scene import DEMO_SCENE, populate
 from realizer.world import World
 from server import coords, protocol, streams, vhmsg
 from server.config import ServerConfig, add_arguments, config_from_args
-from server.latency import LatencyStats
+from server.latency import LatencyStats, percentiles
 
 __all__ = ["RealizerServer", "ServerConfig", "add_arguments", "config_from_args", "run"]
 
@@ -639,13 +639,7 @@ class RealizerServer:
 
 def _percentiles(values: deque[float]) -> dict[str, float | int]:
     """p50 / p99 / max (ms) of a deque of millisecond figures, and their count."""
-    a = np.array(values) if values else np.zeros(1)
-    return {
-        "p50": round(float(np.percentile(a, 50)), 4),
-        "p99": round(float(np.percentile(a, 99)), 4),
-        "max": round(float(a.max()), 4),
-        "samples": len(values),
-    }
+    return {**percentiles(values), "samples": len(values)}
 
 
 def _position_in(coords_name: str, p: Sequence[float]) -> tuple[float, ...]:

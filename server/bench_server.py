@@ -33,6 +33,7 @@ import numpy as np
 from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed
 
+from server.latency import percentiles
 from server.streams import decode_binary
 
 BOX = (0.0, 1.5, 3.0)
@@ -59,7 +60,7 @@ def _p(stats: dict) -> str:
 
 
 def _pct(values: np.ndarray) -> str:
-    return f"p50={np.percentile(values, 50):.2f} p99={np.percentile(values, 99):.2f}"
+    return _p(percentiles(values))
 
 
 @dataclass

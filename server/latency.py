@@ -137,12 +137,7 @@ class LatencyStats:
         if self._samples:
             table = np.array([_stages(p) for p in self._samples]) * 1000.0
             for i, stage in enumerate(STAGES):
-                column = table[:, i]
-                out[stage] = {
-                    "p50": round(float(np.percentile(column, 50)), 4),
-                    "p99": round(float(np.percentile(column, 99)), 4),
-                    "max": round(float(column.max()), 4),
-                }
+                out[stage] = percentiles(table[:, i])
         return out
 
     def blocks(self) -> list[dict[str, Any]]:
@@ -161,6 +156,18 @@ class LatencyStats:
             }
             for p in self._samples
         ]
+
+
+def percentiles(values: Iterable[float]) -> dict[str, float]:
+    """p50, p99 and max of `values` (ms), to 4 decimals; zeros when there are none."""
+    a = np.fromiter(values, dtype=float)
+    if a.size == 0:
+        a = np.zeros(1)
+    return {
+        "p50": round(float(np.percentile(a, 50)), 4),
+        "p99": round(float(np.percentile(a, 99)), 4),
+        "max": round(float(a.max()), 4),
+    }
 
 
 def _stages(p: _Pending) -> tuple[float, ...]:

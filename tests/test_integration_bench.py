@@ -15,17 +15,20 @@ async def test_latency_takes_one_sample_per_character() -> None:
     async with running_server(latency_stats=True) as srv:
         assert srv.port is not None
         result = await bench_server.measure_latency(srv.port, characters=3, subscribers=2)
-    assert len(result.samples_ms) == 3
-    assert all(s > 0 for s in result.samples_ms)
-    # The server stamped each of the three blocks, every send after the probe's own send.
+    # The server stamped each of the three blocks, every send after the probe's own send, and
+    # the probe saw each frame only after the server had sent it to the first subscriber.
     assert sorted(b["block"] for b in result.blocks) == ["b0", "b1", "b2"]
     assert all(b["last_sent"] >= b["first_sent"] > result.sent[b["block"]] for b in result.blocks)
+    for b in result.blocks:
+        k = int(b["block"][1:])
+        assert result.samples_ms[k] >= (b["first_sent"] - result.sent[b["block"]]) * 1000.0
     assert result.health["latency"]["samples"] == 3
+    assert result.health["latency"]["late_starts"] == 0
     lines = result.lines(60.0, 2)
     assert lines[0].startswith("latency, the goal's definition (BML message reaching the server")
     assert "n=3 " in lines[0] and "goal p99 <= 21.67 ms, judged on this figure" in lines[0]
     assert any(line.startswith("latency, client-observed") for line in lines)
-    assert result.health["tick_ms"]["p99"] >= result.health["tick_ms"]["p50"] > 0
+    assert result.health["tick_ms"]["samples"] > 0 and result.health["tick_ms"]["p50"] > 0
 
 
 async def test_latency_needs_a_server_that_stamps() -> None:
@@ -46,7 +49,7 @@ async def test_fanout_reports_ticks_and_every_subscribers_rate() -> None:
     assert result.frame_bytes == 24 + 6 * (32 + 16 * 10)
     assert all(f > 0 for f in result.frames_per_second)
     ticks = result.health["tick_ms"]
-    assert ticks["p99"] >= ticks["p50"] > 0
+    assert ticks["samples"] > 0 and ticks["p50"] > 0
     assert result.health["world_ms"]["samples"] == result.health["stream_ms"]["samples"] > 0
     assert "half the period, 8.33 ms" in "\n".join(result.lines(60.0))
 

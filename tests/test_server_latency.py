@@ -7,6 +7,8 @@ from __future__ import annotations
 import asyncio
 import json
 
+import pytest
+
 from server import streams
 from server.app import Client, RealizerServer, ServerConfig
 
@@ -60,7 +62,14 @@ async def test_a_block_is_stamped_until_every_subscriber_was_sent_its_first_fram
     assert [stamps[k] for k in order] == sorted(stamps[k] for k in order)
     summary = server.health()["latency"]
     assert summary["samples"] == 1 and summary["late_starts"] == 0
-    assert summary["total_last"]["p50"] >= summary["total_first"]["p50"] > 0
+    # The summary is the stamps' own differences, in milliseconds.
+    for stage, (end, since) in {
+        "total_first": ("first_sent", "arrived"),
+        "total_last": ("last_sent", "arrived"),
+        "tick": ("tick_ended", "tick_started"),
+    }.items():
+        took = (stamps[end] - stamps[since]) * 1000.0
+        assert summary[stage]["p50"] == pytest.approx(took, abs=1e-3)
     for sub in subs:
         await sub.outbox.close()
     await control.outbox.close()
