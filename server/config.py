@@ -35,10 +35,15 @@ class ServerConfig:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options of `gaze-realizer serve`."""
-    parser.add_argument("--host", default="127.0.0.1", help="interface (default 127.0.0.1)")
-    parser.add_argument("--port", type=int, default=8765, help="port (default 8765; 0 = any)")
-    parser.add_argument("--rate", type=float, default=60.0, help="ticks per second (default 60)")
+    """Options of `gaze-realizer serve`; their defaults are ServerConfig's."""
+    d = ServerConfig()
+    parser.add_argument("--host", default=d.host, help=f"interface (default {d.host})")
+    parser.add_argument(
+        "--port", type=int, default=d.port, help=f"port (default {d.port}; 0 = any)"
+    )
+    parser.add_argument(
+        "--rate", type=float, default=d.rate, help=f"ticks per second (default {d.rate:g})"
+    )
     parser.add_argument(
         "--token",
         default=os.environ.get("GAZE_REALIZER_TOKEN"),
@@ -52,31 +57,33 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="allow browsers from this Origin (repeatable); default: any origin",
     )
     parser.add_argument("--no-demo", action="store_true", help="start with an empty scene")
-    parser.add_argument("--max-characters", type=int, default=1000)
-    parser.add_argument("--max-controllers", type=int, default=8, help="gaze layers per character")
-    parser.add_argument("--max-clients", type=int, default=256)
+    parser.add_argument("--max-characters", type=int, default=d.max_characters)
+    parser.add_argument(
+        "--max-controllers", type=int, default=d.max_controllers, help="gaze layers per character"
+    )
+    parser.add_argument("--max-clients", type=int, default=d.max_clients)
     parser.add_argument(
         "--max-message-bytes",
         type=int,
-        default=4 * 2**20,
+        default=d.max_message_bytes,
         help="largest websocket message; a bigger one closes the connection (code 1009)",
     )
     parser.add_argument(
         "--max-bml-bytes",
         type=int,
-        default=2**20,
+        default=d.max_bml_bytes,
         help="largest BML text; a bigger one gets a too_large error",
     )
     parser.add_argument(
         "--stuck-seconds",
         type=float,
-        default=5.0,
+        default=d.stuck_seconds,
         help="drop a client whose send stays blocked this long",
     )
     parser.add_argument(
         "--time-scale",
         type=float,
-        default=1.0,
+        default=d.time_scale,
         help="run simulation time this many times faster than the wall clock (tests, replays)",
     )
     parser.add_argument(

@@ -10,7 +10,7 @@ is up to date.
 from __future__ import annotations
 
 import json
-from typing import Annotated, Any, Literal, get_args
+from typing import Annotated, Any, Literal, Union, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, field_validator
 
@@ -154,23 +154,8 @@ MESSAGE_MODELS: tuple[type[_Message], ...] = (
     SceneRequest,
 )
 
-ClientMessage = Annotated[
-    Hello
-    | Auth
-    | CharacterCreate
-    | CharacterRemove
-    | CharacterMove
-    | PawnSet
-    | PawnRemove
-    | PoseSet
-    | Bml
-    | Nvbg
-    | Subscribe
-    | Unsubscribe
-    | SkeletonRequest
-    | SceneRequest,
-    Field(discriminator="type"),
-]
+# Any client message, told apart by its "type" (the union of MESSAGE_MODELS).
+ClientMessage = Annotated[Union[MESSAGE_MODELS], Field(discriminator="type")]  # noqa: UP007
 _ADAPTER: TypeAdapter[Any] = TypeAdapter(ClientMessage)
 MESSAGE_TYPES: tuple[str, ...] = tuple(
     get_args(m.model_fields["type"].annotation)[0] for m in MESSAGE_MODELS
