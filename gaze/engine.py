@@ -165,10 +165,7 @@ class GazeRig:
         self._fo = np.zeros((len(self._gj), 3), dtype=DTYPE)
         self._fo[:nb] = forward_point - zero_pos[body]
         # Joints whose world pose depends on an eye (their FK reruns after the eyes solve).
-        self._below_eyes = any(
-            any(int(p) in (int(eyes[0]), int(eyes[1])) for p in sk.parents[lvl])
-            for lvl in sk.levels
-        )
+        self._below_eyes = bool(np.isin(sk.parents, eyes).any())
         self._eye_parent = sk.parents[eyes]
         # Cheapest indices (slices where possible) of the (joints, parents) of each phase.
         self._sel = {

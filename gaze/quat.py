@@ -152,12 +152,6 @@ def conj(q: ArrayLike) -> Array:
     return q * np.array([-1.0, -1.0, -1.0, 1.0], dtype=q.dtype)
 
 
-def inv(q: ArrayLike) -> Array:
-    """Inverses `(..., 4)` (conjugate over squared norm)."""
-    q = _arr(q)
-    return conj(q) / np.maximum(np.sum(q * q, axis=-1, keepdims=True), EPS)
-
-
 def cross(a: ArrayLike, b: ArrayLike) -> Array:
     """Cross products `(..., 3)` (np.cross without its axis shuffling)."""
     a = _arr(a)

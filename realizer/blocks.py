@@ -106,7 +106,8 @@ class Director:
         if composition == "REPLACE":
             for other in list(char.blocks):
                 self.interrupt(char, other, tick, out, fade=True)
-        waits = {b for b in char.blocks if b.state != DONE} if composition == "APPEND" else set()
+        # (a block that is done has left char.blocks already)
+        waits = set(char.blocks) if composition == "APPEND" else set()
         char.blocks.append(run)
         if waits:
             run.waits_for = waits

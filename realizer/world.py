@@ -137,10 +137,7 @@ class World:
     def remove_character(self, name: str) -> list[Feedback]:
         """Remove a character; its blocks end (interrupted) and gazes at it keep the last point."""
         char = self._character(name)
-        out: list[Feedback] = []
-        for run in [r for r in self._submitted if r.character == name]:
-            self._submitted.remove(run)
-            out.append(fb.block_end(name, run.id, self.time, "interrupted"))
+        out = self._drop_submitted(name)
         for run in list(char.blocks):
             self._director.interrupt(char, run, self.tick_index, out, fade=False)
         del self._chars[name]
@@ -303,14 +300,17 @@ class World:
 
     def shutdown(self) -> list[Feedback]:
         """End (interrupted) everything pending or running; the end feedback."""
-        out: list[Feedback] = []
-        for run in self._submitted:
-            out.append(fb.block_end(run.character, run.id, self.time, "interrupted"))
-        self._submitted = []
+        out = self._drop_submitted(None)
         for char in self._chars.values():
             for run in list(char.blocks):
                 self._director.interrupt(char, run, self.tick_index, out, fade=True)
         return out
+
+    def _drop_submitted(self, name: str | None) -> list[Feedback]:
+        """End (interrupted) the blocks submitted but not yet admitted, of `name` or of all."""
+        dropped = [r for r in self._submitted if name is None or r.character == name]
+        self._submitted = [r for r in self._submitted if not (name is None or r.character == name)]
+        return [fb.block_end(r.character, r.id, self.time, "interrupted") for r in dropped]
 
     def snapshot(self) -> Snapshot:
         """The state after the last tick, for streaming."""
