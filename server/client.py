@@ -12,6 +12,7 @@ import asyncio
 import json
 import os
 import sys
+from collections.abc import Coroutine
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -99,9 +100,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("file", help="a BML file, or - for standard input")
     parser.add_argument("--character", help="the character (default: the block's characterId)")
     parser.add_argument("--wait", action="store_true", help="print feedback until the block ends")
+    add_connection_arguments(parser)
+    parser.add_argument("--timeout", type=float, default=600.0, help="seconds to wait at most")
+
+
+def add_connection_arguments(parser: argparse.ArgumentParser) -> None:
+    """--url and --token, the options of every command that talks to a server."""
     parser.add_argument("--url", default=DEFAULT_URL, help=f"server (default {DEFAULT_URL})")
     parser.add_argument("--token", default=os.environ.get("GAZE_REALIZER_TOKEN"))
-    parser.add_argument("--timeout", type=float, default=600.0, help="seconds to wait at most")
+
+
+def run_client(session: Coroutine[Any, Any, int], *, interrupted: int) -> int:
+    """Runs a client session to its exit code: 2 when the server cannot be reached or closes on
+    us (the reason printed), `interrupted` on Ctrl-C."""
+    try:
+        return asyncio.run(session)
+    except ClientError as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return interrupted
 
 
 def run(args: argparse.Namespace) -> int:
@@ -111,19 +129,7 @@ def run(args: argparse.Namespace) -> int:
     except (OSError, UnicodeDecodeError) as exc:
         print(f"cannot read {args.file}: {exc}", file=sys.stderr)
         return 2
-    try:
-        return asyncio.run(
-            send_bml(
-                args.url,
-                text,
-                args.character,
-                wait=args.wait,
-                token=args.token,
-                limit_seconds=args.timeout,
-            )
-        )
-    except ClientError as exc:
-        print(exc, file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        return 130
+    session = send_bml(
+        args.url, text, args.character, wait=args.wait, token=args.token, limit_seconds=args.timeout
+    )
+    return run_client(session, interrupted=130)

@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
-import os
 import sys
 from typing import Any, TextIO
 
@@ -18,7 +17,12 @@ import numpy as np
 from websockets.exceptions import ConnectionClosed
 
 from gaze import quat
-from server.client import DEFAULT_URL, ClientError, open_session
+from server.client import (
+    ClientError,
+    add_connection_arguments,
+    open_session,
+    run_client,
+)
 
 KEY_ORDER = ("EYES", "HEAD", "NECK", "CHEST", "BACK")
 
@@ -104,26 +108,14 @@ async def watch(
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of `gaze-realizer watch`."""
     parser.add_argument("--character", required=True, help="the character to watch")
-    parser.add_argument("--url", default=DEFAULT_URL, help=f"server (default {DEFAULT_URL})")
-    parser.add_argument("--token", default=os.environ.get("GAZE_REALIZER_TOKEN"))
+    add_connection_arguments(parser)
     parser.add_argument("--seconds", type=float, help="stop after this many seconds")
     parser.add_argument("--interval", type=float, default=0.25, help="seconds between angle lines")
 
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of `gaze-realizer watch`."""
-    try:
-        return asyncio.run(
-            watch(
-                args.url,
-                args.character,
-                token=args.token,
-                seconds=args.seconds,
-                interval=args.interval,
-            )
-        )
-    except ClientError as exc:
-        print(exc, file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        return 0
+    session = watch(
+        args.url, args.character, token=args.token, seconds=args.seconds, interval=args.interval
+    )
+    return run_client(session, interrupted=0)
