@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import os
 import subprocess
+from collections.abc import AsyncIterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -39,3 +41,13 @@ def conformance_dir() -> Path:
     if not path.is_dir():
         pytest.fail(f"BML conformance cases not found at {path}; set GAZE_REALIZER_SHARED")
     return path
+
+
+@pytest.fixture
+async def peer(server: Any) -> AsyncIterator[Any]:
+    """A websocket client (test_integration_harness.Peer) of the module's `server` fixture."""
+    from test_integration_harness import Peer, url_of
+
+    p = await Peer.connect(url_of(server))
+    yield p
+    await p.close()

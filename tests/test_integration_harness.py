@@ -188,13 +188,6 @@ async def server() -> AsyncIterator[RealizerServer]:
         yield srv
 
 
-@pytest.fixture
-async def peer(server: RealizerServer) -> AsyncIterator[Peer]:
-    p = await Peer.connect(url_of(server))
-    yield p
-    await p.close()
-
-
 async def test_hello_states_protocol_and_rate(server: RealizerServer) -> None:
     p = await Peer.connect(url_of(server))
     hello = p.messages[0]

@@ -21,13 +21,6 @@ async def server() -> AsyncIterator[RealizerServer]:
         yield srv
 
 
-@pytest.fixture
-async def peer(server: RealizerServer) -> AsyncIterator[Peer]:
-    p = await Peer.connect(url_of(server))
-    yield p
-    await p.close()
-
-
 async def test_nvbg_message_replies_with_bml_and_runs_it(peer: Peer) -> None:
     reply = await peer.ok(
         type="nvbg",

@@ -9,6 +9,7 @@ import random
 from typing import Any
 
 import numpy as np
+from test_server_streams import Sink
 
 from server.app import Client, RealizerServer, ServerConfig
 from server.protocol import MESSAGE_TYPES
@@ -109,16 +110,6 @@ BASES: dict[str, dict[str, Any]] = {
 }
 
 
-class _Sink:
-    transport = None
-
-    def __init__(self) -> None:
-        self.sent: list[str | bytes] = []
-
-    async def send(self, message: str | bytes) -> None:
-        self.sent.append(message)
-
-
 def _message(rng: random.Random) -> str:
     if rng.random() < 0.15:
         return rng.choice(RAW_LINES)
@@ -136,7 +127,7 @@ def _message(rng: random.Random) -> str:
 
 async def test_no_message_causes_an_internal_error_or_breaks_the_world() -> None:
     server = RealizerServer(ServerConfig(port=0, max_characters=30))
-    sink = _Sink()
+    sink = Sink()
     client = Client(1, sink, Outbox(sink), authenticated=True)  # type: ignore[arg-type]
     server.clients[1] = client
     rng = random.Random(20261213)

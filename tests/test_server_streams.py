@@ -205,7 +205,9 @@ async def test_too_many_waiting_messages_drop_the_client() -> None:
     await box.close()
 
 
-class _Sink:
+class Sink:
+    """A connection that keeps what is sent to it."""
+
     transport = None
 
     def __init__(self) -> None:
@@ -226,7 +228,7 @@ async def test_a_late_binary_subscriber_gets_the_current_schema_before_any_frame
     server.world.add_character("Late", "humanoid", (3.0, 0.0, 0.0))
     server.tick()
     assert snapshots == []
-    sink = _Sink()
+    sink = Sink()
     client = Client(1, sink, streams.Outbox(sink), authenticated=True)  # type: ignore[arg-type]
     server.clients[1] = client
     server.handle_text(client, json.dumps({"type": "subscribe", "frames": "binary"}))
