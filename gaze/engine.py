@@ -175,6 +175,7 @@ class GazeRig:
         not_eyes = np.ones(self._nj, dtype=bool)
         not_eyes[eyes] = False
         self._not_eyes = cheap_index(np.flatnonzero(not_eyes))
+        self._not_eyes_idx = np.flatnonzero(not_eyes)
 
     # -- storage ------------------------------------------------------------------------
 
@@ -411,9 +412,14 @@ class GazeRig:
         chain = self._chain
         prio_key = params.priority_key
         # The priority joint is the first joint of the priority key, or of the next key up
-        # that has joints in this skeleton.
+        # that has joints in this skeleton, else the top joint of the range; the left eye
+        # only for a range with no joints in this skeleton (a controller that moves nothing).
+        selected = np.flatnonzero(in_range)
         candidates = np.flatnonzero((self._gkey >= prio_key) & in_range)
-        prio = int(candidates[0]) if len(candidates) else len(self._gj) - 2
+        if len(candidates):
+            prio = int(candidates[0])
+        else:
+            prio = int(selected[-1]) if len(selected) else len(self._gj) - 2
         p = chain[prio]
         weights = 1.0 / np.maximum(p + 1.0 - chain, 1.0)  # paper 3.2.1: 1, 1/2, 1/3 ... down
         if params.task_weights is not None:
@@ -422,10 +428,12 @@ class GazeRig:
         head_speed = defaults.HEAD_SPEED if params.head_speed is None else params.head_speed
         eye_speed = defaults.EYE_SPEED if params.eye_speed is None else params.eye_speed
         nb = self._nb
-        body_w = np.where(in_range[:nb], weights[:nb], 0.0)
+        blend = np.where(
+            in_range, np.array([params.blend.get(k, defaults.BLEND[k]) for k in keys]), 0.0
+        )
+        body_w = np.where(_active(blend[:nb]), weights[:nb], 0.0)
         speed = np.full(len(keys), math.radians(eye_speed))
         speed[:nb] = _body_speeds(math.radians(head_speed), body_w)
-        blend = np.array([params.blend.get(k, defaults.BLEND[k]) for k in keys])
         smooth = np.array([params.smoothing.get(k, defaults.SMOOTHING[k]) for k in keys])
         lim = np.empty((len(keys), 4))
         bias = np.empty((len(keys), 4))
@@ -454,7 +462,7 @@ class GazeRig:
         aim_q = quat.conj(quat.mul(off[prio], bias[prio]))
         to_joint = quat.conj(self._zj[prio].astype(np.float64))
         return {
-            "_blend": np.where(in_range, blend, 0.0),
+            "_blend": blend,
             "_tw": weights,
             "_tw_poly": quat.slerp_poly(weights),
             "_twist": twist_bound(lim[:, ROLL]),
@@ -488,6 +496,7 @@ class GazeRig:
         targets: Any,
         target_is_direction: Any,
         additive: Any = None,
+        additive_rows: Any = None,
     ) -> np.ndarray:
         """Advance every character by `dt` seconds; returns the final local pose `(C, J, 4)`.
 
@@ -495,7 +504,9 @@ class GazeRig:
         `(C, J, 4)` is the underlying local pose, `targets` `(C, L, 3)` world points (world
         directions where `target_is_direction` `(C, L)` is True), `additive` `(C, J, 4)` local
         rotations applied over the gaze output (in each joint's frame): on the body before the
-        eyes solve, on the eyes after it.
+        eyes solve, on the eyes after it. With `additive_rows` `(K,)` (increasing row
+        indices), `additive` is `(K, J, 4)` for those rows alone: one character nodding in a
+        crowd costs one row's work, not the crowd's.
         """
         if isinstance(dt, bool) or not isinstance(dt, int | float) or not math.isfinite(dt):
             raise ValueError(f"dt must be a finite number of seconds, got {dt!r}")
@@ -526,9 +537,17 @@ class GazeRig:
         sc, tdir = batch.sc, batch.tdir
         world_t = targets[sc, batch.sl]
         _check_finite("targets", world_t)
+        add_rows = None
         if additive is not None:
-            additive = _array("additive", additive, (c, nj, 4))
-            additive = _unit("additive", quat.component_major(additive, DTYPE), live)
+            add_live = live
+            if additive_rows is not None:
+                add_rows = self._additive_rows(additive_rows)
+                add_live = slice(None)
+            shape = (c if add_rows is None else len(add_rows), nj, 4)
+            additive = _array("additive", additive, shape)
+            additive = _unit("additive", quat.component_major(additive, DTYPE), add_live)
+        elif additive_rows is not None:
+            raise ValueError("additive_rows was given without additive")
 
         self._advance_fades(dt)
         self._follow_roots(root_pos, root_rot)
@@ -550,7 +569,7 @@ class GazeRig:
             batch.chunks = None
         chunks = self._chunks(batch)
         prev = (self.world_pos, self.world_rot)
-        frame = (root_pos, root_rot, local, additive, world_t, prev)
+        frame = (root_pos, root_rot, local, (additive, add_rows), world_t, prev)
         if len(chunks) == 1:
             world_pos, world_rot = self._advance(chunks[0], frame)
         else:
@@ -566,7 +585,7 @@ class GazeRig:
     def _advance(self, chunk: _Chunk, frame: tuple[Any, ...]) -> tuple[np.ndarray, np.ndarray]:
         """One tick of the rows and slots of `chunk`: writes their local pose into `local`
         and returns their world positions and rotations."""
-        root_pos, root_rot, local, additive, world_t, (prev_pos, prev_rot) = frame
+        root_pos, root_rot, local, (additive, add_rows), world_t, (prev_pos, prev_rot) = frame
         rows, b, slots = chunk
         nb, sk = self._nb, self.skeleton
         body, eyes = slice(0, nb), slice(nb, nb + 2)
@@ -575,20 +594,32 @@ class GazeRig:
         self._solve(b, body, world_t, prev_pos[rows], prev_rot[rows])
         self._layer(b, body, self._body, local)
         if additive is not None:
-            additive = additive[rows]
-            local[:, self._not_eyes] = quat.mul(
-                local[:, self._not_eyes], additive[:, self._not_eyes]
-            )
+            additive, at = _chunk_additive(additive, add_rows, rows)
+            _add(local, additive, at, self._not_eyes, self._not_eyes_idx)
         world_pos, world_rot = forward_kinematics(sk, root_pos[rows], root_rot[rows], local)
         # The eyes solve against this tick's head: they hold the target as it moves (VOR).
         self._solve(b, eyes, world_t, world_pos, world_rot)
         self._layer(b, eyes, self._eyes, local)
         if additive is not None:
-            local[:, self._eyes] = quat.mul(local[:, self._eyes], additive[:, self._eyes])
+            _add(local, additive, at, self._eyes, self._eyes)
         if self._below_eyes:
             return forward_kinematics(sk, root_pos[rows], root_rot[rows], local)
         world_rot[:, self._eyes] = quat.mul(world_rot[:, self._eye_parent], local[:, self._eyes])
         return world_pos, world_rot
+
+    def _additive_rows(self, value: Any) -> np.ndarray:
+        try:
+            rows = np.asarray(value)
+        except (TypeError, ValueError):
+            rows = np.empty(0, dtype=object)
+        if rows.ndim != 1 or (rows.size and rows.dtype.kind not in "iu"):
+            raise ValueError("additive_rows must be a 1-D array of character row indices")
+        rows = rows.astype(np.int64)
+        if rows.size and (rows[0] < 0 or rows[-1] >= self.capacity or np.any(np.diff(rows) <= 0)):
+            raise ValueError(
+                f"additive_rows must increase strictly within 0..{self.capacity - 1}, got {rows}"
+            )
+        return rows
 
     def _chunks(self, b: _Batch) -> list[_Chunk]:
         """The batch split into runs of character rows with their slots, one per worker, for
@@ -767,11 +798,9 @@ class GazeRig:
             head_rot = quat.mul(head_rot, quat.conj(self._zj[nb - 1]))
         head_pos = self.world_pos[rows, top] + quat.rotate(head_rot, self._fo[nb - 1])
         to_target = np.where(b.tdir[pend][:, None], world_t[pend], world_t[pend] - head_pos)
-        forward = quat.forward(head_rot)
-        weights = np.where(b.blend[pend, :nb] > 0.0, b.tw[pend, :nb], 0.0)
+        weights = np.where(_active(b.blend[pend, :nb]), b.tw[pend, :nb], 0.0)
         speed = hint_head_speed(
-            forward,
-            to_target,
+            quat.rotate_inv(head_rot, to_target),
             weights,
             b.lim[pend, :nb],
             b.keep[pend, :nb],
@@ -863,6 +892,31 @@ _PER_SLOT = (
 )  # fmt: skip
 
 
+def _chunk_additive(
+    additive: np.ndarray, add_rows: np.ndarray | None, rows: slice
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """The additive rotations of a chunk's rows and where they go in the chunk: `None` for
+    every row (`additive` is `(C, J, 4)`), else the chunk-relative rows `(K,)`."""
+    if add_rows is None:
+        return additive[rows], None
+    lo = rows.start or 0
+    hi = len(add_rows) if rows.stop is None else int(np.searchsorted(add_rows, rows.stop))
+    k0 = int(np.searchsorted(add_rows, lo))
+    return additive[k0:hi], add_rows[k0:hi] - lo
+
+
+def _add(
+    local: np.ndarray, additive: np.ndarray, at: np.ndarray | None, sel: Any, idx: Any
+) -> None:
+    """Apply `additive` to the joints `sel` (a cheap index; `idx` the same as an array) of
+    the rows `at` of `local` (all rows for None), in each joint's frame."""
+    if at is None:
+        local[:, sel] = quat.mul(local[:, sel], additive[:, sel])
+    elif len(at):
+        where = (at[:, None], idx[None, :])
+        local[where] = quat.mul(local[where], additive[:, idx])
+
+
 def _sub_batch(b: _Batch, m0: int, m1: int, row0: int) -> _Batch:
     """Slots `m0:m1` of `b` as views (writes reach `b`), their rows counted from `row0`."""
     sc = b.sc[m0:m1] - row0
@@ -900,6 +954,12 @@ def _row_run(rows: np.ndarray) -> slice | None:
     if len(rows) == 0 or rows[-1] - rows[0] != len(rows) - 1 or np.any(np.diff(rows) != 1):
         return None
     return slice(int(rows[0]), int(rows[-1]) + 1)
+
+
+def _active(blend: np.ndarray) -> np.ndarray:
+    """Which joints take part in a controller: in its joint range, with a blend weight. Only
+    those share the head speed, and only those count toward a time hint's travel."""
+    return blend > 0.0
 
 
 def _body_speeds(head_speed: Any, weights: np.ndarray) -> np.ndarray:

@@ -17,18 +17,19 @@ def smoothing_lag(keep: Array) -> Array:
 
 
 def hint_head_speed(
-    forward: Array, to_target: Array, weights: Array, limits: Array, keep: Array, hint: Array
+    to_target: Array, weights: Array, limits: Array, keep: Array, hint: Array
 ) -> Array:
     """Head speed (rad/s) `(n,)` for shifts that should take `hint` `(n,)` seconds.
 
-    `forward`, `to_target` `(n, 3)`: the head's forward ray and the way to the target;
+    `to_target` `(n, 3)`: the way to the target in the head's frame (so the shift splits
+    into the head's own pitch and heading, whichever way the character is turned);
     `weights` `(n, B)` task weights of the body joints (0 = inactive), `limits` `(n, B, 4)`,
     `keep` `(n, B)` their smoothing. The head speed is the head's speed relative to the body
     (paper 3.2.4). At rest each joint has turned its task weight's share of what the joints
     below it left (3.2.1), so the head travels 1 - prod(1 - w) of the angle, capped by the
     joints' limits; the speed covers that in the hint minus the smoothing lag.
     """
-    swing = quat.between(forward, to_target)
+    swing = quat.between(np.array([0.0, 0.0, 1.0]), to_target)  # the head looks down its +Z
     sx, sy, _ = swing_twist(swing)
     theta = np.sqrt(sx * sx + sy * sy)
     share = 1.0 - np.prod(1.0 - weights, axis=-1)

@@ -109,14 +109,25 @@ def additive_layer(
     chain: np.ndarray,
     eye_joints: np.ndarray,
     joints: int,
-) -> np.ndarray | None:
-    """The additive layer of a tick: head angles (C, 3) over the neck chain and eye offsets
-    (C, 2) (pitch, heading degrees) on both eye joints -> (C, joints, 4), or None if neither."""
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The additive layer of a tick from head angles (C, 3) over the neck chain and eye
+    offsets (C, 2) (pitch, heading degrees) on both eye joints: the rows that move (K,) and
+    their rotations (K, joints, 4), or None if no row moves. Rows at rest are left out, so
+    one nod in a crowd costs the engine one row."""
     if head is None and eyes is None:
         return None
-    rows = (head if head is not None else eyes).shape[0]
-    out = head_additive(head, chain, joints) if head is not None else quat.identity((rows, joints))
+    moving = np.zeros((head if head is not None else eyes).shape[0], dtype=bool)
+    for angles in (head, eyes):
+        if angles is not None:
+            moving |= np.any(angles != 0.0, axis=1)
+    rows = np.flatnonzero(moving)
+    if len(rows) == 0:
+        return None
+    if head is not None:
+        out = head_additive(head[rows], chain, joints)
+    else:
+        out = quat.identity((len(rows), joints))
     if eyes is not None:
-        zero = np.zeros(rows)
-        out[:, eye_joints] = quat.from_euler(eyes[:, 0], eyes[:, 1], zero)[:, None, :]
-    return out
+        e = eyes[rows]
+        out[:, eye_joints] = quat.from_euler(e[:, 0], e[:, 1], np.zeros(len(rows)))[:, None, :]
+    return rows, out

@@ -107,14 +107,22 @@ class RigGroup:
         """Advance every row by dt s to time t: targets (C, L, 3), is_direction (C, L), with
         the group's head movements and saccades as the additive layer. Updates pose and
         world_pos."""
-        additive = layers.additive_layer(
+        layer = layers.additive_layer(
             self.heads.angles(t, self.capacity),
             self.saccades.offsets(t, self.capacity),
             self.neck_chain,
             self.eye_joints,
             self.joints,
         )
+        rows, additive = (None, None) if layer is None else layer
         self.pose = self.rig.step(
-            dt, self.root_pos, self.root_rot, self.base, table_targets, is_direction, additive
+            dt,
+            self.root_pos,
+            self.root_rot,
+            self.base,
+            table_targets,
+            is_direction,
+            additive,
+            additive_rows=rows,
         )
         self.world_pos = np.array(self.rig.world_pos, copy=True)

@@ -41,10 +41,18 @@ class Scene:
         self.targets = np.zeros((c, n_layers, 3))
         self.is_dir = np.zeros((c, n_layers), dtype=bool)
         self.additive: np.ndarray | None = None
+        self.additive_rows: np.ndarray | None = None
 
     def step(self, dt: float) -> np.ndarray:
         return self.rig.step(
-            dt, self.root_pos, self.root_rot, self.base, self.targets, self.is_dir, self.additive
+            dt,
+            self.root_pos,
+            self.root_rot,
+            self.base,
+            self.targets,
+            self.is_dir,
+            self.additive,
+            additive_rows=self.additive_rows,
         )
 
     def run(self, seconds: float, rate: float = 60.0) -> np.ndarray:
@@ -314,12 +322,17 @@ def test_target_circling_behind_is_tracked_without_a_jump() -> None:
     assert max(headings) > 60 and min(headings) < -60  # it really follows round both sides
 
 
+@pytest.mark.parametrize("axis", [(0, 1, 0), (1, 0, 0), (0, 0, 1)])
 @pytest.mark.parametrize("heading", [20, 60, 120])
-def test_time_hint_finishes_near_the_hint(heading: float) -> None:
+def test_time_hint_finishes_near_the_hint(heading: float, axis: tuple[int, int, int]) -> None:
+    # The hint is measured in the head's frame: a character turned about any axis (one
+    # lying down included) times its shifts alike.
+    turn = quat.from_axis_angle(axis, math.radians(90.0))
     for hint in (0.5, 1.5):
         scene = Scene()
+        scene.root_rot[0] = turn
         scene.rig.start(0, 0, ControllerParams(time_hint=hint), order=0)
-        scene.targets[0, 0] = _point(heading, 0, 2.0, 1.6)
+        scene.targets[0, 0] = quat.rotate(turn, _point(heading, 0, 2.0, 1.6))
         rate = 60.0
         heads = []
         for _ in range(int((hint + 2.0) * rate)):

@@ -212,6 +212,57 @@ def test_a_tick_split_over_threads_equals_one_thread(monkeypatch: pytest.MonkeyP
     np.testing.assert_array_equal(three.error_deg, one.error_deg)
 
 
+@pytest.mark.parametrize("threads", [1, 3])
+def test_additive_for_some_rows_equals_the_whole_crowds(
+    monkeypatch: pytest.MonkeyPatch, threads: int
+) -> None:
+    """Nods given for the nodding rows alone move the crowd exactly as a full additive
+    array that is identity elsewhere, also when the rows fall in different chunks."""
+    monkeypatch.setattr(engine, "CHUNK_SLOTS", 10)
+    nodding = np.array([2, 25, 26, 50])
+    scenes = [Scene(n=60, threads=1), Scene(n=60, threads=threads)]
+    for scene in scenes:
+        for row in range(60):
+            scene.rig.start(row, 0, ControllerParams(), order=0)
+            scene.targets[row, 0] = _point(3.0 * row - 90.0, 5.0, 2.0, 1.6)
+    j = len(scenes[0].sk.names)
+    head = scenes[0].sk.key_joints[Key.HEAD][0]
+    eye = scenes[0].sk.eyes[0]
+    poses = []
+    for tick in range(30):
+        sparse = quat.identity((len(nodding), j))
+        sparse[:, head] = quat.from_euler(10.0 * math.sin(tick / 5.0) + nodding, 0.0, 0.0)
+        sparse[:, eye] = quat.from_euler(0.0, 4.0, 0.0)
+        dense = quat.identity((60, j))
+        dense[nodding] = sparse
+        scenes[0].additive = dense
+        scenes[1].additive, scenes[1].additive_rows = sparse, nodding
+        poses = [scene.step(1.0 / 60.0) for scene in scenes]
+        np.testing.assert_array_equal(poses[1], poses[0])
+    assert threads == 1 or len(scenes[1].rig._batch.chunks) == 3
+    np.testing.assert_array_equal(scenes[1].rig.world_rot, scenes[0].rig.world_rot)
+    # The nodding rows really differ from a still neighbour aiming the same way.
+    alone = Scene(n=60)
+    for row in range(60):
+        alone.rig.start(row, 0, ControllerParams(), order=0)
+    alone.targets[:] = scenes[0].targets
+    still = alone.run(0.5)
+    assert not np.allclose(still[25], poses[0][25])
+    np.testing.assert_array_equal(still[24], poses[0][24])
+
+
+@pytest.mark.parametrize(
+    ("rows", "message"),
+    [([1, 1], "increase strictly"), ([5], "within 0..1"), ([0.5], "row indices")],
+)
+def test_bad_additive_rows_are_named(rows: list[float], message: str) -> None:
+    scene = Scene(n=2)
+    scene.additive = quat.identity((len(rows), len(scene.sk.names)))
+    scene.additive_rows = np.array(rows)
+    with pytest.raises(ValueError, match=message):
+        scene.step(1.0 / 60.0)
+
+
 def test_rows_grow_and_are_reused() -> None:
     scene = Scene(n=1)
     scene.rig.start(0, 0, ControllerParams(), order=0)

@@ -123,6 +123,25 @@ def test_spines_of_2_and_7_joints_work_through_the_keys(n_spine: int) -> None:
         assert math.degrees(math.acos(min(1.0, fwd @ way / np.linalg.norm(way)))) < 0.5
 
 
+def test_priority_key_without_joints_falls_back_to_the_top_selected_joint() -> None:
+    """A priority key this skeleton lacks hands priority to the highest joint of the range,
+    never to joints outside it."""
+    obj = _chain(2)
+    obj["keys"]["BACK"] = obj["keys"].pop("back") + obj["keys"].pop("CHEST")  # no chest
+    sk = Skeleton.from_json(obj)
+    top = sk.index("s1")
+    params = ControllerParams(low=Key.BACK, high=Key.CHEST)  # priority: CHEST, absent
+    heading = math.radians(10.0)
+    target = np.array([2.0 * math.sin(heading), 1.6, 2.0 * math.cos(heading)])
+    rig, _ = _run(sk, params, target)
+    # The top back joint has task weight 1: it brings the ray between the eyes on target.
+    eyes = rig.world_pos[0, list(sk.eyes)].mean(axis=0)
+    fwd = quat.rotate(rig.world_rot[0, top], Z)
+    way = target - eyes
+    assert math.degrees(math.acos(min(1.0, fwd @ way / np.linalg.norm(way)))) < 0.5
+    assert rig.error_deg[0, 0] < 0.5
+
+
 def test_rest_rotations_do_not_change_the_motion() -> None:
     """A rig whose joints carry rest rotations gazes like the same rig without them."""
     plain = _chain(3)

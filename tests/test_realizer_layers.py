@@ -82,6 +82,22 @@ def test_the_additive_layer_spreads_angles_over_the_chain():
     assert float(heading) == pytest.approx(0.0, abs=1e-9)
 
 
+def test_the_additive_layer_holds_only_the_rows_that_move():
+    head = np.zeros((5, 3))
+    head[3] = [10.0, 0.0, 0.0]
+    eyes = np.zeros((5, 2))
+    eyes[1] = [0.0, 5.0]
+    chain, eye_joints = np.array([4, 5]), np.array([8, 9])
+    rows, out = layers.additive_layer(head, eyes, chain, eye_joints, joints=10)
+    assert rows.tolist() == [1, 3]
+    assert out.shape == (2, 10, 4)
+    assert np.allclose(out[0, chain], [0, 0, 0, 1])  # row 1: eyes only
+    assert float(quat.to_euler(out[0, 8])[1]) == pytest.approx(5.0)
+    assert float(quat.to_euler(quat.mul(out[1, 4], out[1, 5]))[0]) == pytest.approx(10.0)
+    assert np.allclose(out[1, eye_joints], [0, 0, 0, 1])
+    assert layers.additive_layer(np.zeros((5, 3)), None, chain, eye_joints, joints=10) is None
+
+
 def test_unknown_lexeme_is_named():
     with pytest.raises(ValueError, match=r"WAVE.*NOD"):
         layers.lexeme_code("WAVE")
