@@ -343,6 +343,25 @@ def test_time_hint_finishes_near_the_hint(heading: float, axis: tuple[int, int, 
         assert 0.8 * hint <= done <= 1.2 * hint, (hint, done)
 
 
+def test_a_key_of_blend_zero_is_as_if_outside_the_range() -> None:
+    """A key with blend 0 takes no share of the head speed and no part in a time hint: the
+    joints that show move exactly as when that key is left out of the joint range."""
+    poses = []
+    for params in (
+        ControllerParams(low=Key.CHEST, time_hint=0.6),
+        ControllerParams(low=Key.BACK, blend={Key.BACK: 0.0}, time_hint=0.6),
+        ControllerParams(low=Key.CHEST),
+        ControllerParams(low=Key.BACK, blend={Key.BACK: 0.0}),
+    ):
+        scene = Scene()
+        scene.rig.start(0, 0, params, order=0)
+        scene.targets[0, 0] = _point(70, 10, 2.0, 1.6)
+        poses.append(np.array([scene.step(1.0 / 60.0)[0] for _ in range(40)]))
+    np.testing.assert_allclose(poses[1], poses[0], atol=F32)
+    np.testing.assert_allclose(poses[3], poses[2], atol=F32)
+    assert not np.allclose(poses[0], poses[2], atol=1e-3)  # the hint really changed the speed
+
+
 def test_direction_target() -> None:
     scene = Scene()
     scene.rig.start(0, 0, ControllerParams(), order=0)
