@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import re
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -19,7 +20,7 @@ from bml.gazespec import read_gaze
 from bml.names import CORE_NAMESPACES, SBM_NS_PREFIX, element_namespace, local_name, usable_id
 from bml.plan import GazeSpec, HeadSpec, SaccadeSpec, SpeechSpec
 from bml.quote import quote
-from bml.schedule import Draft
+from bml.schedule import Draft, sync_named
 from bml.syncref import SyncRef, SyncRefError, parse_number, parse_syncref
 from bml.timing import (
     GAZE_HOLD_S,
@@ -47,45 +48,78 @@ _OTHER_SYNCS = {
 _GAZE_SYNCS = ("start", "ready", "relax", "end")
 _MAX_REPETITION = 100
 _WORD = re.compile(r"\w[\w'’-]*")
-_SYNC_ALIASES = {"stroke_start": "strokeStart", "stroke_end": "strokeEnd"}
 
 
 def read_behaviour(
     element: etree._Element,
     beh_id: str,
     *,
-    smartbody: bool,
     words_per_minute: float,
     warn: Warn,
 ) -> Draft | None:
     """A Draft for one behaviour element, or None when it cannot be scheduled at all (after a
-    warning). Unsupported behaviours give a warning and a Draft with supported=False."""
+    warning). Unsupported behaviours give a warning and a Draft with supported=False.
+
+    What depends on the block's constraints is left to `settle`, once they are read.
+    """
     tag = local_name(element.tag)
-    what = f"<{tag} id={quote(beh_id)}>"
     ns = element_namespace(element.tag)
     if ns not in CORE_NAMESPACES or tag not in _READERS:
-        custom = ns not in CORE_NAMESPACES
-        warn(
-            CUSTOM_BEHAVIOUR_NOT_SUPPORTED if custom else BEHAVIOR_TYPE_NOT_SUPPORTED,
-            f"<{_shown_name(ns, tag)} id={quote(beh_id)}>: this realizer does not perform "
-            "these behaviours; the rest of the block runs",
-        )
-        syncs = _OTHER_SYNCS.get(tag, ("start", "end"))
-        draft = Draft(beh_id, "other", syncs, fraction_segments(syncs, OTHER_DURATION_S))
-        draft.supported = False
-        draft.refs = _quiet_refs(element, syncs)
-        return draft if draft.refs is not None else None
-    attrs = Attrs(element, what, warn)
+        return _unsupported(element, beh_id, ns, tag, warn)
+    attrs = Attrs(element, f"<{tag} id={quote(beh_id)}>", warn)
     # NVBG writes a priority on every behaviour; SmartBody reads it nowhere, nor do we.
     attrs.ignore("id", "priority")
-    draft = _READERS[tag](element, beh_id, attrs, _Context(smartbody, words_per_minute, warn))
+    draft = _READERS[tag](element, beh_id, attrs, _Context(words_per_minute, warn))
     if draft is None:
         return None
-    refs = _sync_refs(attrs, draft.syncs, warn)
+    refs = _sync_refs(attrs, draft.syncs)
     if refs is None:
         return None
     draft.refs = refs
     attrs.finish()
+    return draft
+
+
+def settle(draft: Draft, *, pinned: set[str], bounded: set[str], smartbody: bool) -> None:
+    """Complete `draft` from the sync points the block names, by attribute or by constraint.
+
+    `pinned` are the sync points given a time (an attribute or a <synchronize>), `bounded` those
+    a <before>/<after> names. A SmartBody-dialect gaze whose relax and end are named nowhere
+    persists, as SmartBody gazes do until replaced. A speech pinned at start and end is
+    stretched to that span: without audio its text timing is only an estimate.
+    """
+    if draft.kind == "gaze" and smartbody and not {"relax", "end"} & (pinned | bounded):
+        assert isinstance(draft.spec, GazeSpec)
+        draft.spec = draft.spec.model_copy(update={"permanent": True})
+        draft.segments = _gaze_segments(draft.spec)
+    elif draft.kind == "speech" and {"start", "end"} <= pinned:
+        offsets = [0.0] + [draft.rigid[s] for s in draft.syncs[1:]]
+        draft.segments = [Segment(max(b - a, 0.0)) for a, b in itertools.pairwise(offsets)]
+        draft.rigid = {}
+
+
+def _unsupported(
+    element: etree._Element, beh_id: str, ns: str, tag: str, warn: Warn
+) -> Draft | None:
+    """A Draft that only lets references to the behaviour resolve, after one warning: the
+    element is not performed, so its attributes are not warned about one by one, and a bad sync
+    reference only adds to that warning why the element is dropped."""
+    what = f"<{_shown_name(ns, tag)} id={quote(beh_id)}>"
+    problems: list[str] = []
+    attrs = Attrs(element, what, lambda _type, text: problems.append(text))
+    attrs.ignore("id")
+    syncs = _OTHER_SYNCS.get(tag, ("start", "end"))
+    refs = _sync_refs(attrs, syncs)
+    custom = ns not in CORE_NAMESPACES
+    text = f"{what}: this realizer does not perform these behaviours; the rest of the block runs"
+    warn(
+        CUSTOM_BEHAVIOUR_NOT_SUPPORTED if custom else BEHAVIOR_TYPE_NOT_SUPPORTED,
+        "; ".join([text, *problems]),
+    )
+    if refs is None:
+        return None
+    draft = Draft(beh_id, "other", syncs, fraction_segments(syncs, OTHER_DURATION_S), refs=refs)
+    draft.supported = False
     return draft
 
 
@@ -99,48 +133,52 @@ def _shown_name(ns: str, tag: str) -> str:
 
 @dataclass(frozen=True)
 class _Context:
-    smartbody: bool  # SmartBody dialect: a gaze without relax/end persists
     words_per_minute: float
     warn: Warn
 
 
-def _sync_refs(attrs: Attrs, syncs: tuple[str, ...], warn: Warn) -> dict[str, SyncRef] | None:
+def _sync_refs(attrs: Attrs, syncs: tuple[str, ...]) -> dict[str, SyncRef] | None:
+    """The sync references among the attributes, by the sync point each spells (`sync_named`);
+    None, after a warning, when one breaks the grammar. An attribute the behaviour's reader
+    consumed (a speech's sound `ref`) is not a sync point, whatever its name."""
+    spellings: dict[str, list[str]] = {}
+    for name in attrs.values:
+        sync = None if name in attrs.used else sync_named(syncs, name)
+        if sync is not None:
+            spellings.setdefault(sync, []).append(name)
     refs: dict[str, SyncRef] = {}
-    for name, raw in attrs.values.items():
-        sync = _SYNC_ALIASES.get(name, name)
-        if sync not in syncs:
-            continue
-        attrs.ignore(name)
+    for sync, names in spellings.items():
+        attrs.ignore(*names)
+        # BML 1.0's own spelling wins over a dialect's; otherwise the first one given.
+        name = sync if sync in names else names[0]
+        for other in names:
+            if other != name:
+                attrs.warn(
+                    PARSING_FAILURE,
+                    f"{attrs.what}: {other} and {name} both give sync point {sync}; "
+                    f"{other} is ignored",
+                )
         try:
-            refs[sync] = parse_syncref(raw)
+            refs[sync] = parse_syncref(attrs.values[name])
         except SyncRefError as exc:
-            warn(PARSING_FAILURE, f"{attrs.what}: {name}: {exc}; the behaviour is dropped")
+            attrs.warn(PARSING_FAILURE, f"{attrs.what}: {name}: {exc}; the behaviour is dropped")
             return None
     return refs
 
 
-def _quiet_refs(element: etree._Element, syncs: tuple[str, ...]) -> dict[str, SyncRef] | None:
-    refs: dict[str, SyncRef] = {}
-    for name, raw in element.attrib.items():
-        sync = _SYNC_ALIASES.get(name, name)
-        if sync in syncs:
-            try:
-                refs[sync] = parse_syncref(raw)
-            except SyncRefError:
-                return None
-    return refs
-
-
 def _gaze(element: etree._Element, beh_id: str, attrs: Attrs, ctx: _Context) -> Draft | None:
-    # SmartBody gazes persist until replaced: so does a SmartBody-dialect gaze with no relax/end.
-    permanent = ctx.smartbody and not attrs.has("end") and not attrs.has("relax")
-    spec = read_gaze(element, attrs, permanent=permanent, warn=ctx.warn)
+    # Temporary until `settle` knows whether the block names its relax or end anywhere.
+    spec = read_gaze(element, attrs, permanent=False, warn=ctx.warn)
     if spec is None:
         return None
+    return Draft(beh_id, "gaze", _GAZE_SYNCS, _gaze_segments(spec), output=_GAZE_SYNCS, spec=spec)
+
+
+def _gaze_segments(spec: GazeSpec) -> list[Segment]:
+    """A permanent gaze has nothing to hold or return from: its relax and end are its ready."""
     shift = _shift_time(spec)
-    hold, back = (0.0, 0.0) if permanent else (GAZE_HOLD_S, shift)
-    segments = [Segment(shift, elastic=False), Segment(hold), Segment(back, elastic=False)]
-    return Draft(beh_id, "gaze", _GAZE_SYNCS, segments, output=_GAZE_SYNCS, spec=spec)
+    hold, back = (0.0, 0.0) if spec.permanent else (GAZE_HOLD_S, shift)
+    return [Segment(shift, elastic=False), Segment(hold), Segment(back, elastic=False)]
 
 
 def _gaze_shift(element: etree._Element, beh_id: str, attrs: Attrs, ctx: _Context) -> Draft | None:

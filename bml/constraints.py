@@ -17,20 +17,28 @@ class ConstraintError(ValueError):
 
 
 def read_constraint(
-    element: etree._Element, *, required: bool, default_id: str
+    element: etree._Element, *, required: bool, cid: str, taken: set[str]
 ) -> list[Constraint]:
-    """One Constraint per <synchronize>/<before>/<after> child; a second child of constraint
-    c1 is called c1.2. ConstraintError for the first malformed child (the whole element is
+    """One Constraint per <synchronize>/<before>/<after> child. The first is called `cid`, the
+    next ones cid.2, cid.3, ..., skipping the ids in `taken` (which they then join): failures
+    are told apart by id. ConstraintError for the first malformed child (the whole element is
     then dropped, or the block rejected when it is required)."""
-    cid = (element.get("id") or "").strip() or default_id
     out: list[Constraint] = []
-    for k, child in enumerate((c for c in element if isinstance(c.tag, str)), start=1):
+    k = 1
+    for child in (c for c in element if isinstance(c.tag, str)):
         kind = local_name(child.tag)
         try:
             members, ref = _read(child, kind)
         except SyncRefError as exc:
             raise ConstraintError(f"constraint {quote(cid)}: {exc}") from None
-        out.append(Constraint(cid if k == 1 else f"{cid}.{k}", kind, members, ref, required))
+        sub = cid
+        if out:
+            k += 1
+            while f"{cid}.{k}" in taken:
+                k += 1
+            sub = f"{cid}.{k}"
+        taken.add(sub)
+        out.append(Constraint(sub, kind, members, ref, required))
     return out
 
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from lxml import etree
 
 from bml.attrs import Attrs, Warn
-from bml.behaviours import read_behaviour
+from bml.behaviours import read_behaviour, settle
 from bml.constraints import ConstraintError, read_constraint
 from bml.errors import (
     CUSTOM_ATTRIBUTE_NOT_SUPPORTED,
@@ -33,8 +33,8 @@ from bml.names import (
 from bml.overlap import covered_gazes
 from bml.plan import Behaviour, Block, PlanWarning
 from bml.quote import quote
-from bml.schedule import Constraint, Draft, Unsettled, solve
-from bml.timing import SPEECH_RATE_WPM, Segment
+from bml.schedule import Constraint, Draft, Unsettled, resolve_sync, solve
+from bml.timing import SPEECH_RATE_WPM
 from bml.xmlsafe import decode, load
 
 _auto_ids = itertools.count(1)
@@ -241,13 +241,7 @@ def _read_children(
             continue
         seen.add(beh_id)
         before = len(warnings.items)
-        draft = read_behaviour(
-            el,
-            beh_id,
-            smartbody=smartbody,
-            words_per_minute=wpm,
-            warn=warnings.bound(beh_id),
-        )
+        draft = read_behaviour(el, beh_id, words_per_minute=wpm, warn=warnings.bound(beh_id))
         if draft is None:
             if required:
                 reasons = "; ".join(w.text for w in warnings.items[before:]) or "it is invalid"
@@ -266,45 +260,89 @@ def _read_children(
             )
         draft.required = required
         drafts.append(draft)
-    constraints = []
-    for n, (el, required) in enumerate(constraint_els, start=1):
+    constraints = _read_constraints(constraint_els, block_id, warnings)
+    pinned, bounded = _constrained_syncs(drafts, constraints, block_id)
+    for d in drafts:
+        settle(
+            d,
+            pinned=set(d.refs) | pinned.get(d.id, set()),
+            bounded=bounded.get(d.id, set()),
+            smartbody=smartbody,
+        )
+    return drafts, constraints
+
+
+def _read_constraints(
+    constraint_els: list[tuple[etree._Element, bool]], block_id: str, warnings: _Warnings
+) -> list[Constraint]:
+    given = [(el.get("id") or "").strip() for el, _ in constraint_els]
+    taken = {cid for cid in given if cid}
+    counters: dict[str, int] = {}
+    named: set[str] = set()
+    constraints: list[Constraint] = []
+    for (el, required), cid in zip(constraint_els, given, strict=True):
         try:
-            constraints.extend(read_constraint(el, required=required, default_id=f"c{n}"))
+            if cid in named:
+                # Failures are told apart by id: a second one would share the first's fate.
+                raise ConstraintError(f"constraint id {quote(cid)} is used twice")
+            if cid:
+                named.add(cid)
+            cid = cid or _fresh("c", taken, counters)
+            constraints.extend(read_constraint(el, required=required, cid=cid, taken=taken))
         except ConstraintError as exc:
             if required:
                 raise BMLError(PARSING_FAILURE, str(exc), block_id=block_id) from None
             warnings.add(PARSING_FAILURE, block_id, f"{exc}; the constraint is ignored")
-    _retime_speech(drafts)
-    return drafts, constraints
+    return constraints
 
 
-def _retime_speech(drafts: list[Draft]) -> None:
-    """A speech given both `start` and `end` is stretched to that span (the text timing is only
-    an estimate without audio); otherwise its timing is fixed by the text, as a TTS would."""
-    for d in drafts:
-        if d.kind != "speech" or not {"start", "end"} <= set(d.refs):
-            continue
-        offsets = [0.0] + [d.rigid[s] for s in d.syncs[1:]]
-        d.segments = [Segment(max(b - a, 0.0)) for a, b in itertools.pairwise(offsets)]
-        d.rigid = {}
+def _constrained_syncs(
+    drafts: list[Draft], constraints: list[Constraint], block_id: str
+) -> tuple[dict[str, set[str]], dict[str, set[str]]]:
+    """The sync points of each behaviour that <synchronize> names (pinned), and those that
+    <before>/<after> names (bounded). References the solver will refuse are left out."""
+    by_id = {d.id: d for d in drafts}
+    pinned: dict[str, set[str]] = {}
+    bounded: dict[str, set[str]] = {}
+    for c in constraints:
+        into = pinned if c.kind == "synchronize" else bounded
+        for ref in c.syncrefs():
+            target = by_id.get(ref.behaviour or "") if ref.block in (None, block_id) else None
+            sync = None if target is None else resolve_sync(target, ref.sync or "", ref.stroke)
+            if target is not None and sync is not None:
+                into.setdefault(target.id, set()).add(sync)
+    return pinned, bounded
+
+
+def _fresh(prefix: str, taken: set[str], counters: dict[str, int]) -> str:
+    """`<prefix><n>` for the next n whose id is not taken; it is taken from then on."""
+    n = counters.get(prefix, 0) + 1
+    while f"{prefix}{n}" in taken:
+        n += 1
+    counters[prefix] = n
+    taken.add(f"{prefix}{n}")
+    return f"{prefix}{n}"
+
+
+def _normalised_id(raw: str | None, block_id: str) -> str | None:
+    """A behaviour id as the block uses it (`bml1:gaze1` in block bml1 is gaze1); None when the
+    element gives none."""
+    if raw is None or not raw.strip():
+        return None
+    beh_id = raw.strip()
+    return beh_id[len(block_id) + 1 :] if beh_id.startswith(f"{block_id}:") else beh_id
 
 
 def _behaviour_ids(elements, block_id, smartbody, warnings: _Warnings) -> list[str | None]:
-    given = {el.get("id") for el, _ in elements if el.get("id")}
+    given = [_normalised_id(el.get("id"), block_id) for el, _ in elements]
+    # Generated ids skip every given one, so that no generated id takes a given one's place.
+    taken = {beh_id for beh_id in given if beh_id is not None}
     counters: dict[str, int] = {}
     ids: list[str | None] = []
-    for el, _ in elements:
-        raw = el.get("id")
+    for (el, _), beh_id in zip(elements, given, strict=True):
         name = local_name(el.tag)
-        if raw is None or not raw.strip():
-            n = counters.get(name, 0)
-            while True:
-                n += 1
-                candidate = f"{name}{n}"
-                if candidate not in given:
-                    break
-            counters[name] = n
-            given.add(candidate)
+        if beh_id is None:
+            candidate = _fresh(name, taken, counters)
             if not smartbody:
                 warnings.add(
                     PARSING_FAILURE,
@@ -313,15 +351,12 @@ def _behaviour_ids(elements, block_id, smartbody, warnings: _Warnings) -> list[s
                 )
             ids.append(candidate)
             continue
-        beh_id = raw.strip()
-        if beh_id.startswith(f"{block_id}:"):
-            beh_id = beh_id[len(block_id) + 1 :]
         if not usable_id(beh_id):
             warnings.add(
                 PARSING_FAILURE,
                 block_id,
-                f"<{name}> id {quote(raw)} is not usable (at most {MAX_ID_LENGTH} characters, "
-                "no ':' or spaces); dropped",
+                f"<{name}> id {quote(el.get('id'))} is not usable (at most {MAX_ID_LENGTH} "
+                "characters, no ':' or spaces); dropped",
             )
             ids.append(None)
             continue

@@ -44,9 +44,9 @@ class KeySettings(_Frozen):
 class GazeSpec(_Frozen):
     """A gaze or gazeShift, already mapped onto keys and controller settings.
 
-    `permanent` is True for gazeShift and for a SmartBody-dialect gaze without an end: the
-    controller then keeps holding after its `end` sync point (the new rest gaze) instead of
-    releasing the keys.
+    `permanent` is True for gazeShift and for a SmartBody-dialect gaze whose relax and end the
+    block names nowhere (no attribute, no constraint): the controller then keeps holding after
+    its `end` sync point (the new rest gaze) instead of releasing the keys.
     """
 
     target: TargetSpec | None = None

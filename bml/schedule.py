@@ -58,6 +58,10 @@ class Constraint:
     ref: SyncRef | None = None
     required: bool = False
 
+    def syncrefs(self) -> list[SyncRef]:
+        """Every sync reference the constraint names, its members and its ref."""
+        return self.members + ([self.ref] if self.ref is not None else [])
+
 
 @dataclass(frozen=True)
 class Failure:
@@ -128,17 +132,27 @@ class _Groups:
 
 
 def resolve_sync(draft: Draft, name: str, stroke: int | None) -> str | None:
-    """The sync point of `draft` a reference names (exact, then case-insensitive, with the
-    strokeStart/stroke_start spellings), or None."""
+    """The sync point of `draft` a reference names, or None (see `sync_named`)."""
     if stroke is not None and stroke > 1:
         name = f"{name}:{stroke}"
-    if name in draft.syncs:
+    return sync_named(draft.syncs, name)
+
+
+def sync_named(syncs: tuple[str, ...], name: str) -> str | None:
+    """The one of `syncs` that `name` spells, or None: the exact name first, then folded.
+
+    Dialects spell BML 1.0's strokeStart as stroke_start (Elckerlyc, SmartBody's feedback) or
+    stroke-start, in any case; references and sync attributes are both read through here, so
+    that the two accept the same spellings.
+    """
+    if name in syncs:
         return name
-    folded = name.lower().replace("_", "").replace("-", "")
-    for sync in draft.syncs:
-        if sync.lower().replace("_", "").replace("-", "") == folded:
-            return sync
-    return None
+    folded = _fold(name)
+    return next((sync for sync in syncs if _fold(sync) == folded), None)
+
+
+def _fold(name: str) -> str:
+    return name.lower().replace("_", "").replace("-", "")
 
 
 def _names(ids) -> str:
@@ -175,7 +189,7 @@ _MAX_PASSES = 20
 def _refs(d: Draft | Constraint) -> list[SyncRef]:
     if isinstance(d, Draft):
         return list(d.refs.values())
-    return d.members + ([d.ref] if d.ref is not None else [])
+    return d.syncrefs()
 
 
 def _prune(

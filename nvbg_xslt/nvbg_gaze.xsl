@@ -45,9 +45,23 @@
     </bml>
   </xsl:template>
 
-  <!-- FML <gaze target="X">reason</gaze> (or type="reason"; no reason: look at the target). -->
+  <!-- FML <gaze target="X">reason</gaze> (or type="reason"; no reason: look at the target).
+       A reason given both ways must agree: which one was meant cannot be told. -->
   <xsl:template match="*" mode="nvbg-reason">
-    <xsl:variable name="reason" select="normalize-space(concat(@type, text()))"/>
+    <xsl:variable name="type-reason" select="normalize-space(@type)"/>
+    <xsl:variable name="text-reason" select="normalize-space(.)"/>
+    <xsl:if test="$type-reason != '' and $text-reason != '' and $type-reason != $text-reason">
+      <xsl:call-template name="gwt-fail">
+        <xsl:with-param name="message" select="concat('FML gaze reason given twice, as type=&quot;',
+            $type-reason, '&quot; and as text &quot;', $text-reason, '&quot;; give one')"/>
+      </xsl:call-template>
+    </xsl:if>
+    <xsl:variable name="reason">
+      <xsl:choose>
+        <xsl:when test="$type-reason != ''"><xsl:value-of select="$type-reason"/></xsl:when>
+        <xsl:otherwise><xsl:value-of select="$text-reason"/></xsl:otherwise>
+      </xsl:choose>
+    </xsl:variable>
     <xsl:variable name="rule" select="$nvbg-reasons[@name = $reason]"/>
     <xsl:variable name="target">
       <xsl:choose>

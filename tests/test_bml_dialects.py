@@ -424,3 +424,79 @@ def test_per_key_element_for_every_key_name_and_alias(element: str, key: str) ->
     spec, block = one_gaze("", f'<sbm:{element} heading="7"/>')
     assert block.warnings == []
     assert spec.keys == {key: spec.keys[key]} and spec.keys[key].heading == 7
+
+
+@pytest.mark.parametrize("given", ["b:gaze1", " gaze1 "])
+def test_a_generated_behaviour_id_never_takes_a_given_one(given: str) -> None:
+    # The given id is gaze1 once normalised; the gaze without an id must not be called so too.
+    block = parse_block(
+        f'<bml {NS} id="b"><gaze target="A" start="0"/><gaze id="{given}" target="B" start="5"/>'
+        "</bml>"
+    )
+    assert [(b.id, b.gaze.target.name) for b in block.behaviours] == [
+        ("gaze2", "A"),
+        ("gaze1", "B"),
+    ]
+    assert [(w.type, w.id) for w in block.warnings] == [(PARSING_FAILURE, "b:gaze2")]
+
+
+@pytest.mark.parametrize(
+    ("name", "end"),
+    [
+        ("strokeStart", "strokeEnd"),
+        ("stroke_start", "stroke_end"),
+        ("stroke-start", "stroke-end"),
+        ("StrokeStart", "StrokeEnd"),
+        ("STROKE_START", "STROKE_END"),
+    ],
+)
+def test_sync_attribute_spellings_fold_onto_the_bml_names(name: str, end: str) -> None:
+    # bml.md 1.4: strokeStart, older Elckerlyc's stroke_start; references fold the same way.
+    block = parse_block(
+        f'<bml {NS} id="b"><head id="h" lexeme="NOD" {name}="1" {end}="2"/>'
+        '<head id="h2" lexeme="NOD" start="h:strokeEnd"/></bml>'
+    )
+    assert block.warnings == []
+    sync = {b.id: b.sync for b in block.behaviours}
+    assert (sync["h"]["strokeStart"], sync["h"]["strokeEnd"]) == (1.0, 2.0)
+    assert sync["h2"]["start"] == 2.0
+
+
+def test_two_spellings_of_one_sync_attribute_keep_the_bml_one() -> None:
+    block = parse_block(
+        f'<bml {NS} id="b"><head id="h" lexeme="NOD" stroke_start="2" strokeStart="1"/></bml>'
+    )
+    assert block.behaviours[0].sync["strokeStart"] == 1.0
+    assert [(w.type, w.id) for w in block.warnings] == [(PARSING_FAILURE, "b:h")]
+    assert "stroke_start and strokeStart both give sync point strokeStart" in block.warnings[0].text
+
+
+def test_unsupported_behaviour_sync_attributes_are_read_as_supported_ones_are() -> None:
+    # The gesture is only scheduled; its stroke-start spelling is still its strokeStart.
+    block = parse_block(
+        f'<bml {NS} id="b"><gesture id="g" lexeme="BEAT" stroke-start="3"/>'
+        '<speech id="s" start="g:strokeStart"><text>hi</text></speech></bml>'
+    )
+    assert [w.type for w in block.warnings] == ["BEHAVIOR_TYPE_NOT_SUPPORTED"]
+    assert block.behaviours[0].sync["start"] == 3.0
+
+
+def test_unsupported_behaviour_with_a_bad_sync_reference_is_warned_about_once() -> None:
+    block = parse_block(
+        f'<bml {NS} id="b"><gesture id="g" lexeme="BEAT" start="a:b:c:d"/>'
+        '<speech id="s"><text>hi</text></speech></bml>'
+    )
+    (warning,) = block.warnings
+    assert (warning.type, warning.id) == ("BEHAVIOR_TYPE_NOT_SUPPORTED", "b:g")
+    assert "start: sync reference 'a:b:c:d'" in warning.text
+    assert [b.id for b in block.behaviours] == ["s"]
+
+
+def test_a_speech_sound_ref_is_not_read_as_a_sync_point() -> None:
+    # SmartBody's ref names the sound file, even when a mark is called ref too.
+    block = parse_block(
+        '<act><bml><speech id="sp1" ref="rachel_great" type="application/ssml+xml">Great! '
+        '<mark name="ref"/>Let us go.</speech></bml></act>'
+    )
+    assert block.warnings == []
+    assert block.behaviours[0].speech.marks == {"ref": pytest.approx(0.4)}

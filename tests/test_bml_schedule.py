@@ -509,3 +509,114 @@ def test_ssml_breaks_pause_the_speech() -> None:
     }
     assert [w.type for w in b.warnings] == [PARSING_FAILURE]
     assert "soon" in b.warnings[0].text
+
+
+# --- generated constraint ids -----------------------------------------------------------------
+
+# nod2 cannot end before nod1 starts: the optional constraint holding that fails.
+FAILING_BEFORE = '<before ref="nod1:start"><sync ref="nod2:end"/></before>'
+NODS = '<head id="nod1" lexeme="NOD" start="1"/><head id="nod2" lexeme="NOD"/>'
+REQUIRED_SYNC = '<synchronize><sync ref="nod2:start"/><sync ref="nod1:end"/></synchronize>'
+
+
+@pytest.mark.parametrize(
+    ("optional", "given", "generated"),
+    [
+        (f"<constraint>{FAILING_BEFORE}</constraint>", "c1", "c2"),
+        (f'<constraint id="c1">{REQUIRED_SYNC}{FAILING_BEFORE}</constraint>', "c1.2", "c1.3"),
+    ],
+)
+def test_a_generated_constraint_id_never_takes_a_given_one(
+    optional: str, given: str, generated: str
+) -> None:
+    # The required constraint has the id the failing optional one would otherwise be given: the
+    # optional one failing must not count as the required one failing.
+    b = block(
+        f"{NODS}{optional}"
+        f'<required><constraint id="{given}">{REQUIRED_SYNC}</constraint></required>'
+    )
+    assert [w.type for w in b.warnings] == [IMPOSSIBLE_TO_SCHEDULE]
+    assert b.warnings[0].text.startswith(f"constraint {generated}: nod2:end")
+    assert sync(b, "nod2")["start"] == pytest.approx(sync(b, "nod1")["end"])
+
+
+def test_a_constraint_id_given_twice_is_ignored_the_second_time() -> None:
+    # Otherwise the failure of one would drop the other too.
+    b = block(
+        f'{NODS}<constraint id="x">{REQUIRED_SYNC}</constraint>'
+        f'<constraint id="x">{FAILING_BEFORE}</constraint>'
+    )
+    assert [(w.type, w.id) for w in b.warnings] == [(PARSING_FAILURE, "b1")]
+    assert "'x' is used twice" in b.warnings[0].text
+    assert sync(b, "nod2")["start"] == pytest.approx(sync(b, "nod1")["end"])
+    with pytest.raises(BMLError, match="used twice"):
+        block(
+            f'{NODS}<constraint id="x">{REQUIRED_SYNC}</constraint>'
+            f'<required><constraint id="x">{FAILING_BEFORE}</constraint></required>'
+        )
+
+
+# --- sync points given by constraints ---------------------------------------------------------
+
+
+def sbm_block(body: str) -> Block:
+    return parse_block(f"<act><bml>{body}</bml></act>")
+
+
+WAIT = '<wait id="w" start="0" duration="4"/>'
+
+
+@pytest.mark.parametrize(
+    "constraint",
+    [
+        '<synchronize><sync ref="g:end"/><sync ref="w:end"/></synchronize>',
+        '<synchronize ref="4"><sync ref="g:END"/></synchronize>',
+        '<synchronize><sync ref="g:relax"/><sync ref="w:end"/></synchronize>',
+        '<before ref="w:end"><sync ref="g:end"/></before>',
+        '<after ref="g:end"><sync ref="w:end"/></after>',
+    ],
+)
+def test_a_smartbody_gaze_whose_end_a_constraint_names_is_temporary(constraint: str) -> None:
+    # As with an end attribute: the block says when the gaze ends, so it does not persist.
+    b = sbm_block(f'<gaze id="g" target="A" start="0"/>{WAIT}<constraint>{constraint}</constraint>')
+    assert b.warnings == []
+    gaze = next(x for x in b.behaviours if x.id == "g")
+    assert not gaze.gaze.permanent
+    t = gaze.sync
+    assert t["ready"] == pytest.approx(HEAD_SHIFT_S)
+    assert t["relax"] > t["ready"] + 1.0 and t["end"] > t["relax"]
+    if "synchronize" in constraint and "relax" not in constraint:
+        assert t["end"] == pytest.approx(4.0)
+    if "before" in constraint:
+        assert t["end"] <= 4.0 + 1e-9
+
+
+def test_a_smartbody_gaze_whose_start_only_a_constraint_names_persists() -> None:
+    b = sbm_block(
+        f'<gaze id="g" target="A"/>{WAIT}'
+        '<constraint><synchronize><sync ref="g:start"/><sync ref="w:end"/></synchronize>'
+        "</constraint>"
+    )
+    gaze = next(x for x in b.behaviours if x.id == "g")
+    assert gaze.gaze.permanent
+    assert gaze.sync["start"] == pytest.approx(4.0)
+    assert gaze.sync["relax"] == gaze.sync["end"] == gaze.sync["ready"]
+
+
+@pytest.mark.parametrize(
+    ("attrs", "pins"),
+    [
+        ('start="1"', ['<sync ref="s:end"/><sync ref="5"/>']),
+        ("", ['<sync ref="s:start"/><sync ref="1"/>', '<sync ref="5"/><sync ref="s:end"/>']),
+    ],
+)
+def test_a_speech_pinned_at_start_and_end_by_constraints_is_stretched(
+    attrs: str, pins: list[str]
+) -> None:
+    # As with start and end attributes; the text timing alone (three words) cannot fill 4 s.
+    constraints = "".join(f"<constraint><synchronize>{p}</synchronize></constraint>" for p in pins)
+    b = block(
+        f'<speech id="s" {attrs}><text>one <sync id="m"/>two three</text></speech>{constraints}'
+    )
+    assert b.warnings == []
+    assert sync(b, "s") == {"start": 1.0, "m": pytest.approx(1 + 4 / 3), "end": 5.0}

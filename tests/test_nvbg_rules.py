@@ -332,3 +332,16 @@ def test_an_include_outside_the_rules_directories_is_refused(tmp_path: Path) -> 
 def test_a_missing_extra_directory_is_a_clear_error(tmp_path: Path) -> None:
     with pytest.raises(NVBGError, match="does not exist"):
         NVBG(tmp_path / "nope")
+
+
+def test_vrexpress_reason_given_as_type_and_as_text(nvbg: NVBG) -> None:
+    # NVBG's FML writes the reason as text, its gazereason as type: both may come, and must agree.
+    both = VREXPRESS.replace("<gaze target='addressee'>", "<gaze target='addressee' type='{t}'>")
+    (g,) = gazes(nvbg.vrexpress(both.format(t="planning", reason=" planning "))[2])
+    assert (g.get("direction"), g.get("angle")) == ("POLAR 260", "20")
+    (g,) = gazes(nvbg.vrexpress(both.format(t="planning_speech_remembering", reason=""))[2])
+    assert g.get("direction") == "POLAR 45"
+    with pytest.raises(
+        NVBGError, match='reason given twice, as type="planning" and as text "speaking"; give one'
+    ):
+        nvbg.vrexpress(both.format(t="planning", reason="speaking"))
