@@ -14,7 +14,6 @@ import contextlib
 import itertools
 import json
 import logging
-import math
 import signal
 import time
 from collections import deque
@@ -30,7 +29,7 @@ from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
 
-from bml.errors import BMLError
+from bml.errors import PARSING_FAILURE, BMLError
 from bml.nvbg import NVBG, NVBGError
 from realizer.clock import TickSchedule
 from realizer.errors import WorldError
@@ -53,9 +52,6 @@ class Subscription:
     feedback: bool
     coords: str
 
-    def covers(self, character: str) -> bool:
-        return self.characters is None or character in self.characters
-
 
 @dataclass
 class Client:
@@ -64,6 +60,9 @@ class Client:
     outbox: streams.Outbox
     authenticated: bool
     subscription: Subscription | None = None
+    # The schema this client was last sent: a binary subscriber is sent the current one before
+    # its first frame and again whenever it changes, so it never reads a frame with a stale one.
+    schema_sent: streams.Schema | None = None
 
     def send_json(self, message: dict[str, Any]) -> None:
         self.outbox.send(json.dumps(message, separators=(",", ":")))
@@ -93,6 +92,10 @@ class RealizerServer:
             speech_rate_wpm=config.speech_rate_wpm,
         )
         self.clients: dict[int, Client] = {}
+        # Feedback subscribers by followed character ("*" ones apart), kept in step with each
+        # client's subscription so that routing a feedback looks at its followers only.
+        self._followers: dict[str, dict[int, Client]] = {}
+        self._followers_of_all: dict[int, Client] = {}
         self._numbers = itertools.count(1)
         self._origins: dict[tuple[str, str], Origin] = {}
         self._schema = streams.SchemaTracker()
@@ -182,16 +185,25 @@ class RealizerServer:
         while True:
             # Sleeping even for 0 s lets clients' messages in when ticks run late.
             await asyncio.sleep(schedule.wait(loop.time()))
-            for _ in range(schedule.take(loop.time())):
-                started = time.perf_counter()
-                try:
-                    self.tick()
-                except Exception:
-                    log.exception("tick %d failed", self.world.tick_index)
-                self._tick_ms.append((time.perf_counter() - started) * 1000.0)
+            self.run_ticks(schedule.take(loop.time()))
 
-    def tick(self) -> None:
-        """One step of the world: feedback to whoever wants it, then the newest frame."""
+    def run_ticks(self, count: int) -> None:
+        """Runs `count` due ticks back to back (more than one: catching up after a stall).
+
+        Every tick routes its feedback, but only the last one encodes a frame: nothing is sent
+        between the ticks of a burst, so each sender would replace the earlier frames unsent.
+        """
+        for k in range(count):
+            started = time.perf_counter()
+            try:
+                self.tick(frames=k == count - 1)
+            except Exception:
+                log.exception("tick %d failed", self.world.tick_index)
+            self._tick_ms.append((time.perf_counter() - started) * 1000.0)
+
+    def tick(self, *, frames: bool = True) -> None:
+        """One step of the world: feedback to whoever wants it and, with `frames`, the newest
+        frame to every subscriber."""
         latency = self._latency
         tick_started = time.monotonic()
         started = time.perf_counter()
@@ -202,19 +214,18 @@ class RealizerServer:
             for fb in feedback:
                 if fb.kind == "block_start" and fb.block_id is not None:
                     latency.started(fb.character, fb.block_id, self.world.tick_index, tick_started)
-        self._stream(feedback)
+        self._stream(feedback, frames)
         self._stream_ms.append((time.perf_counter() - world_done) * 1000.0)
 
-    def _stream(self, feedback: Sequence[Feedback]) -> None:
-        """A tick's frame to every subscriber, then its feedback.
+    def _stream(self, feedback: Sequence[Feedback], frames: bool) -> None:
+        """A tick's frame to every subscriber (if `frames`), then its feedback.
 
         Frames are offered first so that the subscribers' senders wake, and send, before those
         of clients that only get feedback; a client that gets both still receives the tick's
         feedback before its frame (an Outbox sends its control messages first).
         """
         for client in list(self.clients.values()):
-            if client.outbox.check_stuck():
-                self.dropped_clients += 1
+            client.outbox.check_stuck()
         streaming = [
             (c, c.subscription)
             for c in self.clients.values()
@@ -222,9 +233,9 @@ class RealizerServer:
             and c.subscription is not None
             and c.subscription.frames != "none"
         ]
-        # Nobody takes frames: no snapshot, no encoding. A binary subscriber that comes later
-        # gets the then current schema on its first tick, before any frame using it.
-        if streaming:
+        # No snapshot and no encoding when nobody takes frames, or when this tick's frame would
+        # be replaced unsent (a burst); the next tick that encodes brings the schema up to date.
+        if streaming and frames:
             self._offer_frames(streaming)
         self._route(feedback)
         if self._latency is not None:
@@ -234,14 +245,16 @@ class RealizerServer:
 
     def _offer_frames(self, streaming: list[tuple[Client, Subscription]]) -> None:
         snapshot = self.world.snapshot()
-        if self._schema.update(snapshot):
-            message = self._schema.current.message()
-            for client, sub in streaming:
-                if sub.frames == "binary":
-                    client.outbox.send(message)
-        encoder = streams.FrameEncoder(snapshot, self._schema.current)
+        self._schema.update(snapshot)
+        schema = self._schema.current
+        message: str | None = None
+        encoder = streams.FrameEncoder(snapshot, schema)
         for client, sub in streaming:
             if sub.frames == "binary":
+                if client.schema_sent is not schema:
+                    message = message or schema.message()
+                    client.outbox.send(message)
+                    client.schema_sent = schema
                 frame = encoder.binary_frame(sub.coords, sub.characters)
             else:
                 frame = encoder.json_frame(sub.coords, sub.characters)
@@ -264,20 +277,37 @@ class RealizerServer:
             )
             key = (fb.character, fb.block_id or "")
             origin = submitter or self._origins.get(key)
-            told: set[int] = set()
-            for client in self.clients.values():
-                sub = client.subscription
-                if sub is not None and sub.feedback and sub.covers(fb.character):
-                    client.outbox.send(message)
-                    told.add(client.number)
+            followers = self._followers.get(fb.character, {})
+            for client in itertools.chain(self._followers_of_all.values(), followers.values()):
+                client.outbox.send(message)
             if origin is None:
                 continue
-            if origin.style == "json" and origin.client.number not in told:
+            number = origin.client.number
+            if origin.style == "json" and not (
+                number in self._followers_of_all or number in followers
+            ):
                 origin.client.outbox.send(message)
             elif origin.style == "vh":
                 self._tell_vh(origin, fb)
             if fb.kind == "block_end":
                 self._origins.pop(key, None)
+
+    def _set_subscription(self, client: Client, subscription: Subscription | None) -> None:
+        """Replaces `client`'s subscription (None: none), and its place among the followers."""
+        old = client.subscription
+        if old is not None and old.feedback:
+            self._followers_of_all.pop(client.number, None)
+            for name in old.characters or ():
+                followers = self._followers.get(name, {})
+                followers.pop(client.number, None)
+                if not followers:
+                    self._followers.pop(name, None)
+        client.subscription = subscription
+        if subscription is not None and subscription.feedback:
+            if subscription.characters is None:
+                self._followers_of_all[client.number] = client
+            for name in subscription.characters or ():
+                self._followers.setdefault(name, {})[client.number] = client
 
     @staticmethod
     def _tell_vh(origin: Origin, fb: Feedback) -> None:
@@ -342,9 +372,13 @@ class RealizerServer:
     def register(self, client: Client) -> None:
         """Counts `client` among the connected ones (its frames stamped with --latency-stats)."""
         self.clients[client.number] = client
+        client.outbox.on_drop = self._count_drop
         if self._latency is not None:
             stats, number = self._latency, client.number
             client.outbox.on_frame_sent = lambda tick: stats.frame_sent(number, tick)
+
+    def _count_drop(self) -> None:
+        self.dropped_clients += 1
 
     async def _handle(self, connection: ServerConnection) -> None:
         number = next(self._numbers)
@@ -381,6 +415,7 @@ class RealizerServer:
             pass
         finally:
             self.clients.pop(number, None)
+            self._set_subscription(client, None)
             if self._latency is not None:
                 self._latency.client_gone(number)
             for key in [k for k, o in self._origins.items() if o.client is client]:
@@ -499,7 +534,7 @@ class RealizerServer:
             case protocol.Subscribe():
                 return self._subscribe(client, msg)
             case protocol.Unsubscribe():
-                client.subscription = None
+                self._set_subscription(client, None)
                 return {}
             case protocol.SkeletonRequest():
                 return {"type": "skeleton", **self._skeleton(msg.character, msg.coords)}
@@ -518,10 +553,10 @@ class RealizerServer:
                     f"no character named {', '.join(unknown)}; known: {', '.join(sorted(known))}",
                     msg.id,
                 )
-        client.subscription = Subscription(names, msg.frames, msg.feedback, msg.coords)
+        self._set_subscription(client, Subscription(names, msg.frames, msg.feedback, msg.coords))
+        # Every binary subscription starts with a schema, sent by the tick before its first frame.
+        client.schema_sent = None
         client.send_json(protocol.ok(msg.id))
-        if msg.frames == "binary":
-            client.outbox.send(self._schema.current.message())
         return None
 
     def _skeleton(self, character: str, coords_name: str) -> dict[str, Any]:
@@ -539,7 +574,18 @@ class RealizerServer:
         origin: Origin,
     ) -> None:
         """Queues a BML block and replies; its feedback goes to `origin` and to subscribers."""
-        size = len(text.encode("utf-8"))
+        try:
+            size = len(text.encode("utf-8"))
+        except UnicodeEncodeError as exc:
+            # Only a JSON string can carry one (a \ud800 escape); a text frame is valid UTF-8.
+            code = ord(text[exc.start])
+            err = BMLError(
+                PARSING_FAILURE,
+                f"the BML is not valid Unicode text: character {exc.start + 1} is a lone "
+                f"surrogate U+{code:04X}; a JSON \\uD800-\\uDFFF escape must be half of a "
+                "high-low pair",
+            )
+            self._reject(err, character or self._only_character(), origin)
         if size > self.config.max_bml_bytes:
             raise protocol.ProtocolError(
                 "too_large",
@@ -647,11 +693,8 @@ def _position_in(coords_name: str, p: Sequence[float]) -> tuple[float, ...]:
 
 
 def _quat_in(coords_name: str, q: Sequence[float]) -> tuple[float, ...]:
-    arr = np.asarray(q, dtype=float)
-    norm = float(np.linalg.norm(arr))
-    if not math.isfinite(norm) or norm < 1e-9:
-        raise ValueError(f"rotation {list(q)} is not a unit quaternion [x, y, z, w]")
-    return tuple(coords.quat_from(coords_name, arr / norm).tolist())
+    # The conversion keeps the norm: the World alone judges and normalizes it.
+    return tuple(coords.quat_from(coords_name, np.asarray(q, dtype=float)).tolist())
 
 
 _FEEDBACK_PARSER = etree.XMLParser(

@@ -252,11 +252,12 @@ async def measure_latency(port: int, characters: int, subscribers: int) -> Laten
     tasks = [asyncio.create_task(_drain(ws, c)) for ws, c in zip(loads, counters, strict=True)]
     probe = await _session(port)
     await _request(probe, {"type": "subscribe", "frames": "binary", "feedback": False})
-    index: dict[str, int] = {}
-    while not set(names) <= set(index):  # a schema naming every character created above
+    schema = None
+    while schema is None:
         message = await probe.recv()
         if isinstance(message, str) and json.loads(message).get("type") == "schema":
-            index = {c["name"]: i for i, c in enumerate(json.loads(message)["characters"])}
+            schema = json.loads(message)
+    index = {c["name"]: i for i, c in enumerate(schema["characters"])}
     samples: list[float] = []
     sent_at: dict[str, float] = {}
     rng = random.Random(1)

@@ -2,7 +2,8 @@
 
 Prints the server's reply and, with --wait, every feedback element of the block until its end.
 Exit codes: 0 the block was accepted (and, with --wait, ended complete); 1 an error reply or a
-block that ended interrupted or in error; 2 no server or a file that cannot be read.
+block that ended interrupted or in error; 2 no server, one that closed the connection, or a
+file that cannot be read.
 """
 
 from __future__ import annotations
@@ -32,17 +33,40 @@ async def open_session(url: str, token: str | None = None) -> ClientConnection:
         ws = await connect(url, compression=None, max_size=2**24, open_timeout=5)
     except (OSError, InvalidHandshake, InvalidURI, TimeoutError) as exc:
         raise ClientError(f"cannot connect to {url}: {exc}") from None
-    hello = json.loads(await ws.recv())
-    if hello.get("auth_required"):
-        if not token:
-            await ws.close()
-            raise ClientError("the server needs a token: pass --token or set GAZE_REALIZER_TOKEN")
-        await ws.send(json.dumps({"type": "auth", "id": "auth", "token": token}))
-        reply = json.loads(await ws.recv())
-        if reply.get("type") != "ok":
-            await ws.close()
-            raise ClientError(f"authentication failed: {reply.get('message')}")
+    try:
+        hello = _reply(await ws.recv(), "hello", url)
+        if hello.get("auth_required"):
+            if not token:
+                raise ClientError(
+                    "the server needs a token: pass --token or set GAZE_REALIZER_TOKEN"
+                )
+            await ws.send(json.dumps({"type": "auth", "id": "auth", "token": token}))
+            reply = _reply(await ws.recv(), "ok", url)
+            if reply.get("type") != "ok":
+                raise ClientError(f"authentication failed: {reply.get('message')}")
+    except ConnectionClosed as exc:
+        await ws.close()
+        raise ClientError(
+            f"the server at {url} closed the connection on connecting: {exc}"
+        ) from None
+    except ClientError:
+        await ws.close()
+        raise
     return ws
+
+
+def _reply(raw: str | bytes, expected: str, url: str) -> dict[str, Any]:
+    """A handshake message as a JSON object; ClientError if it is not one (not our server)."""
+    try:
+        message = json.loads(raw)
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        message = None
+    if not isinstance(message, dict):
+        raise ClientError(
+            f"{url} is not a gaze-realizer server: expected a JSON {expected!r} message, "
+            f"got {raw[:80]!r}"
+        )
+    return message
 
 
 async def send_bml(

@@ -42,13 +42,19 @@ def is_identity(coords: str) -> bool:
 def position_to(coords: str, p: np.ndarray) -> np.ndarray:
     """Our positions `(..., 3)` in meters -> the engine's `(..., 3)` in its units."""
     _check(coords)
-    return _SCALE[coords] * (np.asarray(p, dtype=np.float64) @ _BASIS[coords].T)
+    p = np.asarray(p, dtype=np.float64)
+    if is_identity(coords):
+        return p
+    return _SCALE[coords] * (p @ _BASIS[coords].T)
 
 
 def position_from(coords: str, p: np.ndarray) -> np.ndarray:
     """The engine's positions `(..., 3)` -> ours, in meters (inverse of `position_to`)."""
     _check(coords)
-    return (np.asarray(p, dtype=np.float64) / _SCALE[coords]) @ _BASIS[coords]
+    p = np.asarray(p, dtype=np.float64)
+    if is_identity(coords):
+        return p
+    return (p / _SCALE[coords]) @ _BASIS[coords]
 
 
 def quat_to(coords: str, q: np.ndarray) -> np.ndarray:

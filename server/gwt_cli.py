@@ -114,31 +114,51 @@ def shift_from_frames(path: Path, character: str | None = None) -> gwt.Shift:
         lines = path.read_text(encoding="utf-8").splitlines()
     except OSError as exc:
         raise GWTError(f"cannot read {path}: {exc.strerror}") from None
-    rows: list[list[list[float]]] = []
+    rows: list[list[object]] = []
     times: list[float] = []
     names: list[str] = []
+    who = character
     for number, line in enumerate(lines, 1):
         if not line.strip():
             continue
+        where = f"{path} line {number}"
         try:
             frame = json.loads(line)
             chars = frame["characters"]
-            who = character or next(iter(chars))
+            # The first frame's first character, unless named: the same one in every frame.
+            who = who or next(iter(chars))
             joints = chars[who]["joints"]
         except (json.JSONDecodeError, KeyError, TypeError, StopIteration):
             raise GWTError(
-                f"{path} line {number}: expected a frame with characters"
-                + (f" including {character!r}" if character else "")
+                f"{where}: expected a frame with characters"
+                + (f" including {who!r}" if who else "")
             ) from None
+        if not isinstance(joints, dict) or not joints:
+            raise GWTError(f"{where}: {who!r} needs joints, an object joint name -> [x, y, z, w]")
         names = names or list(joints)
+        missing = [n for n in names if n not in joints]
+        if missing:
+            raise GWTError(
+                f"{where}: {who!r} lacks the joints {', '.join(missing)}; every frame needs the "
+                "joints of the first one"
+            )
+        time = frame.get("time", len(times))
+        if isinstance(time, bool) or not isinstance(time, int | float):
+            raise GWTError(f"{where}: 'time' must be a number of seconds, got {time!r}")
         rows.append([joints[n] for n in names])
-        times.append(float(frame.get("time", len(times))))
+        times.append(float(time))
     if len(rows) < 2:
         raise GWTError(f"{path}: a recording needs at least 2 frames, got {len(rows)}")
     step = float(np.median(np.diff(times)))
     if not step > 0:
         raise GWTError(f"{path}: frame times must increase")
-    return shift_from_rotations(names, np.array(rows, dtype=float), 1.0 / step, path.stem)
+    try:
+        rotations = np.array(rows, dtype=float)
+    except (TypeError, ValueError):
+        rotations = None
+    if rotations is None or rotations.shape != (len(rows), len(names), 4):
+        raise GWTError(f"{path}: every joint rotation must be 4 numbers [x, y, z, w]")
+    return shift_from_rotations(names, rotations, 1.0 / step, path.stem)
 
 
 def table3_gwts(shifts_dir: Path = SHIFTS_DIR) -> dict[tuple[str, str], gwt.GWT]:

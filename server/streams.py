@@ -128,7 +128,8 @@ class FrameEncoder:
 
         In glTF coords it is exactly the line `gaze-realizer render` writes for the same tick.
         """
-        key = ("json", coords, names)
+        # A JSON frame does not name its convention, so the identity ones (gltf, godot) share it.
+        key = ("json", "gltf" if coords_mod.is_identity(coords) else coords, names)
         cached = self._cache.get(key)
         if cached is None:
             snap = self.snapshot
@@ -249,6 +250,8 @@ class Outbox:
         self._frame_tick = 0
         # Called with a frame's tick once its send returned (`serve --latency-stats`).
         self.on_frame_sent: Callable[[int], None] | None = None
+        # Called once when the client is dropped, whatever the reason (the server counts drops).
+        self.on_drop: Callable[[], None] | None = None
         self._wake = asyncio.Event()
         self._idle = asyncio.Event()
         self._idle.set()
@@ -304,6 +307,8 @@ class Outbox:
             return
         self.dropped_reason = reason
         log.warning("dropping client: %s", reason)
+        if self.on_drop is not None:
+            self.on_drop()
         transport = self._connection.transport
         if transport is not None:
             transport.abort()

@@ -95,3 +95,12 @@ def test_composition_is_preserved_for_local_rotations() -> None:
 def test_unknown_coords_is_a_clear_error() -> None:
     with pytest.raises(ValueError, match=r"unknown coords 'blender'.*gltf, unity, unreal, godot"):
         coords.quat_to("blender", np.zeros(4))
+
+
+@pytest.mark.parametrize("engine", ["gltf", "godot"])
+def test_the_identity_conventions_pass_arrays_through_without_arithmetic(engine: str) -> None:
+    p = np.array([[0.25, -1.5, 3.0], [0.0, 2.0, -4.0]])
+    q = Rotation.random(2, random_state=3).as_quat()
+    # The very same arrays back: no conversion was computed.
+    assert coords.position_to(engine, p) is p and coords.position_from(engine, p) is p
+    assert coords.quat_to(engine, q) is q and coords.quat_from(engine, q) is q

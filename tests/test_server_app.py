@@ -1,0 +1,320 @@
+"""The server driven in-process, ticks by hand: what each client is sent (schemas, frames,
+feedback), what is counted, what is refused, and how much encoding a tick does."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from typing import Any
+
+import pytest
+from test_server_streams import Sink
+
+from realizer.errors import WorldError
+from realizer.feedback import Feedback
+from realizer.world import World
+from server import streams
+from server.app import Client, RealizerServer, ServerConfig
+
+GAZE = '<bml id="{id}"><gaze id="g" target="bluebox" start="0" end="{end}"/></bml>'
+
+
+def _client(server: RealizerServer, number: int, **outbox: Any) -> tuple[Client, Sink]:
+    sink = Sink()
+    client = Client(number, sink, streams.Outbox(sink, **outbox), authenticated=True)  # type: ignore[arg-type]
+    server.register(client)
+    return client, sink
+
+
+def _say(server: RealizerServer, client: Client, **message: Any) -> None:
+    server.handle_text(client, json.dumps(message))
+
+
+async def _settle(server: RealizerServer) -> None:
+    await asyncio.gather(*(c.outbox.flush() for c in server.clients.values()))
+
+
+def _json(sink: Sink, kind: str) -> list[dict[str, Any]]:
+    out = []
+    for m in sink.sent:
+        if isinstance(m, str) and json.loads(m).get("type") == kind:
+            out.append(json.loads(m))
+    return out
+
+
+def _kinds(sink: Sink) -> list[str]:
+    """What a client was sent in order: "binary" for a binary frame, else the message type."""
+    return ["binary" if isinstance(m, bytes) else json.loads(m)["type"] for m in sink.sent]
+
+
+async def _close(server: RealizerServer) -> None:
+    for client in server.clients.values():
+        await client.outbox.close()
+
+
+# ---------------------------------------------------------------- schema
+
+
+async def _tick(server: RealizerServer) -> None:
+    """One tick, and everything it queued sent."""
+    server.tick()
+    await _settle(server)
+
+
+async def test_a_binary_subscriber_gets_one_schema_and_it_is_that_of_its_frames() -> None:
+    server = RealizerServer(ServerConfig(port=0))
+    client, sink = _client(server, 1)
+    await _tick(server)  # nobody streams: no schema is made yet
+    _say(server, client, type="subscribe", frames="binary")
+    _say(server, client, type="character.create", name="Late", skeleton="humanoid")
+    await _tick(server)
+    await _tick(server)
+    assert _kinds(sink) == ["ok", "ok", "schema", "binary", "binary"]
+    [schema] = _json(sink, "schema")
+    assert [c["name"] for c in schema["characters"]] == ["Brad", "Rachel", "Late"]
+    for data in sink.sent[3:]:
+        frame = streams.decode_binary(data)  # type: ignore[arg-type]
+        assert frame.schema == schema["schema"] and sorted(frame.joints) == [0, 1, 2]
+    await _close(server)
+
+
+async def test_a_later_subscriber_gets_the_current_schema_and_both_get_each_new_one_once() -> None:
+    server = RealizerServer(ServerConfig(port=0))
+    first, first_sink = _client(server, 1)
+    second, second_sink = _client(server, 2)
+    _say(server, first, type="subscribe", frames="binary")
+    await _tick(server)
+    _say(server, first, type="character.create", name="Utah", skeleton="humanoid")
+    _say(server, second, type="subscribe", frames="binary", coords="unity")
+    await _tick(server)
+    await _tick(server)
+    _say(server, first, type="character.remove", name="Rachel")
+    await _tick(server)
+    once, change = ["schema", "binary"], ["ok", "schema", "binary"]
+    assert _kinds(first_sink) == ["ok", *once, *change, "binary", *change]
+    assert _kinds(second_sink) == ["ok", *once, "binary", *once]
+    names = [[c["name"] for c in s["characters"]] for s in _json(second_sink, "schema")]
+    assert names == [["Brad", "Rachel", "Utah"], ["Brad", "Utah"]]
+    assert _json(second_sink, "schema") == _json(first_sink, "schema")[1:]
+    await _close(server)
+
+
+async def test_subscribing_again_starts_with_the_schema_again() -> None:
+    server = RealizerServer(ServerConfig(port=0))
+    client, sink = _client(server, 1)
+    _say(server, client, type="subscribe", frames="binary")
+    await _tick(server)
+    _say(server, client, type="subscribe", frames="binary", characters=["Brad"])
+    await _tick(server)
+    assert _kinds(sink) == ["ok", "schema", "binary", "ok", "schema", "binary"]
+    assert len({s["schema"] for s in _json(sink, "schema")}) == 1
+    await _close(server)
+
+
+# ---------------------------------------------------------------- dropped clients
+
+
+class _Blocked:
+    """A connection whose sends never return: messages pile up in its outbox."""
+
+    class _Transport:
+        def abort(self) -> None:
+            pass
+
+    def __init__(self) -> None:
+        self.transport = self._Transport()
+
+    async def send(self, message: str | bytes) -> None:
+        await asyncio.Event().wait()
+
+
+async def test_a_client_with_too_many_waiting_messages_counts_as_dropped() -> None:
+    server = RealizerServer(ServerConfig(port=0))
+    conn = _Blocked()
+    client = Client(1, conn, streams.Outbox(conn, max_pending=3), authenticated=True)  # type: ignore[arg-type]
+    server.register(client)
+    for _ in range(5):
+        _say(server, client, type="scene")
+    assert client.outbox.closed and "more than 3 messages" in (client.outbox.dropped_reason or "")
+    assert server.health()["dropped_clients"] == 1
+    await client.outbox.close()
+
+
+async def test_a_stuck_client_counts_once() -> None:
+    server = RealizerServer(ServerConfig(port=0))
+    now = [0.0]
+    conn = _Blocked()
+    box = streams.Outbox(conn, stuck_seconds=1.0, clock=lambda: now[0])
+    client = Client(1, conn, box, authenticated=True)  # type: ignore[arg-type]
+    server.register(client)
+    _say(server, client, type="scene")
+    await asyncio.sleep(0)  # its sender is now blocked in send
+    now[0] = 2.0
+    server.tick()
+    server.tick()
+    assert box.closed and server.health()["dropped_clients"] == 1
+    await box.close()
+
+
+# ---------------------------------------------------------------- bad input
+
+
+@pytest.mark.parametrize("character", ["Brad", None])
+async def test_bml_with_a_lone_surrogate_is_invalid_bml_saying_so(character: str | None) -> None:
+    server = RealizerServer(ServerConfig(port=0))
+    client, sink = _client(server, 1)
+    bml = '<bml id="b" characterId="Brad"><gaze id="g" target="blue\ud800box"/></bml>'
+    message = {"type": "bml", "id": 7, "bml": bml}
+    if character:
+        message["character"] = character
+    _say(server, client, **message)
+    await _settle(server)
+    [error] = _json(sink, "error")
+    assert error["id"] == 7 and error["code"] == "bad_bml"
+    assert "lone surrogate U+D800" in error["message"]
+    assert f"character {bml.index(chr(0xD800)) + 1}" in error["message"]
+    if character:  # a named character is told of the refused document, as for any bad BML
+        [warning] = _json(sink, "feedback")
+        assert warning["kind"] == "warning" and "U+D800" in warning["xml"]
+    await _close(server)
+
+
+@pytest.mark.parametrize("coords", ["gltf", "unity", "unreal"])
+async def test_rotations_are_judged_by_the_worlds_threshold(coords: str) -> None:
+    server = RealizerServer(ServerConfig(port=0, demo=False))
+    client, sink = _client(server, 1)
+    near_unit, degenerate = [0.0, 0.0, 0.0, 1.0 + 1e-7], [0.0, 0.0, 0.0, 5e-7]
+    _say(server, client, type="character.create", id=1, name="A", rotation=near_unit, coords=coords)
+    _say(
+        server,
+        client,
+        type="pawn.set",
+        id=2,
+        name="p",
+        position=[0, 1, 1],
+        rotation=degenerate,
+        coords=coords,
+    )
+    await _settle(server)
+    ok, error = json.loads(sink.sent[0]), json.loads(sink.sent[1])
+    assert ok == {"type": "ok", "id": 1, "character": "A"}
+    assert error["code"] == "bad_value" and "rotation of pawn p" in error["message"]
+    world = World()
+    world.add_character("A", "humanoid", rotation=near_unit)
+    with pytest.raises(WorldError, match="unit quaternion"):
+        world.set_pawn("p", (0.0, 0.0, 0.0), degenerate)
+    await _close(server)
+
+
+# ---------------------------------------------------------------- work per tick
+
+
+def _count_calls(monkeypatch: pytest.MonkeyPatch, owner: object, name: str) -> list[int]:
+    """Wraps `owner.name` to count its calls; the list's length is the count."""
+    calls: list[int] = []
+    wrapped = getattr(owner, name)
+
+    def counting(*args: Any, **kwargs: Any) -> Any:
+        calls.append(1)
+        return wrapped(*args, **kwargs)
+
+    monkeypatch.setattr(owner, name, counting)
+    return calls
+
+
+async def test_a_catch_up_burst_encodes_one_frame_but_sends_every_ticks_feedback(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    server = RealizerServer(ServerConfig(port=0))
+    control, control_sink = _client(server, 1)
+    watcher, watcher_sink = _client(server, 2)
+    _say(server, watcher, type="subscribe", frames="binary")
+    snapshots = _count_calls(monkeypatch, server.world, "snapshot")
+    encodes = _count_calls(monkeypatch, streams.FrameEncoder, "_encode_binary")
+    # A block that starts and ends within the burst: 0.05 s is 3 ticks at 60 Hz.
+    _say(server, control, type="bml", character="Brad", bml=GAZE.format(id="quick", end=0.05))
+    tick = server.world.tick_index
+    server.run_ticks(4)
+    await _settle(server)
+    assert server.world.tick_index == tick + 4
+    assert len(snapshots) == 1 and len(encodes) == 1
+    [frame] = [streams.decode_binary(m) for m in watcher_sink.sent if isinstance(m, bytes)]
+    assert frame.tick == tick + 4
+    for sink in (control_sink, watcher_sink):  # the submitter, and a follower of Brad
+        kinds = [(f["kind"], f["block"]) for f in _json(sink, "feedback")]
+        assert ("block_start", "quick") in kinds and ("block_end", "quick") in kinds
+    assert server.health()["tick_ms"]["samples"] == 4
+    server.run_ticks(1)  # a tick on time still streams its frame
+    await _settle(server)
+    assert len(encodes) == 2
+    await _close(server)
+
+
+async def test_json_frames_are_encoded_once_per_convention_group(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    server = RealizerServer(ServerConfig(port=0))
+    dumps = _count_calls(monkeypatch, streams, "frame_dict")
+    sinks = []
+    for number, coords in enumerate(["gltf", "gltf", "godot", "unity", "unity", "gltf"], 1):
+        client, sink = _client(server, number)
+        _say(server, client, type="subscribe", frames="json", coords=coords)
+        sinks.append(sink)
+    server.tick()
+    await _settle(server)
+    assert len(dumps) == 2  # gltf and godot share one text, unity has its own
+    frames = [[m for m in sink.sent if '"type":"frame"' in m] for sink in sinks]
+    assert all(len(f) == 1 for f in frames)
+    assert frames[0] == frames[1] == frames[2] == frames[5] != frames[3] == frames[4]
+    await _close(server)
+
+
+def _feedback(character: str, block: str) -> Feedback:
+    return Feedback(character, f"<blockProgress id='{block}:start'/>", "block_start", block)
+
+
+class _CountingScans(dict):
+    """The server's client table, counting the walks over every client."""
+
+    scans = 0
+
+    def values(self):  # type: ignore[no-untyped-def]
+        self.scans += 1
+        return super().values()
+
+
+async def test_feedback_goes_to_the_followers_of_its_character_only() -> None:
+    server = RealizerServer(ServerConfig(port=0))
+    clients = {n: _client(server, n) for n in range(1, 7)}
+    subscriptions: dict[int, dict[str, Any]] = {
+        1: {"characters": ["Brad"]},
+        2: {"characters": ["Rachel"]},
+        3: {"characters": "*"},
+        4: {"characters": ["Brad", "Rachel"], "feedback": False},
+        5: {"characters": ["Brad", "Rachel"]},
+        6: {"characters": ["Brad"]},
+    }
+    for n, sub in subscriptions.items():
+        _say(server, clients[n][0], type="subscribe", frames="none", **sub)
+    _say(server, clients[6][0], type="subscribe", frames="none", characters=["Rachel"])
+    _say(server, clients[5][0], type="unsubscribe")
+    server.clients = _CountingScans(server.clients)
+    server._route([_feedback("Brad", "b1"), _feedback("Rachel", "r1")])
+    assert server.clients.scans == 0  # the followers are looked up, not searched for
+    await _settle(server)
+    told = {n: [f["block"] for f in _json(sink, "feedback")] for n, (_, sink) in clients.items()}
+    assert told == {1: ["b1"], 2: ["r1"], 3: ["b1", "r1"], 4: [], 5: [], 6: ["r1"]}
+    await _close(server)
+
+
+async def test_a_follower_that_submitted_the_block_is_told_once() -> None:
+    server = RealizerServer(ServerConfig(port=0))
+    client, sink = _client(server, 1)
+    _say(server, client, type="subscribe", frames="none", characters=["Brad"])
+    _say(server, client, type="bml", character="Brad", bml=GAZE.format(id="mine", end=0.05))
+    for _ in range(6):
+        server.tick()
+    await _settle(server)
+    kinds = [f["kind"] for f in _json(sink, "feedback") if f["block"] == "mine"]
+    assert kinds.count("block_start") == 1 and kinds.count("block_end") == 1
+    await _close(server)
