@@ -75,7 +75,9 @@ class Behaviours:
         seconds = spec.fade_out or (sync.get("end", 0.0) - sync.get("relax", 0.0))
         if seconds > 0:
             char.group.rig.fade(char.row, slot.layer, to=0.0, seconds=seconds)
+            slot.relaxing = True
             if not spec.fade_out:
+                slot.resume = aimed(char, slot.layer)
                 look_back(char, slot)
 
     def finish(self, char: Character, brun: BehaviourRun) -> None:
@@ -159,9 +161,15 @@ class Behaviours:
                 problem += f" and handle {spec.handle!r} names no running gaze of {char.name}"
             _warn_dropped(char, brun, "NO_SUCH_TARGET", problem, out)
             return False
+        # A slot letting go (its old gaze between relax and end) must show the new gaze: without
+        # a fade of its own, it restarts at full weight from the pose the character shows now,
+        # so that it neither jumps nor keeps fading out.
+        restart = slot is not None and slot.relaxing and not (spec.fade_in or spec.fade_out)
         try:
             params = retarget_params(slot.params, spec) if slot else gaze_params(spec)
-            if slot is not None:
+            if restart:
+                group.rig.start(row, slot.layer, params, order=slot.order)
+            elif slot is not None:
                 group.rig.update(row, slot.layer, params)
         except ValueError as err:
             _warn_dropped(char, brun, "CANNOT_CREATE_BEHAVIOR", str(err), out)
@@ -171,6 +179,9 @@ class Behaviours:
                 group.rig.fade(row, slot.layer, to=1.0, seconds=spec.fade_in)
             elif spec.fade_out:
                 group.rig.fade(row, slot.layer, to=0.0, seconds=spec.fade_out)
+            if target is None and slot.resume is not None:
+                aim(char, slot.layer, slot.resume)
+            slot.relaxing, slot.resume = False, None
             if slot.owner is not None:
                 slot.owner.layer = None
             if slot.rest:
@@ -301,6 +312,19 @@ def look_back(char: Character, slot: Slot) -> None:
         return
     ahead = quat.rotate(group.root_rot[row], np.array([0.0, 0.0, 1.0]))
     aim(char, slot.layer, Target(targets.DIRECTION, ahead, 0, 0, 0, 0))
+
+
+def aimed(char: Character, layer: int) -> Target:
+    """The target a slot is pointed at now."""
+    group, row = char.group, char.row
+    return Target(
+        int(group.kind[row, layer]),
+        group.point[row, layer].copy(),
+        int(group.ref_source[row, layer]),
+        int(group.ref_row[row, layer]),
+        int(group.ref_a[row, layer]),
+        int(group.ref_b[row, layer]),
+    )
 
 
 def aim(char: Character, layer: int, target: Target) -> None:

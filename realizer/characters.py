@@ -10,6 +10,7 @@ from .blocks import BehaviourRun, BlockRun
 from .heads import HeadMovements
 from .rigs import RigGroup
 from .saccades import Saccades
+from .targets import Target
 
 
 @dataclass(eq=False)
@@ -23,6 +24,10 @@ class Slot:
     order: int = 0  # stacking order in the rig: higher sits above lower
     rest: bool = False  # a gazeShift's slot: part of the character's rest gaze
     releasing: bool = False  # fading out after an interruption
+    relaxing: bool = False  # fading out between its owner's relax and end
+    # Its gaze's own target while look_back turns it toward the rest: a handle taking the slot
+    # over without a target of its own goes back to it.
+    resume: Target | None = None
 
 
 @dataclass(eq=False)

@@ -60,7 +60,8 @@ def frames(
 ) -> Iterator[dict]:
     """`render`, one frame at a time. The scene is built and the BML submitted at the call, so
     bad input raises WorldError before the first frame."""
-    if not (isinstance(seconds, int | float) and math.isfinite(seconds)):
+    numeric = isinstance(seconds, int | float) and not isinstance(seconds, bool)
+    if not (numeric and math.isfinite(seconds)):
         raise WorldError("bad_value", f"seconds must be a finite duration >= 0, got {seconds!r}")
     if not 0 <= seconds <= MAX_SECONDS:
         raise WorldError(

@@ -40,7 +40,6 @@ MAX_NAME = 200
 # Positions beyond this (meters) are refused: far enough for any scene, near enough that
 # sums of joint offsets and targets stay finite.
 MAX_COORDINATE = 1e6
-# The parser's own default size cap; a server passes its configured limit instead.
 # Beyond this many row ranges (characters removed and re-added out of row order) a snapshot
 # gathers by index instead of concatenating slices.
 MAX_SNAPSHOT_RUNS = 8
@@ -57,13 +56,13 @@ class World:
         max_controllers: int = 8,
         speech_rate_wpm: float = SPEECH_RATE_WPM,
     ) -> None:
-        if not (isinstance(rate, int | float) and math.isfinite(rate) and rate > 0):
+        if not (_is_number(rate) and math.isfinite(rate) and rate > 0):
             raise WorldError("bad_value", f"rate must be a finite tick rate > 0 Hz, got {rate!r}")
         limits = {"max_characters": max_characters, "max_controllers": max_controllers}
         for label, value in limits.items():
-            if not (isinstance(value, int) and value >= 1):
+            if isinstance(value, bool) or not (isinstance(value, int) and value >= 1):
                 raise WorldError("bad_value", f"{label} must be an integer >= 1, got {value!r}")
-        wpm_ok = isinstance(speech_rate_wpm, int | float) and math.isfinite(speech_rate_wpm)
+        wpm_ok = _is_number(speech_rate_wpm) and math.isfinite(speech_rate_wpm)
         if not (wpm_ok and speech_rate_wpm > 0):
             raise WorldError(
                 "bad_value", f"speech_rate_wpm must be > 0 words/minute, got {speech_rate_wpm!r}"
@@ -403,7 +402,12 @@ class World:
             return targets.Target(
                 targets.REFERENCE, None, char.group.source, char.row, index, index
             ), ""
-        if name in self._pawns.rows:  # a pawn has no joints: "box:part" is the pawn itself
+        if name in self._pawns.rows:
+            if joint is not None:
+                return None, (
+                    f"pawn {name!r} has no joints, so it has no joint {joint!r}; "
+                    f"a pawn is a target by its name alone ({name!r})"
+                )
             row = self._pawns.rows[name]
             return targets.Target(targets.REFERENCE, None, targets.PAWN_SOURCE, row, 0, 0), ""
         shown = f"{name}:{joint}" if joint else name
@@ -418,7 +422,8 @@ class World:
         return np.concatenate(parts), targets.table_layout(sizes, widths), widths
 
     def _freeze_references(self, source: int, row: int) -> None:
-        """Turn every target referencing (source, row) into a fixed point where it is now."""
+        """Turn every target referencing (source, row) into a fixed point where it is now,
+        those of the slots and those the relaxing slots will go back to."""
         table, offsets, widths = self._joint_table()
         for group in self._groups:
             hit = (
@@ -438,6 +443,14 @@ class World:
                 )
                 group.point[hit] = points
                 group.kind[hit] = targets.POINT
+        for slot in (s for c in self._chars.values() for s in c.slots.values()):
+            held = slot.resume
+            if held is None or held.kind != targets.REFERENCE:
+                continue
+            if (held.source, held.row) == (source, row):
+                refs = (np.array([i]) for i in (source, row, held.joint_a, held.joint_b))
+                point = targets.gather_points(table, offsets, widths, *refs)[0]
+                slot.resume = held._replace(kind=targets.POINT, point=point)
 
     def _step_rigs(self) -> None:
         table, offsets, widths = self._joint_table()
@@ -535,13 +548,22 @@ def _check_name(name: object, what: str) -> None:
         )
 
 
+def _is_number(value: object) -> bool:
+    """An int or float, not a bool (a Python bool is an int; True is not a rate of 1 Hz)."""
+    return isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool)
+
+
 def _vector(value: object, n: int, what: str) -> np.ndarray:
-    try:
-        array = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise WorldError("bad_value", f"{what} must be {n} numbers, got {value!r}") from None
-    if array.shape != (n,):
-        raise WorldError("bad_value", f"{what} must be {n} numbers, got {value!r}")
+    # np.asarray(dtype=float) would take True as 1.0 and "2" as 2.0.
+    if isinstance(value, np.ndarray):
+        numeric = value.dtype.kind in "iuf"
+    else:
+        numeric = isinstance(value, Sequence) and all(_is_number(v) for v in value)
+    if not numeric or np.ndim(value) != 1 or len(value) != n:
+        raise WorldError(
+            "bad_value", f"{what} must be {n} numbers (not booleans or strings), got {value!r}"
+        )
+    array = np.asarray(value, dtype=float)
     if not np.all(np.isfinite(array)):
         raise WorldError("bad_value", f"{what} must be finite numbers, got {value!r}")
     return array

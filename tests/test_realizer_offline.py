@@ -95,7 +95,7 @@ def test_bad_scenes_are_named(scene, words):
         offline.render(scene, [], 1.0)
 
 
-@pytest.mark.parametrize("seconds", [float("nan"), -1.0, 1e12, "5"])
+@pytest.mark.parametrize("seconds", [float("nan"), -1.0, 1e12, "5", True])
 def test_bad_durations_are_named(seconds):
     with pytest.raises(WorldError, match="seconds"):
         offline.render(DEMO_SCENE, [], seconds)

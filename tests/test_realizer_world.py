@@ -358,6 +358,13 @@ def test_scene_lists_characters_and_pawns():
         (lambda w: w.remove_pawn("nothing"), "unknown_pawn", "bluebox"),
         (lambda w: w.set_pose("Brad", {"tail": (0, 0, 0, 1)}), "bad_value", "tail"),
         (lambda w: w.move_character("Brad", rotation="up"), "bad_value", "quaternion"),
+        # A Python bool is an int and numpy reads "1" as 1.0: neither is a coordinate.
+        (lambda w: w.add_character("Ann", position=(True, 0, 0)), "bad_value", "not booleans"),
+        (lambda w: w.add_character("Ann", position=("1", "2", "3")), "bad_value", "3 numbers"),
+        (lambda w: w.set_pawn("box", np.array([True, False, True])), "bad_value", "not booleans"),
+        (lambda w: w.set_pawn("box", (0, 1, 1), (0, 0, 0, True)), "bad_value", "quaternion"),
+        (lambda w: w.move_character("Brad", (0, 0, False)), "bad_value", "position of Brad"),
+        (lambda w: w.set_pose("Brad", {"spine1": (0, 0, 0, True)}), "bad_value", "spine1"),
     ],
 )
 def test_bad_input_raises_world_error_naming_the_problem(action, code, words):
@@ -378,6 +385,70 @@ def test_world_limits_are_enforced_and_named():
         World(rate=0)
     with pytest.raises(WorldError, match="max_controllers"):
         World(max_controllers=0)
+
+
+@pytest.mark.parametrize(
+    "setting", ["rate", "max_characters", "max_controllers", "speech_rate_wpm"]
+)
+def test_world_settings_refuse_booleans(setting):
+    with pytest.raises(WorldError, match=f"{setting} must be .*got True") as info:
+        World(**{setting: True})
+    assert info.value.code == "bad_value"
+
+
+def test_a_joint_of_a_pawn_is_no_such_target():
+    # Pawns have no joints: "bluebox:lid" is not the box, as "Brad:lid" is no joint of Brad.
+    w = world()
+    bml = '<bml id="b1"><gaze id="g1" target="bluebox:lid" start="0" end="2"/></bml>'
+    feedback = w.submit_bml(bml, "Rachel")
+    for _ in range(150):
+        feedback += w.tick()
+    [warning] = [f for f in feedback if f.kind == "warning"]
+    assert 'type="NO_SUCH_TARGET"' in warning.xml and 'id="b1:g1"' in warning.xml
+    assert "pawn 'bluebox' has no joints" in warning.xml
+    assert [f.block_id for f in feedback if f.kind == "sync"] == []
+    assert [(f.kind, f.status) for f in feedback if f.kind.startswith("block")] == [
+        ("block_start", None),
+        ("block_end", "complete"),
+    ]
+    assert np.all(eye_errors(w, "Rachel", BLUEBOX) > 10.0)  # she never looked at the box
+
+
+@pytest.mark.parametrize("fade_in", [None, 0.5])
+def test_a_handle_taking_over_a_relaxing_gaze_brings_it_back_at_the_new_target(fade_in):
+    w = world()
+    w.set_pawn("right", RIGHTBOX)
+    w.submit_block(block("b1", gaze("g1", 0.0, 3.0, handle="look", relax=1.0)), "Brad")
+    feedback = run(w, 1.5)  # a quarter of the way through the fade back to the rest pose
+    later = gaze("g2", 0.0, 5.0, target="right", handle="look", fade_in=fade_in)
+    w.submit_block(block("b2", later), "Brad")
+    run(w, 2.5, feedback)  # past the old gaze's end at 3 s
+    assert np.all(eye_errors(w, "Brad", RIGHTBOX) < 1.0)
+    rig, row = w._chars["Brad"].group.rig, w._chars["Brad"].row
+    assert int(rig.active[row].sum()) == 1 and float(rig.weight[row].max()) == 1.0
+    # The old gaze still ends, once; the new one has acquired its target.
+    assert [s for s, _ in syncs(feedback, "b1:g1")] == ["start", "ready", "relax", "end"]
+    assert [s for s, _ in syncs(feedback, "b2:g2")] == ["start", "ready"]
+    assert [p.id for p in feedback if p.tag == "blockProgress"] == [
+        "b1:start",
+        "b2:start",
+        "b1:end",
+    ]
+
+
+def test_a_handle_without_a_target_turns_a_relaxing_gaze_back_to_its_own_target():
+    w = world()
+    w.set_pawn("right", RIGHTBOX)
+    first = gaze("g1", 0.0, 3.0, target="right", handle="look", relax=1.0)
+    w.submit_block(block("b1", first), "Brad")
+    run(w, 1.4)
+    assert np.all(eye_errors(w, "Brad", RIGHTBOX) > 10.0)  # on the way back to the rest pose
+    # The removed pawn leaves its point behind, and a new pawn takes its row.
+    w.remove_pawn("right")
+    w.set_pawn("elsewhere", (-0.2, 1.0, 2.0))
+    w.submit_block(block("b2", gaze("g2", 0.0, 5.0, target=None, handle="look")), "Brad")
+    run(w, 2.5)
+    assert np.all(eye_errors(w, "Brad", RIGHTBOX) < 1.0)
 
 
 def test_a_handle_retargets_to_a_joint_of_another_skeleton():
