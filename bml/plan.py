@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 KeyName = Literal["BACK", "CHEST", "NECK", "HEAD", "EYES"]
 KEY_ORDER: tuple[KeyName, ...] = ("BACK", "CHEST", "NECK", "HEAD", "EYES")
@@ -101,6 +101,29 @@ class Behaviour(_Frozen):
     head: HeadSpec | None = None
     speech: SpeechSpec | None = None
     saccade: SaccadeSpec | None = None
+
+    @model_validator(mode="after")
+    def _spec_fits_kind(self) -> Behaviour:
+        # A hand-built plan is checked here, before a realizer acts on it.
+        own = _SPEC_OF.get(self.kind)
+        if own in _NEEDS_SPEC and getattr(self, own) is None:
+            raise ValueError(f"behaviour {self.id!r} of kind {self.kind} needs its {own} spec")
+        stray = [f for f in _SPEC_OF.values() if f != own and getattr(self, f) is not None]
+        if stray:
+            raise ValueError(
+                f"behaviour {self.id!r} of kind {self.kind} cannot carry a {stray[0]} spec"
+            )
+        return self
+
+
+_SPEC_OF: dict[str, str] = {
+    "gaze": "gaze",
+    "gazeShift": "gaze",
+    "head": "head",
+    "speech": "speech",
+    "saccade": "saccade",
+}
+_NEEDS_SPEC = ("gaze", "head")  # speech and saccade have defaults for everything
 
 
 class PlanWarning(_Frozen):

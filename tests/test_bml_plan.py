@@ -6,7 +6,7 @@ import pydantic
 import pytest
 
 from bml.parser import parse_block
-from bml.plan import Block, GazeSpec, KeySettings, TargetSpec
+from bml.plan import Behaviour, Block, GazeSpec, HeadSpec, KeySettings, TargetSpec
 
 DOC = (
     '<bml id="b1" characterId="Brad" xmlns:sbm="http://ict.usc.edu">'
@@ -43,3 +43,20 @@ def test_models_are_frozen() -> None:
 def test_models_refuse_bad_values(make) -> None:
     with pytest.raises(pydantic.ValidationError):
         make()
+
+
+@pytest.mark.parametrize(
+    ("fields", "message"),
+    [
+        ({"kind": "gaze"}, "kind gaze needs its gaze spec"),
+        ({"kind": "gazeShift"}, "needs its gaze spec"),
+        ({"kind": "head"}, "kind head needs its head spec"),
+        ({"kind": "wait", "head": HeadSpec(lexeme="NOD")}, "cannot carry a head spec"),
+        ({"kind": "head", "head": HeadSpec(lexeme="NOD"), "gaze": GazeSpec()}, "a gaze spec"),
+    ],
+)
+def test_a_behaviour_carries_the_spec_of_its_kind(fields: dict, message: str) -> None:
+    """A hand-built plan the realizer could not perform is refused when it is built."""
+    with pytest.raises(pydantic.ValidationError, match=message):
+        Behaviour(id="b", sync={"start": 0.0}, **fields)
+    Behaviour(id="w", kind="wait", sync={"start": 0.0})  # a wait needs none
