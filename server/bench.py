@@ -2,7 +2,9 @@
 
 Each character runs the full controller (all keys, default parameters) on a target that
 circles in front of it, so every joint keeps moving. Times are medians over repeated ticks
-after a warm-up; `--server` measures the running service instead (server.bench_server).
+after a warm-up. `--frames` measures the encoding of the frames streamed to subscribers instead
+(JSON and binary, each sample a new tick's snapshot of a gazing crowd); `--server` the running
+service (server.bench_server).
 """
 
 from __future__ import annotations
@@ -16,6 +18,10 @@ import time
 import numpy as np
 
 FRAME_MS = 1000.0 / 60.0
+SIZES = [1, 100, 1000, 10000]
+FRAME_SIZES = [100, 1000]
+# Every key turns towards one target, so that every joint of a gaze has digits to write.
+FRAME_GAZE = '<bml id="b"><gaze id="g" target="target" influence="BACK" start="0" end="600"/></bml>'
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -24,13 +30,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--sizes",
         type=int,
         nargs="+",
-        default=[1, 100, 1000, 10000],
-        help="numbers of characters to measure (default: 1 100 1000 10000)",
+        default=None,
+        help="numbers of characters to measure (default: 1 100 1000 10000; --frames: 100 1000)",
     )
     parser.add_argument("--skeleton", default="smartbody", help="skeleton preset")
     parser.add_argument("--warmup", type=int, default=10, help="ticks before timing")
     parser.add_argument(
         "--seconds", type=float, default=2.0, help="timing budget per size (at least 15 ticks)"
+    )
+    parser.add_argument(
+        "--frames",
+        action="store_true",
+        help="measure the encoding of streamed frames instead: ms per JSON and per binary frame",
     )
     if importlib.util.find_spec("server.bench_server") is not None:
         from server import bench_server
@@ -87,15 +98,58 @@ def measure(
     return statistics.median(wall), statistics.median(cpu)
 
 
+def measure_frames(
+    n: int, skeleton: str = "smartbody", warmup: int = 10, seconds: float = 2.0
+) -> tuple[float, float, int, int]:
+    """Median ms to encode one JSON frame and one binary frame (glTF coords, every character)
+    of `n` characters gazing at one target, and the two frames' sizes in bytes.
+
+    Each sample encodes a new tick's snapshot with a new encoder, as the server does: the
+    JSON templates of the frame's names are kept from tick to tick, the texts are not."""
+    from realizer.world import World
+    from server.streams import FrameEncoder, SchemaTracker
+
+    world = World(max_characters=n)
+    world.set_pawn("target", (0.0, 1.5, 3.0))
+    for k in range(n):
+        world.add_character(f"c{k}", skeleton, position=(2.0 * (k % 40), 0.0, -2.0 * (k // 40)))
+        world.submit_bml(FRAME_GAZE, f"c{k}")
+    tracker = SchemaTracker()
+    json_ms: list[float] = []
+    binary_ms: list[float] = []
+    text, data = "", b""
+    tick = 0
+    start = time.perf_counter()
+    while tick < warmup + 15 or (time.perf_counter() - start < seconds and tick < warmup + 2000):
+        world.tick()
+        snapshot = world.snapshot()
+        tracker.update(snapshot)
+        encoder = FrameEncoder(snapshot, tracker.current)
+        t0 = time.perf_counter()
+        text = encoder.json_frame("gltf", None)
+        t1 = time.perf_counter()
+        data = encoder.binary_frame("gltf", None)
+        t2 = time.perf_counter()
+        if tick >= warmup:
+            json_ms.append((t1 - t0) * 1000.0)
+            binary_ms.append((t2 - t1) * 1000.0)
+        tick += 1
+    return statistics.median(json_ms), statistics.median(binary_ms), len(text), len(data)
+
+
 def run(args: argparse.Namespace) -> int:
-    """Print the table and the final `1000 characters: X ms/tick` line."""
+    """Print the table and the final `1000 characters: X ms/tick` line (with --frames, the
+    frame table only)."""
     if getattr(args, "server", False):
+        if args.frames:
+            print("error: --frames and --server measure different things: choose one")
+            return 2
         from server import bench_server
 
         return bench_server.run(args)
     from gaze.skeleton import SkeletonError, preset
 
-    sizes = list(args.sizes)
+    sizes = list(args.sizes or (FRAME_SIZES if args.frames else SIZES))
     if any(n < 1 for n in sizes):
         print("error: --sizes must all be >= 1")
         return 2
@@ -104,6 +158,8 @@ def run(args: argparse.Namespace) -> int:
     except SkeletonError as exc:
         print(f"error: --skeleton: {exc}")
         return 2
+    if args.frames:
+        return _run_frames(sizes, args)
     print(f"gaze engine, skeleton {args.skeleton}, all keys, moving target; median of ticks")
     print(f"{'characters':>10}  {'ms/tick':>9}  {'cpu ms':>8}  {'us/char':>8}  {'60 Hz frame':>11}")
     results = {}
@@ -115,4 +171,18 @@ def run(args: argparse.Namespace) -> int:
     if 1000 not in results:
         results[1000] = measure(1000, args.skeleton, args.warmup, args.seconds)[0]
     print(f"1000 characters: {results[1000]:.3f} ms/tick")
+    return 0
+
+
+def _run_frames(sizes: list[int], args: argparse.Namespace) -> int:
+    print(
+        f"frame encoding (glTF coords, every character), skeleton {args.skeleton}, "
+        "all gazing; median of ticks"
+    )
+    print(f"{'characters':>10}  {'json ms':>9}  {'binary ms':>9}  {'json B':>9}  {'binary B':>9}")
+    for n in sizes:
+        json_ms, binary_ms, json_bytes, binary_bytes = measure_frames(
+            n, args.skeleton, args.warmup, args.seconds
+        )
+        print(f"{n:>10}  {json_ms:>9.3f}  {binary_ms:>9.3f}  {json_bytes:>9}  {binary_bytes:>9}")
     return 0

@@ -29,7 +29,7 @@ from typing import Any, Protocol
 import numpy as np
 from websockets.exceptions import ConnectionClosed
 
-from realizer.frames import frame_dict
+from realizer.frames import frame_json
 from realizer.snapshot import Snapshot
 from server import coords as coords_mod
 
@@ -138,8 +138,7 @@ class FrameEncoder:
                 snap = dataclasses.replace(
                     snap, positions=conv.positions, rotations=conv.rotations, stacked=conv.joints
                 )
-            frame = frame_dict(snap, None if names is None else set(names))  # type: ignore[arg-type]
-            cached = json.dumps(frame, separators=(",", ":"))
+            cached = frame_json(snap, names)
             self._cache[key] = cached
         return cached  # type: ignore[return-value]
 

@@ -254,7 +254,7 @@ async def test_json_frames_are_encoded_once_per_convention_group(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     server = RealizerServer(ServerConfig(port=0))
-    dumps = _count_calls(monkeypatch, streams, "frame_dict")
+    dumps = _count_calls(monkeypatch, streams, "frame_json")
     sinks = []
     for number, coords in enumerate(["gltf", "gltf", "godot", "unity", "unity", "gltf"], 1):
         client, sink = _client(server, number)

@@ -8,9 +8,11 @@ import json
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+from test_realizer_frames import assert_reference_text
 
 from realizer.frames import frame_dict
 from realizer.snapshot import Snapshot
+from realizer.world import World
 from server import coords, streams
 from server.app import Client, RealizerServer, ServerConfig
 
@@ -96,6 +98,35 @@ def test_gltf_json_frame_is_the_offline_renderer_line() -> None:
     snap = _snapshot()
     line = json.dumps(frame_dict(snap), separators=(",", ":"))
     assert _encoder(snap).json_frame("gltf", None) == line
+
+
+@pytest.mark.parametrize("engine", list(coords.CODES))
+def test_json_frames_are_the_reference_frame_of_the_converted_pose(engine: str) -> None:
+    world = World()
+    world.set_pawn("box", (-0.4, 1.5, 1.2))
+    for k in range(5):
+        # Unreal's centimetres give positions of four integer digits.
+        world.add_character(f"c{k}", ("humanoid", "smartbody")[k % 2], position=(9.5 * k, 0, k))
+        world.submit_bml(
+            f'<bml id="b{k}"><gaze id="g" target="box" influence="BACK" start="0" end="5"/></bml>',
+            f"c{k}",
+        )
+    for _ in range(15):
+        world.tick()
+    snap = world.snapshot()
+    converted = Snapshot(
+        snap.tick,
+        snap.time,
+        snap.characters,
+        coords.position_to(engine, snap.positions),
+        coords.quat_to(engine, snap.rotations),
+        coords.quat_to(engine, snap.stacked),
+        snap.starts,
+        snap.joint_names,
+    )
+    encoder = _encoder(snap)
+    for names in (None, frozenset({"c4", "c1"}), frozenset({"c2", "Nobody"}), frozenset()):
+        assert_reference_text(encoder.json_frame(engine, names), converted, names)
 
 
 def test_each_encoding_is_built_once_per_tick() -> None:
