@@ -31,11 +31,12 @@ from websockets.http11 import Request, Response
 
 from bml.errors import PARSING_FAILURE, BMLError
 from bml.nvbg import NVBG, NVBGError
+from gaze.skeleton import Skeleton, SkeletonError
 from realizer.clock import TickSchedule
 from realizer.errors import WorldError
 from realizer.feedback import Feedback
 from realizer.scene import DEMO_SCENE, populate
-from realizer.world import World
+from realizer.world import MAX_COORDINATE, World
 from server import coords, protocol, streams, vhmsg
 from server.config import ServerConfig, add_arguments, config_from_args
 from server.latency import LatencyStats, percentiles
@@ -494,10 +495,9 @@ class RealizerServer:
                 client.authenticated = True
                 return {}
             case protocol.CharacterCreate():
-                skeleton = msg.skeleton
                 world.add_character(
                     msg.name,
-                    skeleton,
+                    _skeleton_in(msg.coords, msg.skeleton),
                     _position_in(msg.coords, msg.position),
                     _quat_in(msg.coords, msg.rotation),
                 )
@@ -539,7 +539,7 @@ class RealizerServer:
             case protocol.SkeletonRequest():
                 return {"type": "skeleton", **self._skeleton(msg.character, msg.coords)}
             case protocol.SceneRequest():
-                return {"type": "scene", **world.scene()}
+                return {"type": "scene", **self._scene(msg.coords)}
         raise protocol.ProtocolError("unknown_type", f"unhandled message {msg.type!r}", msg.id)
 
     def _subscribe(self, client: Client, msg: protocol.Subscribe) -> None:
@@ -565,6 +565,14 @@ class RealizerServer:
             joint["offset"] = np.round(coords.position_to(coords_name, joint["offset"]), 7).tolist()
             joint["rotation"] = np.round(coords.quat_to(coords_name, joint["rotation"]), 7).tolist()
         return {"character": character, "coords": coords_name, **data}
+
+    def _scene(self, coords_name: str) -> dict[str, Any]:
+        # In the client's coords, as it gave them in character.create, move and pawn.set.
+        scene = self.world.scene()
+        for item in itertools.chain(scene["characters"], scene["pawns"]):
+            item["position"] = coords.position_to(coords_name, item["position"]).tolist()
+            item["rotation"] = coords.quat_to(coords_name, item["rotation"]).tolist()
+        return {"coords": coords_name, **scene}
 
     def _submit(
         self,
@@ -689,7 +697,34 @@ def _percentiles(values: deque[float]) -> dict[str, float | int]:
 
 
 def _position_in(coords_name: str, p: Sequence[float]) -> tuple[float, ...]:
-    return tuple(coords.position_from(coords_name, np.asarray(p, dtype=float)).tolist())
+    ours = coords.position_from(coords_name, np.asarray(p, dtype=float))
+    if not coords.is_identity(coords_name) and np.any(np.abs(ours) > MAX_COORDINATE):
+        # The World would quote the converted numbers, which are not those the client sent.
+        raise WorldError(
+            "bad_value",
+            f"position {list(p)} in {coords_name} coords is beyond ±{MAX_COORDINATE:g} m "
+            "of the origin on an axis",
+        )
+    return tuple(ours.tolist())
+
+
+def _skeleton_in(coords_name: str, skeleton: str | dict[str, Any]) -> str | dict | Skeleton:
+    """A character.create skeleton in our convention: a skeleton object in `coords_name` (a
+    `skeleton` reply in those coords, say) has its offsets and rest rotations converted like
+    any position and rotation; a preset name is ours already."""
+    if isinstance(skeleton, str) or coords.is_identity(coords_name):
+        return skeleton
+    try:
+        given = Skeleton.from_json(skeleton)
+    except (SkeletonError, ValueError, TypeError, KeyError):
+        return skeleton  # the World refuses it, saying what is wrong
+    return Skeleton(
+        given.names,
+        given.parents,
+        coords.position_from(coords_name, given.offsets),
+        coords.quat_from(coords_name, given.rest),
+        given.key_joints,
+    )
 
 
 def _quat_in(coords_name: str, q: Sequence[float]) -> tuple[float, ...]:

@@ -12,16 +12,30 @@ from __future__ import annotations
 import json
 from typing import Annotated, Any, Literal, Union, get_args
 
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, field_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    Strict,
+    StrictBool,
+    StrictInt,
+    StrictStr,
+    TypeAdapter,
+    ValidationError,
+    field_validator,
+)
 
 from realizer.world import MAX_NAME
 from server.coords import Coords
 
 PROTOCOL_VERSION = 1
 
-Vec3 = tuple[float, float, float]
-Quat = tuple[float, float, float, float]
-RequestId = Annotated[str | int | None, Field(description="echoed in the reply")]
+# Numbers, booleans and ids are taken as the published schema types them: lax coercion would
+# read true as 1.0 and "0.5" as 0.5, which the World refuses as numbers (and the schema too).
+Number = Annotated[float, Strict()]
+Vec3 = tuple[Number, Number, Number]
+Quat = tuple[Number, Number, Number, Number]
+RequestId = Annotated[StrictStr | StrictInt | None, Field(description="echoed in the reply")]
 Name = Annotated[str, Field(min_length=1, max_length=MAX_NAME)]
 
 
@@ -34,7 +48,7 @@ class Hello(_Message):
     """Optional first message: states the protocol version the client speaks."""
 
     type: Literal["hello"]
-    protocol: int = PROTOCOL_VERSION
+    protocol: StrictInt = PROTOCOL_VERSION
     client: str | None = Field(None, max_length=200)
 
 
@@ -51,7 +65,11 @@ class CharacterCreate(_Message):
     skeleton: Literal["smartbody", "humanoid"] | dict[str, Any] = "smartbody"
     position: Vec3 = (0.0, 0.0, 0.0)
     rotation: Quat = (0.0, 0.0, 0.0, 1.0)
-    coords: Coords = Field("gltf", description="convention of position and rotation")
+    coords: Coords = Field(
+        "gltf",
+        description="convention of position, rotation and a skeleton object's offsets and "
+        "rotations",
+    )
 
 
 class CharacterRemove(_Message):
@@ -105,14 +123,14 @@ class Nvbg(_Message):
     type: Literal["nvbg"]
     xml: str
     character: Name | None = None
-    run: bool = Field(True, description="also run the produced BML on the character")
+    run: StrictBool = Field(True, description="also run the produced BML on the character")
 
 
 class Subscribe(_Message):
     type: Literal["subscribe"]
     characters: list[Name] | Literal["*"] = "*"
     frames: Literal["json", "binary", "none"] = "json"
-    feedback: bool = True
+    feedback: StrictBool = True
     coords: Coords = "gltf"
 
     @field_validator("characters")
@@ -135,6 +153,7 @@ class SkeletonRequest(_Message):
 
 class SceneRequest(_Message):
     type: Literal["scene"]
+    coords: Coords = "gltf"
 
 
 MESSAGE_MODELS: tuple[type[_Message], ...] = (
