@@ -16,7 +16,8 @@ def _interval(d: Draft, times: dict[str, float]) -> tuple[float, float]:
 
 
 def covers(later: Draft, earlier: Draft, times: dict[str, dict[str, float]]) -> bool:
-    """True if `later` drives every key of `earlier` at full weight for all of its time."""
+    """True if `later` (later in the document) drives every key of `earlier` at full weight
+    for all of its time, lying above it as the realizer layers them."""
     a, b = later.spec, earlier.spec
     assert isinstance(a, GazeSpec) and isinstance(b, GazeSpec)
     if a.handle is not None or b.handle is not None or a.fade_in is not None:
@@ -25,11 +26,17 @@ def covers(later: Draft, earlier: Draft, times: dict[str, dict[str, float]]) -> 
         return False
     if any(k.blend is not None and k.blend < 1.0 for k in a.keys.values()):
         return False
+    if a.permanent and not b.permanent:
+        # The rest gaze (a gazeShift, a persisting SmartBody gaze) lies below every temporary
+        # gaze, whatever the document order.
+        return False
     if key_index(a.low) > key_index(b.low) or key_index(a.high) < key_index(b.high):
         return False
     a_start, a_end = _interval(later, times[later.id])
     b_start, b_end = _interval(earlier, times[earlier.id])
-    return a_start <= b_start + 1e-9 and a_end >= b_end - 1e-9
+    # Gazes layer in the order they start; only at the same start does the later element go
+    # above. One written later but starting earlier lies below the earlier one once it starts.
+    return abs(a_start - b_start) <= 1e-9 and a_end >= b_end - 1e-9
 
 
 def covered_gazes(

@@ -88,12 +88,13 @@ def parse_block(
     drafts, times = _schedule(drafts, constraints, block_id, warnings)
     kept = [d for d in drafts if d.supported]
     for d, by in covered_gazes(kept, times):
-        warnings.add(
-            IMPOSSIBLE_TO_SCHEDULE,
-            f"{block_id}:{d.id}",
+        text = (
             f"<{d.kind} id={quote(d.id)}> is fully covered by the later {quote(by.id)} (the same "
-            "keys for all of its time), so it could never be seen; it is dropped",
+            "keys for all of its time), so it could never be seen"
         )
+        if d.required:
+            raise BMLError(IMPOSSIBLE_TO_SCHEDULE, f"required {text}", block_id=block_id)
+        warnings.add(IMPOSSIBLE_TO_SCHEDULE, f"{block_id}:{d.id}", f"{text}; it is dropped")
         kept.remove(d)
     behaviours = [_behaviour(d, times[d.id]) for d in kept]
     end = max((t for b in behaviours for t in b.sync.values()), default=0.0)

@@ -73,9 +73,15 @@ def parse_syncref(text: str) -> SyncRef:
         offset = float(match.group("offset")) * (-1.0 if match.group("sign") == "-" else 1.0)
         if not math.isfinite(offset):
             raise SyncRefError(f"sync reference {quote(text)} has an offset that is not finite")
-    parts = ref.split(":")
-    if any(not p.strip() or p != p.strip() for p in parts):
+    # Whitespace around ':' is dropped, as OpenBMLParser trims each part; ids and sync names
+    # hold none, so whitespace left inside a part is a missing ':' or '+'/'-'.
+    parts = [p.strip() for p in ref.split(":")]
+    if any(not p for p in parts):
         raise SyncRefError(f"sync reference {quote(text)} has an empty part; expected {_GRAMMAR}")
+    if any(len(p.split()) > 1 for p in parts):
+        raise SyncRefError(
+            f"sync reference {quote(text)} has whitespace inside a name; expected {_GRAMMAR}"
+        )
     if len(parts) > 4:
         raise SyncRefError(
             f"sync reference {quote(text)} has more than 4 ':' parts; expected {_GRAMMAR}"

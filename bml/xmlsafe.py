@@ -17,7 +17,10 @@ from bml.quote import quote
 
 _DECL_TEXT = re.compile(r"^\ufeff?\s*<\?xml[^>]*\?>", re.IGNORECASE)
 _ENCODING = re.compile(rb"^\s*<\?xml[^>]*encoding\s*=\s*[\"']([A-Za-z0-9._-]+)[\"']")
-_PROLOG_DOCTYPE = re.compile(r"^(?:\s|<\?.*?\?>|<!--.*?-->)*<!DOCTYPE", re.DOTALL | re.IGNORECASE)
+# Text given as str may still begin with a byte order mark, which must not hide a DOCTYPE.
+_PROLOG_DOCTYPE = re.compile(
+    r"^\ufeff?(?:\s|<\?.*?\?>|<!--.*?-->)*<!DOCTYPE", re.DOTALL | re.IGNORECASE
+)
 # Wrapping is harmless where "sbm:" only occurs in text, so a plain search is enough.
 _SBM_PREFIX = re.compile(r"\bsbm:")
 _SBM_DECLARED = re.compile(r"xmlns:sbm\s*=")

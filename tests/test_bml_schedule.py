@@ -620,3 +620,47 @@ def test_a_speech_pinned_at_start_and_end_by_constraints_is_stretched(
     )
     assert b.warnings == []
     assert sync(b, "s") == {"start": 1.0, "m": pytest.approx(1 + 4 / 3), "end": 5.0}
+
+
+@pytest.mark.parametrize(
+    ("body", "kept"),
+    [
+        # A glance written before the base gaze starts later, so it lies above the base.
+        (
+            '<gaze id="glance" target="X" influence="EYES" start="2" end="3"/>'
+            '<gaze id="base" target="Y" start="0" end="10"/>',
+            ["glance", "base"],
+        ),
+        # The shift starting at 2 becomes the rest gaze over the one that started at 0.
+        (
+            '<gazeShift id="s1" target="X" start="2"/><gazeShift id="s2" target="Y" start="0"/>',
+            ["s1", "s2"],
+        ),
+        # A temporary gaze shows above the rest gaze, wherever the gazeShift is written.
+        (
+            '<gaze id="g1" target="X" start="1" end="5"/><gazeShift id="s" target="Y"/>',
+            ["g1", "s"],
+        ),
+    ],
+)
+def test_a_gaze_seen_above_a_later_element_is_kept(body: str, kept: list[str]) -> None:
+    block = parse_block(f'<bml {NS} id="b">{body}</bml>')
+    assert [b.id for b in block.behaviours] == kept
+    assert block.warnings == []
+
+
+def test_a_smartbody_gaze_with_an_end_shows_above_a_persisting_one() -> None:
+    block = parse_block(
+        '<act><bml><gaze id="a" target="X" start="1" end="5"/><gaze id="b" target="Y"/></bml></act>'
+    )
+    assert [(b.id, b.gaze.permanent) for b in block.behaviours] == [("a", False), ("b", True)]
+    assert block.warnings == []
+
+
+def test_a_required_gaze_hidden_by_a_later_one_rejects_the_block() -> None:
+    with pytest.raises(BMLError) as info:
+        parse_block(
+            f'<bml {NS} id="b"><required><gaze id="g1" target="X" start="1" end="10"/></required>'
+            '<gaze id="g2" target="X" start="1" end="10"/></bml>'
+        )
+    assert info.value.type == IMPOSSIBLE_TO_SCHEDULE and "g1" in info.value.message

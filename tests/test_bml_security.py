@@ -147,3 +147,13 @@ def test_byte_order_marks() -> None:
     assert parse_block(b"\xef\xbb\xbf<bml id='c'/>").id == "c"
     doc = '<?xml version="1.0" encoding="UTF-16"?><bml id="b" characterId="Zoë"/>'
     assert parse_block(doc.encode("utf-16")).character == "Zoë"
+
+
+def test_a_billion_laughs_after_a_byte_order_mark_is_refused_before_expansion() -> None:
+    lol = '<!ENTITY lol0 "lol">' + "".join(
+        f'<!ENTITY lol{i} "{f"&lol{i - 1};" * 10}">' for i in range(1, 10)
+    )
+    with pytest.raises(BMLError) as info:
+        parse_block(f'\ufeff<!DOCTYPE bml [{lol}]><bml id="b"><gaze id="g" target="&lol9;"/></bml>')
+    assert info.value.type == PARSING_FAILURE
+    assert "DOCTYPE and ENTITY declarations are not allowed" in info.value.message

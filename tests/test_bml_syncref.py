@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import pytest
 
+from bml.errors import PARSING_FAILURE
+from bml.parser import parse_block
 from bml.syncref import SyncRef, SyncRefError, parse_number, parse_syncref
 
 
@@ -66,3 +68,27 @@ def test_parse_number_reads_signed_decimals() -> None:
     assert parse_number(" -12.5 ", "x") == -12.5
     assert parse_number("+3", "x") == 3.0
     assert parse_number("2e2", "x") == 200.0
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("g1 : ready", SyncRef("g1", "ready", 0.0)),
+        ("bml1 : g1 : end + 1", SyncRef("g1", "end", 1.0, block="bml1")),
+        ("beat1 : stroke : 2", SyncRef("beat1", "stroke", 0.0, stroke=2)),
+    ],
+)
+def test_whitespace_around_a_colon_is_dropped(text: str, expected: SyncRef) -> None:
+    assert parse_syncref(text) == expected
+
+
+@pytest.mark.parametrize("ref", ["g1:ready 0.5", "g1:ready - -0.5"])
+def test_whitespace_inside_a_name_breaks_the_grammar(ref: str) -> None:
+    block = parse_block(
+        '<bml xmlns="http://www.bml-initiative.org/bml/bml-1.0" id="b">'
+        f'<gaze id="g1" target="X"/><wait id="w" start="{ref}"/></bml>'
+    )
+    assert [b.id for b in block.behaviours] == ["g1"]
+    [warning] = block.warnings
+    assert (warning.type, warning.id) == (PARSING_FAILURE, "b:w")
+    assert "whitespace inside a name" in warning.text
