@@ -21,6 +21,8 @@ from bml.quote import quote
 
 # SmartBody's default aversion size when `direction` is given without `angle` (bml_gaze.cpp).
 SBM_DEFAULT_ANGLE = 30.0
+# An object offset in the target's own frame (SmartBody's controller has one, its BML does not).
+TARGET_OFFSET = "gr:target-offset"
 # sbm:speed-smoothing's three values: lumbar, cervical, eyeball.
 _SMOOTH_KEYS: tuple[tuple[KeyName, ...], ...] = (("BACK", "CHEST"), ("NECK", "HEAD"), ("EYES",))
 _KEY_ATTRS = {
@@ -87,10 +89,18 @@ def read_gaze(
 
 
 def _target(attrs: Attrs) -> TargetSpec | None:
+    offset = _target_offset(attrs)
     position = attrs.numbers("sbm:target-pos")
     if position is not None:
         if len(position) == 3:
             attrs.ignore("target")
+            if offset is not None:
+                attrs.warn(
+                    PARSING_FAILURE,
+                    f"{attrs.what}: {TARGET_OFFSET} is in the frame of a named target "
+                    '(target="name" or "name:joint"), and a world point '
+                    "(sbm:target-pos) has none; the offset is ignored",
+                )
             return TargetSpec(position=(position[0], position[1], position[2]))
         attrs.bad("sbm:target-pos", attrs.values["sbm:target-pos"], "three numbers 'x y z'")
     raw = attrs.text("target")
@@ -100,7 +110,19 @@ def _target(attrs: Attrs) -> TargetSpec | None:
     if not name or (":" in raw and not joint) or len(raw.split()) > 1:
         attrs.bad("target", raw, "'name' or 'name:joint'", "no target")
         return None
-    return TargetSpec(name=name, joint=joint or None)
+    return TargetSpec(name=name, joint=joint or None, offset=offset)
+
+
+def _target_offset(attrs: Attrs) -> tuple[float, float, float] | None:
+    values = attrs.numbers(TARGET_OFFSET)
+    if values is None:
+        return None
+    if len(values) != 3:
+        attrs.bad(
+            TARGET_OFFSET, attrs.values[TARGET_OFFSET], "three numbers 'x y z' (meters)", "none"
+        )
+        return None
+    return (values[0], values[1], values[2])
 
 
 def _range(attrs: Attrs) -> tuple[KeyName, KeyName]:

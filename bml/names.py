@@ -10,6 +10,8 @@ BML_NS = "http://www.bml-initiative.org/bml/bml-1.0"
 MINDMAKERS_NS = "http://www.mindmakers.org/projects/BML"
 CORE_NAMESPACES = frozenset({"", BML_NS, MINDMAKERS_NS})
 SBM_NS_PREFIX = "http://ict.usc.edu"
+# This realizer's own extensions (attributes read as 'gr:local'), for what no dialect can say.
+GR_NS = "urn:gaze-realizer:bml"
 
 # Key names and their aliases (SmartBody me_ct_gaze.cpp key_index; case-insensitive).
 KEY_ALIASES: dict[str, KeyName] = {
@@ -103,7 +105,8 @@ def parse_direction(text: str) -> float:
 
 
 def attribute_name(qname: str) -> str:
-    """'{ns}local' -> 'local' (core), 'sbm:local' (SmartBody) or unchanged (other namespaces)."""
+    """'{ns}local' -> 'local' (core), 'sbm:local' (SmartBody), 'gr:local' (GR_NS) or unchanged
+    (other namespaces)."""
     if not qname.startswith("{"):
         return qname
     ns, local = qname[1:].split("}", 1)
@@ -111,6 +114,8 @@ def attribute_name(qname: str) -> str:
         return local
     if ns.startswith(SBM_NS_PREFIX):
         return f"sbm:{local}"
+    if ns == GR_NS:
+        return f"gr:{local}"
     return qname
 
 

@@ -306,6 +306,8 @@ def look_back(char: Character, slot: Slot) -> None:
             group.ref_row,
             group.ref_a,
             group.ref_b,
+            group.ref_frame,
+            group.ref_local,
         )
         for table in tables:
             table[row, slot.layer] = table[row, under]
@@ -324,6 +326,8 @@ def aimed(char: Character, layer: int) -> Target:
         int(group.ref_row[row, layer]),
         int(group.ref_a[row, layer]),
         int(group.ref_b[row, layer]),
+        int(group.ref_frame[row, layer]),
+        group.ref_local[row, layer].copy(),
     )
 
 
@@ -337,6 +341,8 @@ def aim(char: Character, layer: int, target: Target) -> None:
     group.ref_row[row, layer] = target.row
     group.ref_a[row, layer] = target.joint_a
     group.ref_b[row, layer] = target.joint_b
+    group.ref_frame[row, layer] = target.frame
+    group.ref_local[row, layer] = 0.0 if target.local is None else target.local
 
 
 def _warn_dropped(

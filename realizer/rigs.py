@@ -59,6 +59,8 @@ class RigGroup:
             "ref_row": np.zeros((cap, layers), dtype=np.int64),
             "ref_a": np.zeros((cap, layers), dtype=np.int64),
             "ref_b": np.zeros((cap, layers), dtype=np.int64),
+            "ref_frame": np.zeros((cap, layers), dtype=np.int64),
+            "ref_local": np.zeros((cap, layers, 3)),
             "awaiting": np.zeros((cap, layers), dtype=bool),
         }
         for name, array in fresh.items():

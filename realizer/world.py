@@ -378,6 +378,13 @@ class World:
 
     def _resolve_target(self, spec: TargetSpec) -> tuple[targets.Target | None, str]:
         """(the slot target of a BML target, ""), or (None, what is wrong with it)."""
+        local = None
+        if spec.offset is not None:
+            local = np.asarray(spec.offset, dtype=float)
+            if not np.all(np.abs(local) <= MAX_COORDINATE):
+                return None, (
+                    f"target offset {spec.offset!r} is not 3 numbers within ±{MAX_COORDINATE:g} m"
+                )
         if spec.position is not None:
             point = np.asarray(spec.position, dtype=float)
             if point.shape != (3,) or not np.all(np.abs(point) <= MAX_COORDINATE):
@@ -385,22 +392,31 @@ class World:
                     f"target position {spec.position!r} is not 3 numbers within "
                     f"±{MAX_COORDINATE:g} m"
                 )
+            if local is not None:
+                return None, (
+                    "a target offset is in the frame of a named target; a world position "
+                    "has none (add the offset to the position instead)"
+                )
             return targets.Target(targets.POINT, point, 0, 0, 0, 0), ""
         name, joint = spec.name, spec.joint
         char = self._chars.get(name) if name is not None else None
         if char is not None:
             skel = char.group.skeleton
+            source, row = char.group.source, char.row
             if joint is None:
                 left, right = skel.eyes
+                # The mid-eye point's frame is the head the eyes sit in, not an eye: an offset
+                # then stays put while the target character looks about.
+                head = int(skel.parents[left])
                 return targets.Target(
-                    targets.REFERENCE, None, char.group.source, char.row, left, right
+                    targets.REFERENCE, None, source, row, left, right, head, local
                 ), ""
             try:
                 index = skel.index(joint)
             except SkeletonError:
                 return None, f"character {name!r} has no joint {joint!r}"
             return targets.Target(
-                targets.REFERENCE, None, char.group.source, char.row, index, index
+                targets.REFERENCE, None, source, row, index, index, index, local
             ), ""
         if name in self._pawns.rows:
             if joint is not None:
@@ -409,22 +425,44 @@ class World:
                     f"a pawn is a target by its name alone ({name!r})"
                 )
             row = self._pawns.rows[name]
-            return targets.Target(targets.REFERENCE, None, targets.PAWN_SOURCE, row, 0, 0), ""
+            return targets.Target(
+                targets.REFERENCE, None, targets.PAWN_SOURCE, row, 0, 0, 0, local
+            ), ""
         shown = f"{name}:{joint}" if joint else name
         known = _listing(sorted(self._chars) + sorted(self._pawns.rows))
         return None, f"no character or pawn named {shown!r}; known: {known}"
 
-    def _joint_table(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(table (T, 3), offsets (S,), widths (S,)) of pawns then every rig's joints."""
-        parts = [self._pawns.positions] + [g.world_pos.reshape(-1, 3) for g in self._groups]
-        sizes = np.array([self._pawns.capacity] + [g.capacity for g in self._groups])
-        widths = np.array([1] + [g.joints for g in self._groups], dtype=np.int64)
-        return np.concatenate(parts), targets.table_layout(sizes, widths), widths
+    def _joint_table(self) -> targets.JointTable:
+        """The world transforms of pawns then of every rig's joints."""
+        groups = self._groups
+        positions = np.concatenate(
+            [self._pawns.positions] + [g.world_pos.reshape(-1, 3) for g in groups]
+        )
+        sizes = np.array([self._pawns.capacity] + [g.capacity for g in groups])
+        widths = np.array([1] + [g.joints for g in groups], dtype=np.int64)
+
+        def rotations() -> np.ndarray:
+            parts = [g.rig.world_rot.reshape(-1, 4).astype(float) for g in groups]
+            return np.concatenate([self._pawns.rotations, *parts])
+
+        return targets.JointTable(positions, sizes, widths, rotations)
+
+    @staticmethod
+    def _refs(group: RigGroup) -> tuple[np.ndarray, ...]:
+        """A group's slot references, as `targets.resolve` and `JointTable.points` take them."""
+        return (
+            group.ref_source,
+            group.ref_row,
+            group.ref_a,
+            group.ref_b,
+            group.ref_frame,
+            group.ref_local,
+        )
 
     def _freeze_references(self, source: int, row: int) -> None:
         """Turn every target referencing (source, row) into a fixed point where it is now,
         those of the slots and those the relaxing slots will go back to."""
-        table, offsets, widths = self._joint_table()
+        table = self._joint_table()
         for group in self._groups:
             hit = (
                 (group.kind == targets.REFERENCE)
@@ -432,16 +470,7 @@ class World:
                 & (group.ref_row == row)
             )
             if hit.any():
-                points = targets.gather_points(
-                    table,
-                    offsets,
-                    widths,
-                    group.ref_source[hit],
-                    group.ref_row[hit],
-                    group.ref_a[hit],
-                    group.ref_b[hit],
-                )
-                group.point[hit] = points
+                group.point[hit] = table.points(*(r[hit] for r in self._refs(group)))
                 group.kind[hit] = targets.POINT
         for slot in (s for c in self._chars.values() for s in c.slots.values()):
             held = slot.resume
@@ -449,23 +478,17 @@ class World:
                 continue
             if (held.source, held.row) == (source, row):
                 refs = (np.array([i]) for i in (source, row, held.joint_a, held.joint_b))
-                point = targets.gather_points(table, offsets, widths, *refs)[0]
+                local = np.zeros((1, 3)) if held.local is None else held.local[None, :]
+                point = table.points(*refs, np.array([held.frame]), local)[0]
                 slot.resume = held._replace(kind=targets.POINT, point=point)
 
     def _step_rigs(self) -> None:
-        table, offsets, widths = self._joint_table()
+        table = self._joint_table()
         dt = 1.0 / self.rate
         for group in self._groups:
             if group.members == 0:
                 continue
-            aims, is_direction = targets.resolve(
-                table,
-                offsets,
-                widths,
-                group.kind,
-                group.point,
-                (group.ref_source, group.ref_row, group.ref_a, group.ref_b),
-            )
+            aims, is_direction = targets.resolve(table, group.kind, group.point, self._refs(group))
             group.step(dt, self.time, aims, is_direction)
 
     def _report_acquired(self, out: list[Feedback]) -> None:

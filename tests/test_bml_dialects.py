@@ -270,6 +270,34 @@ def test_description_highest_level_wins() -> None:
     assert spec.keys["NECK"].pitch == 10 and spec.keys["EYES"].heading == 3
 
 
+GR = 'xmlns:gr="urn:gaze-realizer:bml"'
+
+
+def test_a_target_offset_is_read_in_our_namespace() -> None:
+    spec, block = gaze_of(
+        f'<bml {NS} {GR} id="b"><gaze id="g" target="box:lid" gr:target-offset="0 0.1, -0.2"/>'
+        "</bml>"
+    )
+    assert (spec.target.name, spec.target.joint) == ("box", "lid")
+    assert spec.target.offset == (0.0, 0.1, -0.2) and block.warnings == []
+
+
+@pytest.mark.parametrize(
+    ("attrs", "words"),
+    [
+        ('gr:target-offset="0 0.1"', "three numbers"),
+        ('sbm:target-pos="1 1 1" gr:target-offset="0 0.1 0"', "frame of a named target"),
+    ],
+)
+def test_a_target_offset_that_cannot_apply_is_ignored_with_a_warning(
+    attrs: str, words: str
+) -> None:
+    spec, block = one_gaze(attrs, ns=f"{NS} {SBM} {GR}")
+    assert spec.target.offset is None
+    [warning] = block.warnings
+    assert warning.type == "PARSING_FAILURE" and words in warning.text
+
+
 def test_target_pos_and_handle() -> None:
     spec, _ = gaze_of(f'<bml id="b" {SBM}><gaze id="g" sbm:target-pos="1 1.5 -2"/></bml>')
     assert spec.target.position == (1, 1.5, -2) and spec.target.name is None

@@ -35,6 +35,7 @@ def gaze(
     relax: float | None = None,
     joint: str | None = None,
     position: tuple[float, float, float] | None = None,
+    target_offset: tuple[float, float, float] | None = None,
     **spec,
 ) -> Behaviour:
     """A gaze (start, ready, relax, end) or gazeShift (start, end) behaviour."""
@@ -50,7 +51,7 @@ def gaze(
         }
     tgt = None
     if target is not None or position is not None:
-        tgt = TargetSpec(name=target, joint=joint, position=position)
+        tgt = TargetSpec(name=target, joint=joint, position=position, offset=target_offset)
     return Behaviour(id=bid, kind=kind, sync=sync, gaze=GazeSpec(target=tgt, **spec))
 
 

@@ -74,6 +74,60 @@ def test_a_joint_of_another_character_and_a_world_point_are_targets():
     assert np.all(eye_errors(w, "Rachel", (0.3, 0.5, 0.0)) < 1.0)
 
 
+def test_a_target_offset_turns_with_the_pawn_it_is_given_in():
+    """An object offset is in the target's own frame: turning the pawn swings the point."""
+    w = world()
+    turn = quat.from_axis_angle([0.0, 1.0, 0.0], np.radians(90.0))
+    w.set_pawn("bluebox", BLUEBOX, turn)
+    offset = (0.4, 0.1, 0.0)
+    w.submit_block(block("b1", gaze("g1", 0.0, 30.0, target_offset=offset)), "Brad")
+    run(w, 2.0)
+    seen = np.asarray(BLUEBOX) + quat.rotate(turn, offset)  # (0.4, 0.1, 0) -> (0, 0.1, -0.4)
+    assert np.all(eye_errors(w, "Brad", seen) < 1.0)
+    assert np.all(eye_errors(w, "Brad", BLUEBOX) > 3.0)  # really off the pawn's centre
+    w.set_pawn("bluebox", BLUEBOX, quat.identity())
+    run(w, 2.0)
+    assert np.all(eye_errors(w, "Brad", np.asarray(BLUEBOX) + offset) < 1.0)
+
+
+def test_a_target_offset_in_bml_reaches_the_eyes():
+    w = world()
+    w.set_pawn("bluebox", BLUEBOX, quat.from_axis_angle([0.0, 1.0, 0.0], np.radians(180.0)))
+    w.submit_bml(
+        '<bml xmlns:gr="urn:gaze-realizer:bml" id="b1"><gaze id="g1" target="bluebox" '
+        'gr:target-offset="0.3 0 0" start="0" end="10"/></bml>',
+        "Brad",
+    )
+    run(w, 2.0)
+    assert np.all(eye_errors(w, "Brad", np.asarray(BLUEBOX) + np.array([-0.3, 0.0, 0.0])) < 1.0)
+
+
+def test_a_target_offset_follows_a_joint_as_it_turns():
+    """Rachel looks 0.2 m in front of Brad's skull (in its frame) while Brad turns his head."""
+    w = world()
+    w.submit_block(block("b1", gaze("g1", 0.0, 30.0)), "Brad")  # Brad turns to the box
+    tip = (0.0, 0.0, 0.2)
+    w.submit_block(
+        block("b2", gaze("g2", 0.0, 30.0, target="Brad", joint="skullbase", target_offset=tip)),
+        "Rachel",
+    )
+    run(w, 2.5)
+    pos, rot = world_joints(w, "Brad")
+    skull = w.skeleton("Brad").index("skullbase")
+    seen = pos[skull] + quat.rotate(rot[skull], tip)
+    assert np.all(eye_errors(w, "Rachel", seen) < 1.0)
+    assert np.linalg.norm(seen - (pos[skull] + np.asarray(tip))) > 0.05  # the skull turned
+
+
+def test_a_target_offset_needs_a_named_target():
+    w = world()
+    spec = gaze("g1", 0.0, 5.0, target=None, position=(0.0, 1.0, 1.0), target_offset=(0, 1, 0))
+    w.submit_block(block("b1", spec), "Brad")
+    feedback = [f for _ in range(6) for f in w.tick()]
+    [warning] = [f for f in feedback if f.kind == "warning"]
+    assert 'type="NO_SUCH_TARGET"' in warning.xml and "frame of a named target" in warning.xml
+
+
 def test_an_unknown_target_drops_that_behaviour_only():
     w = world()
     w.submit_block(block("b1", gaze("g1", 0.0, 2.0, target="nobody"), nod("n1", 0.5, 1.5)), "Brad")
