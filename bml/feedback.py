@@ -98,8 +98,11 @@ def prediction_feedback(block: Block, global_start: float, character_id: str | N
         el.set("id", _clean(f"{block.id}:{beh.id}"))
         if beh.head is not None:
             el.set("lexeme", beh.head.lexeme)
-        if beh.gaze is not None and beh.gaze.target is not None and beh.gaze.target.name:
-            el.set("target", _clean(beh.gaze.target.name))
+        target = beh.gaze.target if beh.gaze is not None else None
+        if target is not None and target.name:
+            # As the block wrote it: `name` or `name:joint`.
+            shown = target.name if target.joint is None else f"{target.name}:{target.joint}"
+            el.set("target", _clean(shown))
         marks = beh.speech.marks if beh.speech is not None else {}
         for sync, local in beh.sync.items():
             if sync not in marks:

@@ -51,6 +51,12 @@ def test_warning_feedback_escapes_text() -> None:
     assert el.text == 'bad <gaze> & "quotes" \ufffd and \u00e9'
 
 
+def test_prediction_feedback_echoes_a_joint_target_whole() -> None:
+    block = parse_block('<bml id="b"><gaze id="g" target="Rachel:eyeball_left" start="0"/></bml>')
+    [_, gaze] = list(parse(prediction_feedback(block, 0.0)))
+    assert gaze.get("target") == "Rachel:eyeball_left"
+
+
 def test_prediction_feedback_block_global_behaviours_local() -> None:
     block = parse_block(
         '<bml id="bml1"><gaze id="g" target="bluebox" start="1" end="10"/>'
