@@ -239,7 +239,7 @@ def _speech(element: etree._Element, beh_id: str, attrs: Attrs, ctx: _Context) -
     clock.walk(text_el)
     end = max(clock.t, clock.per_word if not clock.words else 0.0)
     syncs = ("start", *clock.marks, "end")
-    spec = SpeechSpec(text=" ".join(clock.words), marks=clock.marks)
+    spec = SpeechSpec(text=" ".join("".join(clock.pieces).split()), marks=clock.marks)
     segments = [Segment(0.0) for _ in syncs[1:]]
     rigid = {**clock.marks, "end": end}
     return Draft(beh_id, "speech", syncs, segments, rigid=rigid, output=syncs, spec=spec)
@@ -254,6 +254,7 @@ class _SpeechClock:
         self.warn = warn
         self.t = 0.0
         self.words: list[str] = []
+        self.pieces: list[str] = []  # the text as written, punctuation included
         self.marks: dict[str, float] = {}
 
     def walk(self, el: etree._Element) -> None:
@@ -270,6 +271,7 @@ class _SpeechClock:
             self._words(child.tail)
 
     def _words(self, text: str | None) -> None:
+        self.pieces.append(text or "")
         for word in _WORD.findall(text or ""):
             self.words.append(word)
             self.t += self.per_word

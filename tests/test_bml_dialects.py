@@ -64,7 +64,7 @@ def test_undeclared_prefix_error_positions_are_not_shifted_by_the_wrapper() -> N
 
 def test_sbm_text_in_speech_without_sbm_markup() -> None:
     block = parse_block('<bml id="b"><speech id="s"><text>say sbm: twice</text></speech></bml>')
-    assert block.behaviours[0].speech.text == "say sbm twice"
+    assert block.behaviours[0].speech.text == "say sbm: twice"
 
 
 def test_act_envelope() -> None:

@@ -51,6 +51,16 @@ def test_warning_feedback_escapes_text() -> None:
     assert el.text == 'bad <gaze> & "quotes" \ufffd and \u00e9'
 
 
+def test_prediction_feedback_keeps_the_speech_text_as_written() -> None:
+    block = parse_block(
+        '<bml id="b"><speech id="s"><text>Ladies &amp; <sync id="m"/>gentlemen!\n  Hi.</text>'
+        "</speech></bml>"
+    )
+    [_, speech] = list(parse(prediction_feedback(block, 0.0)))
+    [text] = list(speech)
+    assert text.text == "Ladies & gentlemen! Hi."
+
+
 def test_prediction_feedback_echoes_a_joint_target_whole() -> None:
     block = parse_block('<bml id="b"><gaze id="g" target="Rachel:eyeball_left" start="0"/></bml>')
     [_, gaze] = list(parse(prediction_feedback(block, 0.0)))
