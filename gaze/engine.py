@@ -167,9 +167,12 @@ class GazeRig:
         # Joints whose world pose depends on an eye (their FK reruns after the eyes solve).
         self._below_eyes = bool(np.isin(sk.parents, eyes).any())
         self._eye_parent = sk.parents[eyes]
-        # Cheapest indices (slices where possible) of the (joints, parents) of each phase.
+        # Cheapest indices (slices where possible) of the (joints, parents) of each phase. The
+        # lowest body joint may be the skeleton's root (parent -1): it stands in for its parent
+        # there, and `_solve` puts the character's root rotation in its place.
+        self._root_body = bool(parents[0] < 0)
         self._sel = {
-            name: (cheap_index(self._gj[g]), cheap_index(parents[g]))
+            name: (cheap_index(self._gj[g]), cheap_index(np.maximum(parents[g], 0)))
             for name, g in (("body", slice(0, nb)), ("eyes", slice(nb, nb + 2)))
         }
         not_eyes = np.ones(self._nj, dtype=bool)
@@ -591,14 +594,14 @@ class GazeRig:
         body, eyes = slice(0, nb), slice(nb, nb + 2)
         local, world_t = local[rows], world_t[slots]
         # The body solves against last tick's pose (SmartBody's frame-to-frame relaxation).
-        self._solve(b, body, world_t, prev_pos[rows], prev_rot[rows])
+        self._solve(b, body, world_t, prev_pos[rows], prev_rot[rows], root_rot[rows])
         self._layer(b, body, self._body, local)
         if additive is not None:
             additive, at = _chunk_additive(additive, add_rows, rows)
             _add(local, additive, at, self._not_eyes, self._not_eyes_idx)
         world_pos, world_rot = forward_kinematics(sk, root_pos[rows], root_rot[rows], local)
         # The eyes solve against this tick's head: they hold the target as it moves (VOR).
-        self._solve(b, eyes, world_t, world_pos, world_rot)
+        self._solve(b, eyes, world_t, world_pos, world_rot, root_rot[rows])
         self._layer(b, eyes, self._eyes, local)
         if additive is not None:
             _add(local, additive, at, self._eyes, self._eyes)
@@ -722,6 +725,7 @@ class GazeRig:
         world_t: np.ndarray,
         world_pos: np.ndarray,
         world_rot: np.ndarray,
+        root_rot: np.ndarray,
     ) -> None:
         """Advance the motion state of the gaze joints `g` of every active slot by one tick."""
         if len(b.sc) == 0:
@@ -733,6 +737,9 @@ class GazeRig:
         else:
             parent_rot = quat.take(world_rot[:, parent_sel], b.sc)
             centre = quat.take(world_pos[:, joint_sel], b.sc)
+        if g.start == 0 and self._root_body:  # the root's parent frame is the character's
+            parent_rot = np.array(parent_rot, order="F")  # (maybe a view of world_rot)
+            parent_rot[:, 0] = root_rot[b.row_run] if b.row_run is not None else root_rot[b.sc]
         if not self._aligned_rest:
             parent_rot = quat.mul(parent_rot, quat.conj(self._zp[g]))
         rel = world_t[:, None, :] - centre

@@ -43,7 +43,8 @@ def closest_on_ellipse(x: Array, y: Array, a: Array, b: Array) -> tuple[Array, A
 
     Solves for the Lagrange parameter t of p = (a^2 x/(t+a^2), b^2 y/(t+b^2)) by Newton's
     method from a lower bound of the root, where the decreasing convex constraint function
-    makes the iterates rise monotonically onto the root.
+    makes the iterates rise monotonically onto the root; on flat ellipses, where they do not
+    reach it in NEWTON_STEPS, the point is then brought onto the ellipse along its short axis.
     """
     a = np.maximum(a, MIN_AXIS)
     b = np.maximum(b, MIN_AXIS)
@@ -71,12 +72,26 @@ def closest_on_ellipse(x: Array, y: Array, a: Array, b: Array) -> tuple[Array, A
         np.maximum(uu, EPS, out=uu)
         f /= uu
         t += f
-    return a2 * x / (t + a2), b2 * y / (t + b2)
+    px, py = a2 * x / (t + a2), b2 * y / (t + b2)
+    # On ellipses flatter than about 10:1 the steps stop short of the root, leaving p just
+    # outside (by up to about 1e-3 rad). From below, |px| <= a and |py| <= b, so its
+    # coordinate along the short axis can be clipped onto the ellipse: the limit then holds
+    # exactly, with p as near the nearest point as before (measured). Within the steps' reach
+    # p is on the ellipse already and the clip changes nothing but rounding.
+    room_x = a * np.sqrt(np.maximum(1.0 - (py / b) ** 2, 0.0))
+    room_y = b * np.sqrt(np.maximum(1.0 - (px / a) ** 2, 0.0))
+    short_x = a <= b
+    px = np.where(short_x, np.clip(px, -room_x, room_x), px)
+    py = np.where(short_x, py, np.clip(py, -room_y, room_y))
+    return px, py
 
 
 def twist_bound(roll: Array) -> Array:
     """(sin, cos) `(..., 2)` of half the roll limit: the twist clamp's boundary quaternion."""
-    return np.stack((np.sin(0.5 * roll), np.cos(0.5 * roll)), axis=-1)
+    # A twist is at most half a turn, so a larger limit is none; capping it there also keeps
+    # the half angle within [0, pi/2], where its sine (the clamp compares sines) still grows.
+    half = 0.5 * np.minimum(roll, np.pi)
+    return np.stack((np.sin(half), np.cos(half)), axis=-1)
 
 
 def _surely_inside(q: Array, limits: Array, bound: Array) -> Array:

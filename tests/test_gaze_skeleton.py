@@ -253,3 +253,30 @@ def test_joints_below_the_eyes_follow_them() -> None:
     assert quat.angle_between(rig.world_rot[0, lid], expected) < F32
     offset = quat.rotate(rig.world_rot[0, eye], sk.offsets[lid])
     np.testing.assert_allclose(rig.world_pos[0, lid], rig.world_pos[0, eye] + offset, atol=F32)
+
+
+def test_a_gaze_joint_may_be_the_skeleton_root() -> None:
+    """A lowest gaze joint without a parent turns in the character's root frame: it gazes as
+    the same joint under a parent that never moves, for a turned and moved character."""
+    under = _chain(2)
+    # The same rig without `root`: s0 is the root, its offset now the root's own.
+    rooted = _chain(2)
+    rooted["joints"] = rooted["joints"][1:]
+    rooted["joints"][0] = {"name": "s0", "parent": None, "offset": [0, 1.2, 0]}
+    turn = quat.from_euler(10.0, 70.0, -5.0)
+    target = np.array([2.0, 1.9, 0.5])
+    poses = []
+    for obj in (under, rooted):
+        sk = Skeleton.from_json(obj)
+        rig = GazeRig(sk, layers=1, capacity=1)
+        rig.add_character()
+        rig.start(0, 0, ControllerParams(), order=0)
+        j = len(sk.names)
+        for _ in range(120):
+            root = ([[0.5, 0.0, -1.0]], turn[None])
+            rig.step(
+                1 / 60, *root, quat.identity((1, j)), target[None, None], np.zeros((1, 1), bool)
+            )
+        poses.append(rig.world_rot[0, [sk.index(n) for n in ("s0", "s1", "head", "eyeL")]])
+        assert rig.error_deg[0, 0] < 0.5
+    assert np.all(quat.angle_between(poses[0], poses[1]) < 1e-5)

@@ -91,3 +91,39 @@ def test_the_eyes_aim_from_their_centre_as_the_general_solve_does() -> None:
     assert np.all(quat.angle_between(got, want) < 1e-12)
     np.testing.assert_allclose(quat.dot(got, got), 1.0, atol=1e-12)
     np.testing.assert_array_equal(got[1, 1], [0.0, 1.0, 0.0, 0.0])
+
+
+def test_a_roll_limit_of_half_a_turn_or_more_leaves_every_twist_alone() -> None:
+    # A twist is at most half a turn: larger roll limits (magnitudes, any size) must not
+    # wrap round and clamp it, let alone to the other side.
+    twists = np.radians([-179.0, -120.0, -90.0, 45.0, 90.0, 170.0])
+    q = quat.from_axis_angle(np.broadcast_to(Z, (6, 3)), twists)
+    for roll in (180.0, 200.0, 300.0, 359.0, 400.0, 720.0):
+        out = clamp(q, np.broadcast_to(np.radians([30.0, 30.0, 30.0, roll]), (6, 4)))
+        np.testing.assert_allclose(swing_twist(out)[2], twists, atol=1e-12)
+
+
+def test_clamp_holds_flat_ellipses_too() -> None:
+    # Limits of very different pitch and heading (a near-locked heading, say) make a flat
+    # ellipse, on which six Newton steps from below stop short of it: the clamped swing
+    # must still lie on or inside the ellipse, and next to the nearest point.
+    rng = np.random.default_rng(6)
+    n = 20000
+    flat = rng.uniform(0.1, 3.0, n)
+    wide = rng.uniform(30.0, 89.0, n)
+    swap = rng.random(n) < 0.5
+    ea, eb = np.radians(np.where(swap, flat, wide)), np.radians(np.where(swap, wide, flat))
+    angle, radius = rng.uniform(0, 2 * np.pi, n), rng.uniform(0.0, 3.0, n)
+    x, y = radius * np.cos(angle), radius * np.sin(angle)
+    outside = (x / ea) ** 2 + (y / eb) ** 2 > 1
+    x, y, ea, eb = x[outside], y[outside], ea[outside], eb[outside]
+    cx, cy = closest_on_ellipse(x, y, ea, eb)
+    assert np.all((cx / ea) ** 2 + (cy / eb) ** 2 <= 1.0 + 1e-12)
+    # The exact nearest point, by Newton's method run to convergence.
+    a2, b2 = ea * ea, eb * eb
+    t = np.maximum(np.maximum(ea * np.abs(x) - a2, eb * np.abs(y) - b2), 0.0)
+    for _ in range(200):
+        u, v = ea * np.abs(x) / (t + a2), eb * np.abs(y) / (t + b2)
+        t += (u * u + v * v - 1.0) / (2.0 * (u * u / (t + a2) + v * v / (t + b2)))
+    near_x, near_y = a2 * x / (t + a2), b2 * y / (t + b2)
+    assert np.max(np.hypot(cx - near_x, cy - near_y)) < 1e-3
