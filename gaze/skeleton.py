@@ -223,9 +223,12 @@ def _validate(
     for key in Key:
         for j in key_joints.get(key, ()):
             if j in used:
-                raise SkeletonError(
-                    f"joint {names[j]!r} belongs to both {used[j].name} and {key.name}"
+                where = (
+                    f"is listed twice in {key.name}"
+                    if used[j] is key
+                    else f"belongs to both {used[j].name} and {key.name}"
                 )
+                raise SkeletonError(f"joint {names[j]!r} {where}")
             used[j] = key
     body = [j for k in BODY_KEYS for j in key_joints.get(k, ())]
     if not body:

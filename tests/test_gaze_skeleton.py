@@ -191,6 +191,10 @@ def test_structural_errors_name_the_joints() -> None:
     with pytest.raises(SkeletonError, match="'s0' belongs to both BACK and NECK"):
         Skeleton.from_json(obj)
     obj = _chain(2)
+    obj["keys"]["EYES"] = ["eyeL", "eyeL"]
+    with pytest.raises(SkeletonError, match="'eyeL' is listed twice in EYES"):
+        Skeleton.from_json(obj)
+    obj = _chain(2)
     obj["keys"]["HEAD"], obj["keys"]["NECK"] = ["neck"], ["head"]  # order broken
     with pytest.raises(SkeletonError, match="not an ancestor"):
         Skeleton.from_json(obj)
