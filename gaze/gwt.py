@@ -18,9 +18,9 @@ Angles are degrees; positive pitch looks down (docs/conventions.md).
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, TypeVar
 
 import numpy as np
 
@@ -32,6 +32,7 @@ DistillMode = Literal["signed", "as_written"]
 DISTILL_MODES: tuple[str, ...] = ("signed", "as_written")
 # Fractions of a recorded shift's progress at which keyframes are placed (see keyframe_indices).
 PROGRESS_FRACTIONS: tuple[float, ...] = (0.0, 0.1, 0.25, 0.5, 0.75, 0.9, 1.0)
+_T = TypeVar("_T")
 
 
 class GWTError(ValueError):
@@ -361,6 +362,14 @@ def _number(value: object, where: str) -> float:
     return float(value)
 
 
+def _named(key: str, make: Callable[..., _T], **fields: np.ndarray) -> _T:
+    """``make(**fields)``, its GWTError prefixed with the curve: a file has many curves."""
+    try:
+        return make(**fields)
+    except GWTError as exc:
+        raise GWTError(f"curve {key!r}: {exc}") from None
+
+
 def _expect_format(obj: object, fmt: str) -> dict:
     if not isinstance(obj, dict):
         raise GWTError(f"expected a JSON object with format {fmt!r}, got {type(obj).__name__}")
@@ -388,7 +397,7 @@ def shift_from_json(obj: object) -> Shift:
             raise GWTError(f"curve {key!r}: expected a list of [frame, value] pairs")
         frames = [_number(p[0], f"curve {key!r} frame") for p in points]
         values = [_number(p[1], f"curve {key!r} value") for p in points]
-        curves[key] = Curve(frames=np.array(frames), values=np.array(values))
+        curves[key] = _named(key, Curve, frames=np.array(frames), values=np.array(values))
     fps = _number(data.get("fps", 30.0), "fps")
     return Shift(curves=curves, fps=fps, name=str(data.get("name", "")))
 
@@ -421,7 +430,9 @@ def gwt_from_json(obj: object) -> GWT:
         c, b = entry["c"], entry.get("b")
         if not isinstance(b, list) or len(c) != len(b) or not c or c[0] is not None:
             raise GWTError(f"curve {key!r}: 'c' and 'b' need the same length n >= 1 and c[0] null")
-        warps[key] = CurveWarp(
+        warps[key] = _named(
+            key,
+            CurveWarp,
             c=np.array([_number(x, f"curve {key!r} c") for x in c[1:]]),
             b=np.array([_number(x, f"curve {key!r} b") for x in b]),
         )

@@ -153,6 +153,14 @@
     <xsl:param name="style"/>
     <xsl:param name="tokens"/>
     <xsl:param name="class"/>
+    <!-- str:tokenize drops empty tokens, so "GWT_EyeHead__head__bowed" or a trailing "_"
+         would otherwise pass as a well-formed style -->
+    <xsl:if test="contains(concat($style, '_'), '__')">
+      <xsl:call-template name="gwt-fail-style">
+        <xsl:with-param name="message" select="concat('style &quot;', $style,
+            '&quot; has an empty part (two underscores in a row, or one at the end)')"/>
+      </xsl:call-template>
+    </xsl:if>
     <xsl:if test="not($class)">
       <xsl:call-template name="gwt-fail-style">
         <xsl:with-param name="message" select="concat('unknown gaze class &quot;',
@@ -181,10 +189,19 @@
         </xsl:call-template>
       </xsl:if>
     </xsl:for-each>
-    <xsl:if test="not(@target)">
+    <!-- the parser lets a time hint override sbm:joint-speed, which would silently drop the
+         style's velocity -->
+    <xsl:if test="@sbm:time-hint">
       <xsl:call-template name="gwt-fail">
-        <xsl:with-param name="message"
-            select="concat('the gaze with style &quot;', $style, '&quot; needs a target')"/>
+        <xsl:with-param name="message" select="concat('the gaze with style &quot;', $style,
+            '&quot; cannot take sbm:time-hint: the style sets the speed (sbm:joint-speed)')"/>
+      </xsl:call-template>
+    </xsl:if>
+    <!-- a blank target is no target to the parser: it would drop both gazes with a warning -->
+    <xsl:if test="normalize-space(@target) = ''">
+      <xsl:call-template name="gwt-fail">
+        <xsl:with-param name="message" select="concat('the gaze with style &quot;', $style,
+            '&quot; needs a target, target=&quot;name&quot; or &quot;name:joint&quot;')"/>
       </xsl:call-template>
     </xsl:if>
   </xsl:template>

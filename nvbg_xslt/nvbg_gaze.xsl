@@ -64,19 +64,24 @@
     </xsl:variable>
     <xsl:variable name="rule" select="$nvbg-reasons[@name = $reason]"/>
     <xsl:variable name="target">
-      <xsl:choose>
-        <xsl:when test="not(@target) or @target = 'addressee' or @target = 'hearer'">
-          <xsl:value-of select="$addressee"/>
-        </xsl:when>
-        <xsl:when test="@target = 'speaker'"><xsl:value-of select="$speaker"/></xsl:when>
-        <xsl:otherwise><xsl:value-of select="@target"/></xsl:otherwise>
-      </xsl:choose>
+      <xsl:call-template name="nvbg-participant">
+        <xsl:with-param name="name" select="string(@target)"/>
+      </xsl:call-template>
     </xsl:variable>
     <xsl:variable name="n" select="count(preceding-sibling::*[local-name() = 'gaze']) + 1"/>
     <xsl:choose>
       <xsl:when test="@style">
+        <!-- prev_target goes along: the GWT rules point the left-out keys at it -->
         <xsl:variable name="request-rtf">
-          <gaze id="fml_g{$n}" target="{$target}" style="{@style}"/>
+          <gaze id="fml_g{$n}" target="{$target}" style="{@style}">
+            <xsl:if test="@prev_target">
+              <xsl:attribute name="prev_target">
+                <xsl:call-template name="nvbg-participant">
+                  <xsl:with-param name="name" select="string(@prev_target)"/>
+                </xsl:call-template>
+              </xsl:attribute>
+            </xsl:if>
+          </gaze>
         </xsl:variable>
         <xsl:apply-templates select="exsl:node-set($request-rtf)/*"/>
       </xsl:when>
@@ -101,6 +106,19 @@
           </xsl:with-param>
         </xsl:call-template>
       </xsl:otherwise>
+    </xsl:choose>
+  </xsl:template>
+
+  <!-- An FML participant name: addressee (or none, or hearer) and speaker are the message's;
+       other names pass through. -->
+  <xsl:template name="nvbg-participant">
+    <xsl:param name="name"/>
+    <xsl:choose>
+      <xsl:when test="$name = '' or $name = 'addressee' or $name = 'hearer'">
+        <xsl:value-of select="$addressee"/>
+      </xsl:when>
+      <xsl:when test="$name = 'speaker'"><xsl:value-of select="$speaker"/></xsl:when>
+      <xsl:otherwise><xsl:value-of select="$name"/></xsl:otherwise>
     </xsl:choose>
   </xsl:template>
 </xsl:stylesheet>

@@ -242,7 +242,15 @@ def _emit(obj: dict, out: Path | None) -> None:
     if out is None:
         sys.stdout.write(text)
     else:
-        out.write_text(text, encoding="utf-8")
+        _write(out, text)
+
+
+def _write(path: Path, text: str) -> None:
+    """Write ``text``; GWTError naming the file (a missing folder, a directory, no rights)."""
+    try:
+        path.write_text(text, encoding="utf-8")
+    except OSError as exc:
+        raise GWTError(f"cannot write {path}: {exc.strerror}") from None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -259,13 +267,21 @@ def run(args: argparse.Namespace) -> int:
         else:
             text = generate_table(args.shifts)
             if args.check:
-                current = args.out.read_text(encoding="utf-8") if args.out.exists() else ""
+                try:
+                    # undecodable bytes just make the file differ: it is out of date
+                    current = (
+                        args.out.read_text(encoding="utf-8", errors="replace")
+                        if args.out.exists()
+                        else ""
+                    )
+                except OSError as exc:
+                    raise GWTError(f"cannot read {args.out}: {exc.strerror}") from None
                 if current != text:
                     print(f"{args.out} is out of date; run `gaze-realizer gwt table`")
                     return 1
                 print(f"{args.out} is up to date")
             else:
-                args.out.write_text(text, encoding="utf-8")
+                _write(args.out, text)
                 print(f"wrote {args.out}")
     except (GWTError, ValueError) as exc:
         print(f"gaze-realizer gwt: {exc}", file=sys.stderr)

@@ -214,8 +214,9 @@ def test_json_round_trip_and_c0_is_null() -> None:
         ({"format": "gaze-realizer/shift", "curves": {"head.pitch": [[0, "x"]]}}, "finite number"),
         (
             {"format": "gaze-realizer/shift", "curves": {"head.pitch": [[1, 0], [0, 1]]}},
-            "strictly increase",
+            "curve 'head.pitch': .*strictly increase",
         ),
+        ({"format": "gaze-realizer/shift", "curves": {"torso.roll": []}}, "curve 'torso.roll': "),
         ({"format": "gaze-realizer/shift", "fps": -1, "curves": {"head.pitch": [[0, 0]]}}, "fps"),
     ],
 )
@@ -229,7 +230,7 @@ def test_bad_gwt_json_is_a_clear_error() -> None:
         gwt.gwt_from_json(
             {"format": "gaze-realizer/gwt", "curves": {"head.pitch": {"c": [1, 1], "b": [0, 0]}}}
         )
-    with pytest.raises(GWTError, match="> 0"):
+    with pytest.raises(GWTError, match=r"curve 'head\.pitch': time scales must be > 0"):
         gwt.gwt_from_json(
             {
                 "format": "gaze-realizer/gwt",

@@ -96,6 +96,20 @@ def test_commands_report_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture
     assert "expected .json, .bvh or .jsonl" in capsys.readouterr().err
 
 
+def test_an_output_that_cannot_be_written_is_a_clear_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    missing = tmp_path / "no_such_folder" / "out"
+    neutral = str(gwt_cli.SHIFTS_DIR / "neutral.json")
+    bowed = str(gwt_cli.SHIFTS_DIR / "head_bowed.json")
+    assert run_cli("derive", neutral, bowed, "--out", str(missing)) == 1
+    assert f"cannot write {missing}: No such file or directory" in capsys.readouterr().err
+    assert run_cli("table", "--out", str(missing)) == 1
+    assert f"cannot write {missing}" in capsys.readouterr().err
+    assert run_cli("table", "--check", "--out", str(tmp_path)) == 1
+    assert f"cannot read {tmp_path}: Is a directory" in capsys.readouterr().err
+
+
 def recorded_motion(pitch_end: float, frames: int) -> bvh.Motion:
     """A head turning 30 degrees left (and pitching to pitch_end) over `frames` frames."""
     sk = preset("smartbody")

@@ -345,3 +345,42 @@ def test_vrexpress_reason_given_as_type_and_as_text(nvbg: NVBG) -> None:
         NVBGError, match='reason given twice, as type="planning" and as text "speaking"; give one'
     ):
         nvbg.vrexpress(both.format(t="planning", reason="speaking"))
+
+
+# --- requests the rules used to pass on as BML the parser drops or warns about ----------------
+
+
+@pytest.mark.parametrize("style", ["GWT_EyeHead__head__bowed", "GWT_EyeHead_", "GWT__EyeHead"])
+def test_a_style_with_an_empty_part_is_refused(nvbg: NVBG, style: str) -> None:
+    with pytest.raises(NVBGError, match=f'style "{style}" has an empty part.*GWT_<Class>'):
+        nvbg.expand(f'<gaze target="T" style="{style}"/>', "B")
+
+
+@pytest.mark.parametrize("target", ["", "   "])
+def test_a_blank_target_is_refused_like_a_missing_one(nvbg: NVBG, target: str) -> None:
+    with pytest.raises(NVBGError, match='needs a target, target="name"'):
+        nvbg.expand(f'<gaze target="{target}" style="GWT_EyeOnly_head_bowed"/>', "B")
+
+
+def test_a_time_hint_cannot_override_the_styles_velocity(nvbg: NVBG) -> None:
+    request = '<gaze target="T" sbm:time-hint="1" style="GWT_EyeHead_velocity_fast"/>'
+    with pytest.raises(NVBGError, match=r"cannot take sbm:time-hint.*sbm:joint-speed"):
+        nvbg.expand(request, "B")
+
+
+def test_a_styled_fml_gaze_keeps_its_prev_target(nvbg: NVBG) -> None:
+    fml = "<gaze target='addressee' prev_target='speaker' style='GWT_EyeOnly_head_bowed'/>"
+    line = VREXPRESS.replace("<gaze target='addressee'>{reason}</gaze>", fml)
+    text = nvbg.vrexpress(line)[2]
+    main, express = gazes(text)
+    assert main.get("target") == "Brad"
+    # the left-out keys bow while still facing where they looked before: the speaker's own
+    # prev_target name, mapped like the target
+    assert express.get("id") == "fml_g1_express" and express.get("target") == "Rachel"
+    assert not parse_block(text).warnings
+
+
+def test_a_blank_fml_target_is_the_addressee(nvbg: NVBG) -> None:
+    line = VREXPRESS.replace("<gaze target='addressee'>", "<gaze target=''>").format(reason="")
+    (g,) = gazes(nvbg.vrexpress(line)[2])
+    assert g.get("target") == "Brad"
