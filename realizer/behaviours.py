@@ -94,9 +94,15 @@ class Behaviours:
             return
         if brun.behaviour.gaze.permanent:
             slot.rest = True
+            # Only a rest slot stacked below is hidden and can go: a shift that started earlier
+            # but ends later must not throw away the newer rest gaze above it (the eyes would
+            # snap back to the older target); it is the hidden one then.
             for other in [s for s in char.slots.values() if s.rest and s is not slot]:
-                if covers(slot.params, other.params):
+                if other.order < slot.order and covers(slot.params, other.params):
                     stop_slot(char, other)
+                elif other.order > slot.order and covers(other.params, slot.params):
+                    stop_slot(char, slot)
+                    return
         else:
             stop_slot(char, slot)
 

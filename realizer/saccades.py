@@ -70,13 +70,14 @@ def schedule(mode: str, start: float, end: float, seed: int) -> tuple[np.ndarray
     """Moves of one saccade behaviour over [start, end] s: (times (K,), targets (K, 2)).
 
     Move k starts at times[k] and heads for targets[k] (eye pitch, heading in degrees); the
-    first move (at `start`) is to mutual gaze (0, 0), and the behaviour ends on mutual gaze.
+    first move (at `start`) is to mutual gaze (0, 0), and the behaviour ends on mutual gaze:
+    a look away still under way at `end` comes back in a saccade that lands at `end`.
     """
     rng = np.random.default_rng(seed)
     (mutual_mean, mutual_var), (away_mean, away_var) = DURATIONS_FRAMES[mode]
     bins = DIRECTION_PERCENT / DIRECTION_PERCENT.sum()
     times, offsets = [start], [(0.0, 0.0)]
-    t, away = start, False
+    t, away, back = start, False, 0.0
     while True:
         mean, var = (away_mean, away_var) if away else (mutual_mean, mutual_var)
         t += max(MIN_SPELL_S, rng.normal(mean, math.sqrt(var)) * FRAME_S)
@@ -87,12 +88,19 @@ def schedule(mode: str, start: float, end: float, seed: int) -> tuple[np.ndarray
             b = int(rng.choice(8, p=bins))
             cap = MAGNITUDE_CAP_DEG[mode] * BIN_CAP_FACTOR[b]
             amount = float(magnitude_deg(rng.uniform(0.0, 1.0), cap))
+            back = float(saccade_seconds(amount))
+            if t + 2.0 * back > end:
+                # No time to get there and back before the end: stay on mutual gaze.
+                away = False
+                break
             offsets.append(tuple(polar_to_pitch_heading(np.float64(45.0 * b), amount)))
+            times.append(t)
         else:
+            # The behaviour's end removes the offset at once, so a return must land by then.
             offsets.append((0.0, 0.0))
-        times.append(t)
+            times.append(min(t, end - back))
     if away:
-        times.append(end)
+        times.append(end - back)
         offsets.append((0.0, 0.0))
     return np.array(times), np.array(offsets, dtype=float).reshape(-1, 2)
 

@@ -42,6 +42,20 @@ def test_a_schedule_is_repeatable_and_starts_and_ends_on_the_target():
     assert np.all(sizes[::2] == 0.0)  # every other move goes back to mutual gaze
 
 
+def test_a_look_away_under_way_at_the_end_is_back_on_mutual_gaze_by_then():
+    # THINK is mostly away, so most of these behaviours end during a look away; the end
+    # removes the offset, so a return landing after it would be a jump in one frame instead.
+    for seed in range(200):
+        end = 1.0 + 0.05 * seed
+        times, goals = saccades.schedule("THINK", 0.0, end, seed)
+        sizes = np.linalg.norm(goals, axis=1)
+        assert np.all(sizes[::2] == 0.0) and sizes[-1] == 0.0
+        # move k goes from goal k - 1 to goal k (the first from mutual gaze to it)
+        lands = times + saccades.saccade_seconds(np.diff(sizes, prepend=0.0))
+        assert np.all(lands[:-1] <= times[1:] + 1e-9), seed  # each lands before the next
+        assert lands[-1] <= end + 1e-9, seed
+
+
 def test_listening_holds_mutual_gaze_for_seconds_between_brief_looks_away():
     times, goals = saccades.schedule("LISTEN", 0.0, 3000.0, seed=1)
     spells = np.diff(times)

@@ -211,6 +211,20 @@ def test_a_new_gaze_shift_that_covers_the_old_one_replaces_it():
     assert int(w._chars["Brad"].group.rig.active[w._chars["Brad"].row].sum()) == 1
 
 
+def test_an_older_gaze_shift_ending_later_keeps_the_newer_rest_gaze():
+    w = world()
+    w.set_pawn("right", RIGHTBOX)
+    w.submit_block(block("b1", gaze("s1", 0.0, 2.0, kind="gazeShift")), "Brad")
+    run(w, 0.2)
+    # Started later, so it sits above s1, but ends first: it is the rest gaze from then on.
+    w.submit_block(block("b2", gaze("s2", 0.0, 0.5, target="right", kind="gazeShift")), "Brad")
+    run(w, 1.0)
+    assert np.all(eye_errors(w, "Brad", RIGHTBOX) < 1.0)
+    run(w, 1.5)  # s1 has ended too: hidden under s2, it goes, s2 stays
+    assert np.all(eye_errors(w, "Brad", RIGHTBOX) < 1.0)
+    assert int(w._chars["Brad"].group.rig.active[w._chars["Brad"].row].sum()) == 1
+
+
 def test_a_handle_retargets_the_running_gaze_and_keeps_its_offset():
     w = world()
     w.set_pawn("right", RIGHTBOX)
