@@ -28,6 +28,8 @@ import sys
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
+from bml.errors import BMLError
+
 from .errors import WorldError
 from .feedback import Feedback
 from .frames import frame_dict
@@ -42,12 +44,14 @@ def render(
     scene: dict,
     bml: Sequence[tuple[str | None, str]],
     seconds: float,
-    rate: float = 60.0,
+    rate: float | None = None,
     feedback: list[Feedback] | None = None,
 ) -> list[dict]:
-    """Frames of `seconds` s of simulation at `rate` Hz: scene (scene.json object), bml
-    (character or None, BML text) pairs submitted before the first tick. Feedback is appended
-    to `feedback` when given. WorldError for a bad scene, character or duration."""
+    """Frames of `seconds` s of simulation at `rate` Hz (None: the scene's rate, else 60):
+    scene (scene.json object), bml (character or None, BML text) pairs submitted before the
+    first tick, each to its character, else its characterId, else the scene's only character.
+    Feedback is appended to `feedback` when given. WorldError for a bad scene, character or
+    duration."""
     return list(frames(scene, bml, seconds, rate, feedback))
 
 
@@ -55,7 +59,7 @@ def frames(
     scene: dict,
     bml: Sequence[tuple[str | None, str]],
     seconds: float,
-    rate: float = 60.0,
+    rate: float | None = None,
     feedback: list[Feedback] | None = None,
 ) -> Iterator[dict]:
     """`render`, one frame at a time. The scene is built and the BML submitted at the call, so
@@ -67,11 +71,21 @@ def frames(
         raise WorldError(
             "bad_value", f"seconds must be a duration in [0, {MAX_SECONDS:g}], got {seconds!r}"
         )
-    world = World(rate=rate)
+    world = World(rate=_scene_rate(scene) if rate is None else rate)
     populate(world, scene)
     sink: list[Feedback] = feedback if feedback is not None else []
+    only = _only_character(scene)
     for character, text in bml:
-        sink.extend(world.submit_bml(text, character))
+        if character is None and only is not None:
+            # The scene's only character is the last resort: a characterId comes first.
+            try:
+                block = world.parse_bml(text)
+            except BMLError as err:
+                sink.extend(world.reject(err, only))
+                continue
+            sink.extend(world.submit_block(block, block.character or only))
+        else:
+            sink.extend(world.submit_bml(text, character))
     return _ticks(world, round(seconds * world.rate), sink)
 
 
@@ -115,11 +129,9 @@ def run(args: argparse.Namespace) -> int:
     """Render to --out; 0 on success, 2 with a message on bad input."""
     try:
         scene = json.loads(args.scene.read_text(encoding="utf-8"))
-        character = args.character or _only_character(scene)
-        texts = [(character, path.read_text(encoding="utf-8")) for path in args.bml]
-        rate = args.rate if args.rate is not None else _scene_rate(scene)
+        texts = [(args.character, path.read_text(encoding="utf-8")) for path in args.bml]
         feedback: list[Feedback] = []
-        stream = frames(scene, texts, args.seconds, rate, feedback)
+        stream = frames(scene, texts, args.seconds, args.rate, feedback)
         count = 0
         with args.out.open("w", encoding="utf-8") as out:
             for frame in stream:

@@ -155,3 +155,33 @@ def test_the_example_scene_is_the_demo_scene_and_renders():
     assert len(frames) == 30
     eye = frames[-1]["characters"]["Brad"]["joints"]["eyeball_left"]
     assert abs(eye[3]) < 0.9999  # the eyes have turned toward the box
+
+
+def test_a_characterid_comes_before_the_scenes_only_character():
+    scene = {"characters": [{"name": "Brad"}], "pawns": [{"name": "bluebox"}]}
+    elsewhere = '<bml id="b" characterId="Rachel"><gaze id="g" target="bluebox"/></bml>'
+    with pytest.raises(WorldError, match="Rachel"):
+        offline.render(scene, [(None, elsewhere)], 0.5)
+    feedback: list = []
+    offline.render(scene, [(None, GAZE)], 0.5, feedback=feedback)  # no characterId: Brad's
+    assert {f.character for f in feedback} == {"Brad"}
+
+
+def test_the_scenes_rate_is_the_default():
+    scene = {"rate": 30, "characters": [{"name": "Brad"}]}
+    assert len(offline.render(scene, [], 1.0)) == 30
+    assert len(offline.render(scene, [], 1.0, 20.0)) == 20
+
+
+def test_the_render_command_does_not_send_a_characterid_block_to_the_only_character(
+    tmp_path, capsys
+):
+    scene = tmp_path / "scene.json"
+    scene.write_text(json.dumps({"characters": [{"name": "Brad"}], "pawns": [{"name": "bluebox"}]}))
+    bml = tmp_path / "gaze.xml"
+    bml.write_text('<bml id="b" characterId="Rachel"><gaze id="g" target="bluebox"/></bml>')
+    parser = argparse.ArgumentParser()
+    offline.add_arguments(parser)
+    args = parser.parse_args([str(scene), "--bml", str(bml), "--out", str(tmp_path / "f.jsonl")])
+    assert offline.run(args) == 2
+    assert "Rachel" in capsys.readouterr().err
