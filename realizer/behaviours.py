@@ -305,17 +305,7 @@ def look_back(char: Character, slot: Slot) -> None:
     ]
     if below:
         under = max(below, key=lambda s: s.order).layer
-        tables = (
-            group.kind,
-            group.point,
-            group.ref_source,
-            group.ref_row,
-            group.ref_a,
-            group.ref_b,
-            group.ref_frame,
-            group.ref_local,
-        )
-        for table in tables:
+        for table in (group.kind, group.point, *group.target_refs):
             table[row, slot.layer] = table[row, under]
         return
     ahead = quat.rotate(group.root_rot[row], np.array([0.0, 0.0, 1.0]))

@@ -44,6 +44,19 @@ class RigGroup:
     def capacity(self) -> int:
         return self.root_pos.shape[0]
 
+    @property
+    def target_refs(self) -> tuple[np.ndarray, ...]:
+        """The slots' target references `(C, L)` each, and their object offsets `(C, L, 3)`,
+        as `targets.resolve` and `JointTable.points` take them."""
+        return (
+            self.ref_source,
+            self.ref_row,
+            self.ref_a,
+            self.ref_b,
+            self.ref_frame,
+            self.ref_local,
+        )
+
     def _allocate(self, old: int) -> None:
         cap, joints, layers = self.rig.capacity, self.joints, self.layers
         rest = np.broadcast_to(self.skeleton.rest, (cap, joints, 4))

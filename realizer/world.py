@@ -447,18 +447,6 @@ class World:
 
         return targets.JointTable(positions, sizes, widths, rotations)
 
-    @staticmethod
-    def _refs(group: RigGroup) -> tuple[np.ndarray, ...]:
-        """A group's slot references, as `targets.resolve` and `JointTable.points` take them."""
-        return (
-            group.ref_source,
-            group.ref_row,
-            group.ref_a,
-            group.ref_b,
-            group.ref_frame,
-            group.ref_local,
-        )
-
     def _freeze_references(self, source: int, row: int) -> None:
         """Turn every target referencing (source, row) into a fixed point where it is now,
         those of the slots and those the relaxing slots will go back to."""
@@ -470,7 +458,7 @@ class World:
                 & (group.ref_row == row)
             )
             if hit.any():
-                group.point[hit] = table.points(*(r[hit] for r in self._refs(group)))
+                group.point[hit] = table.points(*(r[hit] for r in group.target_refs))
                 group.kind[hit] = targets.POINT
         for slot in (s for c in self._chars.values() for s in c.slots.values()):
             held = slot.resume
@@ -488,7 +476,7 @@ class World:
         for group in self._groups:
             if group.members == 0:
                 continue
-            aims, is_direction = targets.resolve(table, group.kind, group.point, self._refs(group))
+            aims, is_direction = targets.resolve(table, group.kind, group.point, group.target_refs)
             group.step(dt, self.time, aims, is_direction)
 
     def _report_acquired(self, out: list[Feedback]) -> None:
