@@ -12,10 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
-import numpy as np
-
 from bml.plan import TargetSpec
-from gaze import quat
 from gaze.keys import Key
 
 from . import feedback as fb
@@ -308,8 +305,13 @@ def look_back(char: Character, slot: Slot) -> None:
         for table in (group.kind, group.point, *group.target_refs):
             table[row, slot.layer] = table[row, under]
         return
-    ahead = quat.rotate(group.root_rot[row], np.array([0.0, 0.0, 1.0]))
-    aim(char, slot.layer, Target(targets.DIRECTION, ahead, 0, 0, 0, 0))
+    # Held in the character's own frame, so that it stays ahead while the character turns.
+    root, local = group.ahead
+    aim(
+        char,
+        slot.layer,
+        Target(targets.REFERENCE, None, group.source, row, root, root, root, local),
+    )
 
 
 def aimed(char: Character, layer: int) -> Target:

@@ -35,6 +35,7 @@ class RigGroup:
             dtype=np.int64,
         )
         self.eye_joints = np.array(skeleton.eyes, dtype=np.int64)
+        self.ahead = _ahead(skeleton)
         self.heads = HeadMovements()
         self.saccades = Saccades()
         self.members = 0
@@ -141,3 +142,23 @@ class RigGroup:
             additive_rows=rows,
         )
         self.world_pos = np.array(self.rig.world_pos, copy=True)
+
+
+# "Straight ahead" is a point this far in front of the eyes: far enough that the two eyes'
+# rays are parallel to within 0.02 degrees.
+AHEAD_M = 100.0
+
+
+def _ahead(skeleton: Skeleton) -> tuple[int, np.ndarray]:
+    """The root joint of the eyes' chain and, in its frame, the point AHEAD_M in front of the
+    eyes at rest: a target that stays straight ahead as the character turns or moves."""
+    root = int(skeleton.eyes[0])
+    while skeleton.parents[root] >= 0:
+        root = int(skeleton.parents[root])
+    joints = len(skeleton.names)
+    pos, rot = forward_kinematics(
+        skeleton, np.zeros((1, 3)), quat.identity(1), np.broadcast_to(skeleton.rest, (1, joints, 4))
+    )
+    mid_eye = pos[0, list(skeleton.eyes)].mean(axis=0)
+    front = mid_eye - pos[0, root] + np.array([0.0, 0.0, AHEAD_M])
+    return root, quat.rotate_inv(rot[0, root], front)

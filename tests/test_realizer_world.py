@@ -200,6 +200,18 @@ def test_after_relax_the_eyes_lead_the_return_to_the_rest_gaze():
         assert np.all(eye_errors(w, "Brad", rest) < 1.0)
 
 
+def test_the_return_to_straight_ahead_follows_a_character_turning_meanwhile():
+    w = world()
+    w.set_pawn("right", RIGHTBOX)
+    w.submit_block(block("b1", gaze("g1", 0.0, 4.0, target="right", relax=1.0)), "Brad")
+    run(w, 1.1)  # relaxing: the slot turns back toward straight ahead
+    turn = quat.from_axis_angle([0.0, 1.0, 0.0], np.radians(60.0))
+    w.move_character("Brad", rotation=turn)
+    run(w, 1.5)  # the fade still has 1.4 s to go: the slot's own aim shows
+    ahead = mid_eye(w, "Brad") + quat.rotate(turn, [0.0, 0.0, 100.0])
+    assert np.all(eye_errors(w, "Brad", ahead) < 1.0)
+
+
 def test_a_new_gaze_shift_that_covers_the_old_one_replaces_it():
     w = world()
     w.set_pawn("right", RIGHTBOX)
