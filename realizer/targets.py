@@ -56,6 +56,7 @@ class JointTable:
         self._built: np.ndarray | None = None
 
     def rotations(self) -> np.ndarray:
+        """World rotations `(T, 4)` of the table's rows, built on the first call."""
         if self._built is None:
             self._built = self._rotations()
         return self._built
