@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import hmac
 import itertools
 import json
 import logging
@@ -329,13 +330,12 @@ class RealizerServer:
             response = connection.respond(HTTPStatus.OK, json.dumps(self.health()) + "\n")
             response.headers["Content-Type"] = "application/json"
             return response
-        offered = parse_qs(url.query).get("token")
-        token = self.config.token
-        if token is not None and offered is not None and offered[0] != token:
+        offered = self._query_token(request.path)
+        if offered is False:
             return connection.respond(HTTPStatus.UNAUTHORIZED, "wrong token\n")
         if url.path == "/latency" and self._latency is not None:
             # Block ids and character names: with a token, only for whoever holds it.
-            if token is not None and offered is None:
+            if self.config.token is not None and offered is None:
                 return connection.respond(HTTPStatus.UNAUTHORIZED, "token required\n")
             body = json.dumps({"blocks": self._latency.blocks()}) + "\n"
             response = connection.respond(HTTPStatus.OK, body)
@@ -347,6 +347,17 @@ class RealizerServer:
                 f"too many clients (limit {self.config.max_clients})\n",
             )
         return None
+
+    def _query_token(self, path: str) -> bool | None:
+        """Whether the `?token=` of `path` is the server's (None: none offered, or none needed).
+
+        Every repeated `token` must be right: the handshake and the connection's authentication
+        judge by this one answer, so no URL is let in yet left unauthenticated.
+        """
+        offered = parse_qs(urlsplit(path).query).get("token")
+        if self.config.token is None or offered is None:
+            return None
+        return all(_same_token(o, self.config.token) for o in offered)
 
     def health(self) -> dict[str, Any]:
         """The body of GET /healthz."""
@@ -383,8 +394,8 @@ class RealizerServer:
 
     async def _handle(self, connection: ServerConnection) -> None:
         number = next(self._numbers)
-        query = parse_qs(urlsplit(connection.request.path).query) if connection.request else {}
-        authenticated = self.config.token is None or query.get("token") == [self.config.token]
+        path = connection.request.path if connection.request else "/"
+        authenticated = self.config.token is None or self._query_token(path) is True
         client = Client(
             number,
             connection,
@@ -490,7 +501,7 @@ class RealizerServer:
                     )
                 return {"protocol": protocol.PROTOCOL_VERSION}
             case protocol.Auth():
-                if self.config.token is not None and msg.token != self.config.token:
+                if self.config.token is not None and not _same_token(msg.token, self.config.token):
                     raise protocol.ProtocolError("unauthorized", "wrong token", msg.id)
                 client.authenticated = True
                 return {}
@@ -631,6 +642,10 @@ class RealizerServer:
         if origin.style == "json":
             client.send_json(protocol.ok(origin.request_id, character=name, block=block.id))
         self._route(immediate, origin)
+        if self._stopped:
+            # No tick will ever start this block: end it (interrupted) like those running when
+            # the shutdown began, rather than leave its submitter waiting for an end.
+            self._route(self.world.shutdown())
 
     def _reject(self, err: BMLError, character: str | None, origin: Origin) -> NoReturn:
         """A document that cannot run: its warningFeedback to `character`, then an error."""
@@ -691,6 +706,11 @@ class RealizerServer:
         return None
 
 
+def _same_token(offered: str, token: str) -> bool:
+    # In constant time: how long a refusal takes must not tell how much of a guess was right.
+    return hmac.compare_digest(offered.encode("utf-8"), token.encode("utf-8"))
+
+
 def _percentiles(values: deque[float]) -> dict[str, float | int]:
     """p50 / p99 / max (ms) of a deque of millisecond figures, and their count."""
     return {**percentiles(values), "samples": len(values)}
@@ -728,8 +748,15 @@ def _skeleton_in(coords_name: str, skeleton: str | dict[str, Any]) -> str | dict
 
 
 def _quat_in(coords_name: str, q: Sequence[float]) -> tuple[float, ...]:
-    # The conversion keeps the norm: the World alone judges and normalizes it.
-    return tuple(coords.quat_from(coords_name, np.asarray(q, dtype=float)).tolist())
+    # The conversion keeps the norm: the World alone judges and normalizes it.  Components near
+    # the float limit, though, would overflow its norm to inf and normalize to the zero
+    # quaternion; dividing them by the largest keeps the direction, and a norm the World would
+    # refuse (below 1e-6) has every component below 1, so it is left as given.
+    array = np.asarray(q, dtype=float)
+    largest = float(np.max(np.abs(array), initial=0.0))
+    if largest > 1.0:
+        array = array / largest
+    return tuple(coords.quat_from(coords_name, array).tolist())
 
 
 _FEEDBACK_PARSER = etree.XMLParser(

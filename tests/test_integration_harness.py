@@ -435,6 +435,11 @@ async def test_token_in_query_or_first_message() -> None:
         with pytest.raises(InvalidStatus) as info:
             await connect(url_of(srv, "?token=wrong"))
         assert info.value.response.status_code == 401
+        for repeated in ("?token=s3cret&token=wrong", "?token=wrong&token=s3cret"):
+            # Refused whichever comes first, not let in yet told to authenticate.
+            with pytest.raises(InvalidStatus) as info:
+                await connect(url_of(srv, repeated))
+            assert info.value.response.status_code == 401
         later = await Peer.connect(url_of(srv))
         assert later.messages[0]["auth_required"] is True
         refused = await later.request(type="scene")

@@ -7,6 +7,7 @@ import asyncio
 import json
 from typing import Any
 
+import numpy as np
 import pytest
 from test_server_streams import Sink
 
@@ -156,6 +157,44 @@ async def test_a_stuck_client_counts_once() -> None:
     await box.close()
 
 
+class _Gated(Sink):
+    """A connection whose sends wait until `gate` is set: it holds a shutdown in its flush."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.gate = asyncio.Event()
+
+    async def send(self, message: str | bytes) -> None:
+        await self.gate.wait()
+        await super().send(message)
+
+
+@pytest.mark.parametrize("style", ["json", "vh"])
+async def test_a_block_submitted_while_shutting_down_ends_interrupted(style: str) -> None:
+    server = RealizerServer(ServerConfig(port=0))
+    client, sink = _client(server, 1)
+    slow = _Gated()
+    other = Client(2, slow, streams.Outbox(slow), authenticated=True)  # type: ignore[arg-type]
+    server.register(other)
+    other.send_json({"type": "note"})  # something to flush, so the shutdown waits on it
+    stopping = asyncio.create_task(server.stop())
+    await asyncio.sleep(0)  # it runs up to the flush, which waits on the gated client
+    assert server._stopped and not stopping.done()
+    if style == "json":
+        _say(server, client, type="bml", id=1, character="Brad", bml=GAZE.format(id="late", end=9))
+    else:
+        server.handle_text(client, "vrSpeak Brad user late " + GAZE.format(id="late", end=9))
+    await client.outbox.flush()
+    slow.gate.set()
+    await stopping
+    if style == "json":
+        assert _kinds(sink) == ["ok", "feedback"]
+        [end] = _json(sink, "feedback")
+        assert end["kind"] == "block_end" and end["status"] == "interrupted"
+    else:
+        assert sink.sent == ["vrAgentBML Brad late end interrupted"]
+
+
 # ---------------------------------------------------------------- bad input
 
 
@@ -203,6 +242,27 @@ async def test_rotations_are_judged_by_the_worlds_threshold(coords: str) -> None
     world.add_character("A", "humanoid", rotation=near_unit)
     with pytest.raises(WorldError, match="unit quaternion"):
         world.set_pawn("p", (0.0, 0.0, 0.0), degenerate)
+    await _close(server)
+
+
+@pytest.mark.parametrize("coords", ["gltf", "unity"])
+async def test_a_rotation_of_huge_components_keeps_its_direction(coords: str) -> None:
+    # Their squares overflow: normalized as given they made the zero quaternion, streamed as is.
+    server = RealizerServer(ServerConfig(port=0))
+    client, sink = _client(server, 1)
+    huge = [1e308, 0.0, 0.0, 1e308]  # a half turn about x: the same in glTF and Unity
+    _say(server, client, type="character.move", id=1, name="Brad", rotation=huge, coords=coords)
+    _say(server, client, type="pose.set", id=2, character="Brad", joints={"spine1": huge})
+    await _settle(server)
+    assert [json.loads(m)["type"] for m in sink.sent] == ["ok", "ok"]
+    half = np.sqrt(0.5)
+    [brad] = [c for c in server.world.scene()["characters"] if c["name"] == "Brad"]
+    np.testing.assert_allclose(brad["rotation"], [half, 0.0, 0.0, half])
+    server.world.tick()  # the snapshot holds the pose of the last tick
+    snapshot = server.world.snapshot()
+    row = snapshot.starts[snapshot.characters.index("Brad")]
+    spine1 = row + server.world.skeleton("Brad").index("spine1")
+    np.testing.assert_allclose(snapshot.stacked[spine1], [half, 0.0, 0.0, half], atol=1e-6)
     await _close(server)
 
 
