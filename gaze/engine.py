@@ -55,6 +55,11 @@ CHUNK_SLOTS = 3000
 
 Z_AXIS = np.array([0.0, 0.0, 1.0])
 
+# Joint speeds (rad/s) are stored at most this fast: a faster one would overflow float32
+# (sbm:joint-speed="1e300", or a time hint of 1e-300 s) into infinity, and at this speed any
+# tick longer than 1e-12 s already allows the half turn that bounds a step (motion.step_bound).
+MAX_SPEED = 1e12
+
 
 def _check_finite(name: str, value: np.ndarray) -> None:
     if not np.isfinite(value).all():
@@ -435,7 +440,7 @@ class GazeRig:
             in_range, np.array([params.blend.get(k, defaults.BLEND[k]) for k in keys]), 0.0
         )
         body_w = np.where(_active(blend[:nb]), weights[:nb], 0.0)
-        speed = np.full(len(keys), math.radians(eye_speed))
+        speed = np.full(len(keys), min(math.radians(eye_speed), MAX_SPEED))
         speed[:nb] = _body_speeds(math.radians(head_speed), body_w)
         smooth = np.array([params.smoothing.get(k, defaults.SMOOTHING[k]) for k in keys])
         lim = np.empty((len(keys), 4))
@@ -972,7 +977,8 @@ def _active(blend: np.ndarray) -> np.ndarray:
 def _body_speeds(head_speed: Any, weights: np.ndarray) -> np.ndarray:
     """Per-joint speeds `(..., B)`: the head speed shared by task weight over active joints."""
     total = np.sum(weights, axis=-1, keepdims=True)
-    return head_speed * weights / np.maximum(total, quat.EPS)  # paper 3.2.4
+    shared = head_speed * weights / np.maximum(total, quat.EPS)  # paper 3.2.4
+    return np.minimum(shared, MAX_SPEED)
 
 
 def _offset_quat(direction: float, angle: float, roll: float) -> np.ndarray:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -75,6 +76,27 @@ def test_zero_limits_and_zero_speed_like_values_are_finite() -> None:
     scene.rig.start(0, 0, params, order=0)
     scene.targets[0, 0] = [1.0, 1.0, 1.0]
     _finite_run(scene)
+
+
+@pytest.mark.parametrize(
+    "params",
+    [
+        ControllerParams(head_speed=1e300, eye_speed=1e300),
+        ControllerParams(time_hint=1e-300),
+    ],
+    ids=["speed_1e300", "time_hint_1e-300"],
+)
+def test_speeds_beyond_float32_are_stored_finite(params: ControllerParams) -> None:
+    # Valid but huge speeds once overflowed the float32 state into infinity (a RuntimeWarning,
+    # and key_values reporting an infinite speed); they turn as fast as any finite one.
+    scene = Scene()
+    scene.rig.start(0, 0, params, order=0)
+    scene.targets[0, 0] = [1.0, 1.0, 1.0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _finite_run(scene)
+    speeds = [v["speed"] for v in scene.rig.key_values(0, 0).values()]
+    assert all(math.isfinite(s) and s > 0 for s in speeds)
 
 
 @settings(max_examples=25, deadline=None)
