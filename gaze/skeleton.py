@@ -48,7 +48,11 @@ class Skeleton:
         _validate(self.names, self.parents, self.offsets, self.rest, self.key_joints)
         object.__setattr__(self, "parents", np.asarray(self.parents, dtype=np.int64))
         object.__setattr__(self, "offsets", np.asarray(self.offsets, dtype=np.float64))
-        object.__setattr__(self, "rest", quat.normalize(self.rest))
+        # Components up to 1e308 are valid numbers, their squares are not: scale by the
+        # largest first, so the direction survives normalizing.
+        rest = np.asarray(self.rest, dtype=np.float64)
+        big = np.max(np.abs(rest), axis=-1, keepdims=True)
+        object.__setattr__(self, "rest", quat.normalize(rest / np.maximum(big, 1.0)))
         for arr in (self.parents, self.offsets, self.rest):
             arr.setflags(write=False)
         keys = {k: tuple(int(j) for j in self.key_joints.get(k, ())) for k in Key}
@@ -121,7 +125,7 @@ class Skeleton:
             names.append(name)
             offsets.append(_vector(joint.get("offset", [0.0, 0.0, 0.0]), 3, f"{name}.offset"))
             rest.append(_vector(joint.get("rotation", [0.0, 0.0, 0.0, 1.0]), 4, f"{name}.rotation"))
-            if np.linalg.norm(rest[-1]) < 1e-6:
+            if math.hypot(*rest[-1]) < 1e-6:  # no overflow, unlike the squared sum
                 raise SkeletonError(f"{name}.rotation must be a unit quaternion [x, y, z, w]")
         keys_obj = obj.get("keys")
         if not isinstance(keys_obj, Mapping):

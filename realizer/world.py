@@ -591,7 +591,7 @@ def _position(value: object, what: str) -> np.ndarray:
 
 def _rotation(value: object, what: str) -> np.ndarray:
     q = _vector(value, 4, f"{what} (a quaternion [x, y, z, w])")
-    norm = float(np.linalg.norm(q))
+    norm = math.hypot(*q)  # no overflow for components up to 1e308, unlike the squared sum
     if norm < 1e-6:
         raise WorldError("bad_value", f"{what} must be a unit quaternion [x,y,z,w], got {value!r}")
     return q / norm

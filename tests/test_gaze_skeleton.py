@@ -284,3 +284,10 @@ def test_a_gaze_joint_may_be_the_skeleton_root() -> None:
         poses.append(rig.world_rot[0, [sk.index(n) for n in ("s0", "s1", "head", "eyeL")]])
         assert rig.error_deg[0, 0] < 0.5
     assert np.all(quat.angle_between(poses[0], poses[1]) < 1e-5)
+
+
+def test_a_rest_rotation_of_huge_components_keeps_its_direction() -> None:
+    obj = _chain(2)
+    obj["joints"][1]["rotation"] = [1e308, 1e308, 0.0, 0.0]
+    sk = Skeleton.from_json(obj)
+    np.testing.assert_allclose(sk.rest[1], [np.sqrt(0.5), np.sqrt(0.5), 0.0, 0.0])

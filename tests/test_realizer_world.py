@@ -722,3 +722,16 @@ def test_error_messages_list_a_few_names_not_thousands():
         w.remove_character("nobody")
     message = str(info.value)
     assert "c0, c1" in message and "c49" not in message and "(50 in all)" in message
+
+
+def test_a_rotation_of_huge_components_keeps_its_direction():
+    w = world()
+    w.move_character("Brad", rotation=(1e308, 0.0, 0.0, 1e308))
+    w.set_pose("Brad", {"spine1": (0.0, 1e308, 0.0, 1e308)})
+    w.tick()
+    snap = w.snapshot()
+    i = snap.characters.index("Brad")
+    half = np.sqrt(0.5)
+    np.testing.assert_allclose(snap.rotations[i], [half, 0.0, 0.0, half])
+    spine1 = w.skeleton("Brad").index("spine1")
+    np.testing.assert_allclose(snap.joints[i][spine1], [0.0, half, 0.0, half], atol=1e-6)
