@@ -107,7 +107,6 @@ def _unsupported(
     what = f"<{_shown_name(ns, tag)} id={quote(beh_id)}>"
     problems: list[str] = []
     attrs = Attrs(element, what, lambda _type, text: problems.append(text))
-    attrs.ignore("id")
     syncs = _OTHER_SYNCS.get(tag, ("start", "end"))
     refs = _sync_refs(attrs, syncs)
     custom = ns not in CORE_NAMESPACES
@@ -237,7 +236,7 @@ def _speech(element: etree._Element, beh_id: str, attrs: Attrs, ctx: _Context) -
     )
     clock = _SpeechClock(seconds_per_word(ctx.words_per_minute), attrs.what, ctx.warn)
     clock.walk(text_el)
-    end = max(clock.t, clock.per_word if not clock.words else 0.0)
+    end = max(clock.t, clock.per_word if not clock.word_count else 0.0)
     syncs = ("start", *clock.marks, "end")
     spec = SpeechSpec(text=" ".join("".join(clock.pieces).split()), marks=clock.marks)
     segments = [Segment(0.0) for _ in syncs[1:]]
@@ -253,7 +252,7 @@ class _SpeechClock:
         self.what = what
         self.warn = warn
         self.t = 0.0
-        self.words: list[str] = []
+        self.word_count = 0
         self.pieces: list[str] = []  # the text as written, punctuation included
         self.marks: dict[str, float] = {}
 
@@ -272,9 +271,9 @@ class _SpeechClock:
 
     def _words(self, text: str | None) -> None:
         self.pieces.append(text or "")
-        for word in _WORD.findall(text or ""):
-            self.words.append(word)
-            self.t += self.per_word
+        count = len(_WORD.findall(text or ""))
+        self.word_count += count
+        self.t += count * self.per_word
 
     def _pause(self, el: etree._Element) -> None:
         # SSML <break time="500ms"/> (or "0.5s"); a break with only a strength adds nothing.

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from lxml import etree
 
-from bml.names import local_name
+from bml.names import fresh_id, local_name
 from bml.quote import quote
 from bml.schedule import Constraint
 from bml.syncref import SyncRef, SyncRefError, parse_syncref
@@ -24,20 +24,18 @@ def read_constraint(
     are told apart by id. ConstraintError for the first malformed child (the whole element is
     then dropped, or the block rejected when it is required)."""
     out: list[Constraint] = []
-    k = 1
+    counters = {f"{cid}.": 1}  # the first child is cid itself, the next cid.2
     for child in (c for c in element if isinstance(c.tag, str)):
         kind = local_name(child.tag)
         try:
             members, ref = _read(child, kind)
         except SyncRefError as exc:
             raise ConstraintError(f"constraint {quote(cid)}: {exc}") from None
-        sub = cid
         if out:
-            k += 1
-            while f"{cid}.{k}" in taken:
-                k += 1
-            sub = f"{cid}.{k}"
-        taken.add(sub)
+            sub = fresh_id(f"{cid}.", taken, counters)
+        else:
+            sub = cid
+            taken.add(sub)
         out.append(Constraint(sub, kind, members, ref, required))
     return out
 

@@ -99,10 +99,8 @@ def prediction_feedback(block: Block, global_start: float, character_id: str | N
         if beh.head is not None:
             el.set("lexeme", beh.head.lexeme)
         target = beh.gaze.target if beh.gaze is not None else None
-        if target is not None and target.name:
-            # As the block wrote it: `name` or `name:joint`.
-            shown = target.name if target.joint is None else f"{target.name}:{target.joint}"
-            el.set("target", _clean(shown))
+        if target is not None and target.text:
+            el.set("target", _clean(target.text))
         marks = beh.speech.marks if beh.speech is not None else {}
         for sync, local in beh.sync.items():
             if sync not in marks:

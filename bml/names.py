@@ -127,3 +127,14 @@ def element_namespace(tag: str) -> str:
 def local_name(tag: str) -> str:
     """An element's name without its namespace."""
     return tag.split("}", 1)[1] if tag.startswith("{") else tag
+
+
+def fresh_id(prefix: str, taken: set[str], counters: dict[str, int]) -> str:
+    """`<prefix><n>` for the next n (after `counters[prefix]`) whose id is not taken; it is
+    taken from then on."""
+    n = counters.get(prefix, 0) + 1
+    while f"{prefix}{n}" in taken:
+        n += 1
+    counters[prefix] = n
+    taken.add(f"{prefix}{n}")
+    return f"{prefix}{n}"

@@ -27,6 +27,7 @@ from bml.names import (
     MAX_ID_LENGTH,
     SBM_NS_PREFIX,
     element_namespace,
+    fresh_id,
     local_name,
     usable_id,
 )
@@ -288,7 +289,7 @@ def _read_constraints(
                 raise ConstraintError(f"constraint id {quote(cid)} is used twice")
             if cid:
                 named.add(cid)
-            cid = cid or _fresh("c", taken, counters)
+            cid = cid or fresh_id("c", taken, counters)
             constraints.extend(read_constraint(el, required=required, cid=cid, taken=taken))
         except ConstraintError as exc:
             if required:
@@ -315,16 +316,6 @@ def _constrained_syncs(
     return pinned, bounded
 
 
-def _fresh(prefix: str, taken: set[str], counters: dict[str, int]) -> str:
-    """`<prefix><n>` for the next n whose id is not taken; it is taken from then on."""
-    n = counters.get(prefix, 0) + 1
-    while f"{prefix}{n}" in taken:
-        n += 1
-    counters[prefix] = n
-    taken.add(f"{prefix}{n}")
-    return f"{prefix}{n}"
-
-
 def _normalised_id(raw: str | None, block_id: str) -> str | None:
     """A behaviour id as the block uses it (`bml1:gaze1` in block bml1 is gaze1); None when the
     element gives none."""
@@ -343,7 +334,7 @@ def _behaviour_ids(elements, block_id, smartbody, warnings: _Warnings) -> list[s
     for (el, _), beh_id in zip(elements, given, strict=True):
         name = local_name(el.tag)
         if beh_id is None:
-            candidate = _fresh(name, taken, counters)
+            candidate = fresh_id(name, taken, counters)
             if not smartbody:
                 warnings.add(
                     PARSING_FAILURE,

@@ -30,6 +30,13 @@ class TargetSpec(_Frozen):
     position: tuple[float, float, float] | None = None
     offset: tuple[float, float, float] | None = None
 
+    @property
+    def text(self) -> str | None:
+        """The named target as BML writes it, `name` or `name:joint`; None for a point."""
+        if self.name is None:
+            return None
+        return self.name if self.joint is None else f"{self.name}:{self.joint}"
+
 
 class KeySettings(_Frozen):
     """Per-key settings from `<sbm:neck pitch=".." .../>`: bias (degrees), blend weight (0..1),

@@ -317,15 +317,16 @@ def look_back(char: Character, slot: Slot) -> None:
 def aimed(char: Character, layer: int) -> Target:
     """The target a slot is pointed at now."""
     group, row = char.group, char.row
+    source, ref_row, joint_a, joint_b, frame, local = (r[row, layer] for r in group.target_refs)
     return Target(
         int(group.kind[row, layer]),
         group.point[row, layer].copy(),
-        int(group.ref_source[row, layer]),
-        int(group.ref_row[row, layer]),
-        int(group.ref_a[row, layer]),
-        int(group.ref_b[row, layer]),
-        int(group.ref_frame[row, layer]),
-        group.ref_local[row, layer].copy(),
+        int(source),
+        int(ref_row),
+        int(joint_a),
+        int(joint_b),
+        int(frame),
+        local.copy(),
     )
 
 

@@ -28,8 +28,6 @@ import sys
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
-from bml.errors import BMLError
-
 from .errors import WorldError
 from .feedback import Feedback
 from .frames import frame_dict
@@ -76,16 +74,7 @@ def frames(
     sink: list[Feedback] = feedback if feedback is not None else []
     only = _only_character(scene)
     for character, text in bml:
-        if character is None and only is not None:
-            # The scene's only character is the last resort: a characterId comes first.
-            try:
-                block = world.parse_bml(text)
-            except BMLError as err:
-                sink.extend(world.reject(err, only))
-                continue
-            sink.extend(world.submit_block(block, block.character or only))
-        else:
-            sink.extend(world.submit_bml(text, character))
+        sink.extend(world.submit_bml(text, character, fallback=only))
     return _ticks(world, round(seconds * world.rate), sink)
 
 

@@ -232,21 +232,23 @@ class World:
 
     # ----- BML --------------------------------------------------------------------------
 
-    def submit_bml(self, text: str, character: str | None = None) -> list[Feedback]:
+    def submit_bml(
+        self, text: str, character: str | None = None, *, fallback: str | None = None
+    ) -> list[Feedback]:
         """Parse a BML block now and queue it for the next tick by its composition.
 
         Returns the immediate feedback: the block's warnings, or a warningFeedback when the
-        document cannot run at all (`reject`). The character is `character` or the block's
-        characterId; WorldError (unknown_character) if neither names a known character,
-        (bad_bml) if the document cannot be parsed and names no known character.
+        document cannot run at all (`reject`). The character is `character`, else the block's
+        characterId, else `fallback`; WorldError (unknown_character) if none names a known
+        character, (bad_bml) if the document cannot be parsed and names no known character.
         """
         if character is not None and character not in self._chars:
             raise self._unknown(character)
         try:
             block = self.parse_bml(text)
         except BMLError as err:
-            return self.reject(err, character)
-        return self.submit_block(block, character)
+            return self.reject(err, character or fallback)
+        return self.submit_block(block, character or block.character or fallback)
 
     def parse_bml(self, text: str | bytes, *, max_bytes: int = MAX_BML_BYTES) -> Block:
         """Parse and schedule a BML document of at most `max_bytes` at this world's speaking
@@ -307,8 +309,11 @@ class World:
 
     def _drop_submitted(self, name: str | None) -> list[Feedback]:
         """End (interrupted) the blocks submitted but not yet admitted, of `name` or of all."""
-        dropped = [r for r in self._submitted if name is None or r.character == name]
-        self._submitted = [r for r in self._submitted if not (name is None or r.character == name)]
+        dropped: list[BlockRun] = []
+        kept: list[BlockRun] = []
+        for r in self._submitted:
+            (dropped if name is None or r.character == name else kept).append(r)
+        self._submitted = kept
         return [fb.block_end(r.character, r.id, self.time, "interrupted") for r in dropped]
 
     def snapshot(self) -> Snapshot:
@@ -428,9 +433,8 @@ class World:
             return targets.Target(
                 targets.REFERENCE, None, targets.PAWN_SOURCE, row, 0, 0, 0, local
             ), ""
-        shown = f"{name}:{joint}" if joint else name
         known = _listing(sorted(self._chars) + sorted(self._pawns.rows))
-        return None, f"no character or pawn named {shown!r}; known: {known}"
+        return None, f"no character or pawn named {spec.text!r}; known: {known}"
 
     def _joint_table(self) -> targets.JointTable:
         """The world transforms of pawns then of every rig's joints."""
@@ -466,8 +470,7 @@ class World:
                 continue
             if (held.source, held.row) == (source, row):
                 refs = (np.array([i]) for i in (source, row, held.joint_a, held.joint_b))
-                local = np.zeros((1, 3)) if held.local is None else held.local[None, :]
-                point = table.points(*refs, np.array([held.frame]), local)[0]
+                point = table.points(*refs, np.array([held.frame]), held.local[None, :])[0]
                 slot.resume = held._replace(kind=targets.POINT, point=point)
 
     def _step_rigs(self) -> None:
