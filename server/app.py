@@ -748,15 +748,9 @@ def _skeleton_in(coords_name: str, skeleton: str | dict[str, Any]) -> str | dict
 
 
 def _quat_in(coords_name: str, q: Sequence[float]) -> tuple[float, ...]:
-    # The conversion keeps the norm: the World alone judges and normalizes it.  Components near
-    # the float limit, though, would overflow its norm to inf and normalize to the zero
-    # quaternion; dividing them by the largest keeps the direction, and a norm the World would
-    # refuse (below 1e-6) has every component below 1, so it is left as given.
-    array = np.asarray(q, dtype=float)
-    largest = float(np.max(np.abs(array), initial=0.0))
-    if largest > 1.0:
-        array = array / largest
-    return tuple(coords.quat_from(coords_name, array).tolist())
+    # The conversion keeps the norm (its entries are 0 or ±1): the World alone judges and
+    # normalizes it, also for components near the float limit.
+    return tuple(coords.quat_from(coords_name, np.asarray(q, dtype=float)).tolist())
 
 
 _FEEDBACK_PARSER = etree.XMLParser(
