@@ -153,3 +153,9 @@ def world_joints(w: World, name: str) -> tuple[np.ndarray, np.ndarray]:
 def mid_eye(w: World, name: str) -> np.ndarray:
     pos, _ = world_joints(w, name)
     return pos[list(w.skeleton(name).eyes)].mean(axis=0)
+
+
+def active_controllers(w: World, name: str) -> int:
+    """How many controller slots of the character are running."""
+    char = w._chars[name]
+    return int(char.group.rig.active[char.row].sum())

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from test_realizer_support import (
     BLUEBOX,
+    active_controllers,
     block,
     eye_errors,
     gaze,
@@ -220,7 +221,7 @@ def test_a_new_gaze_shift_that_covers_the_old_one_replaces_it():
     w.submit_block(block("b2", gaze("s2", 0.0, 0.5, target="right", kind="gazeShift")), "Brad")
     run(w, 1.5)
     assert np.all(eye_errors(w, "Brad", RIGHTBOX) < 1.0)
-    assert int(w._chars["Brad"].group.rig.active[w._chars["Brad"].row].sum()) == 1
+    assert active_controllers(w, "Brad") == 1
 
 
 def test_an_older_gaze_shift_ending_later_keeps_the_newer_rest_gaze():
@@ -234,7 +235,7 @@ def test_an_older_gaze_shift_ending_later_keeps_the_newer_rest_gaze():
     assert np.all(eye_errors(w, "Brad", RIGHTBOX) < 1.0)
     run(w, 1.5)  # s1 has ended too: hidden under s2, it goes, s2 stays
     assert np.all(eye_errors(w, "Brad", RIGHTBOX) < 1.0)
-    assert int(w._chars["Brad"].group.rig.active[w._chars["Brad"].row].sum()) == 1
+    assert active_controllers(w, "Brad") == 1
 
 
 def test_a_handle_retargets_the_running_gaze_and_keeps_its_offset():
@@ -247,8 +248,7 @@ def test_a_handle_retargets_the_running_gaze_and_keeps_its_offset():
     assert np.all(averted > 5.0)
     w.submit_block(block("b2", gaze("g2", 0.0, 5.0, target="right", handle="look")), "Brad")
     feedback = run(w, 2.0)
-    row = w._chars["Brad"].row
-    assert int(w._chars["Brad"].group.rig.active[row].sum()) == 1  # no second controller
+    assert active_controllers(w, "Brad") == 1  # no second controller
     assert [s for s, _ in syncs(feedback, "b2:g2")][:2] == ["start", "ready"]
     # The same aversion, now off the new target.
     assert np.allclose(eye_errors(w, "Brad", RIGHTBOX), averted, atol=1.5)
@@ -505,7 +505,7 @@ def test_a_handle_taking_over_a_relaxing_gaze_brings_it_back_at_the_new_target(f
     run(w, 2.5, feedback)  # past the old gaze's end at 3 s
     assert np.all(eye_errors(w, "Brad", RIGHTBOX) < 1.0)
     rig, row = w._chars["Brad"].group.rig, w._chars["Brad"].row
-    assert int(rig.active[row].sum()) == 1 and float(rig.weight[row].max()) == 1.0
+    assert active_controllers(w, "Brad") == 1 and float(rig.weight[row].max()) == 1.0
     # The old gaze still ends, once; the new one has acquired its target.
     assert [s for s, _ in syncs(feedback, "b1:g1")] == ["start", "ready", "relax", "end"]
     assert [s for s, _ in syncs(feedback, "b2:g2")] == ["start", "ready"]
@@ -597,7 +597,7 @@ def test_smartbody_handles_fade_a_persistent_gaze_out_and_back_in():
     feedback = run(w, 1.5)
     assert [p for p in feedback if p.tag == "warningFeedback"] == []
     assert np.all(eye_errors(w, "Brad", BLUEBOX) < 1.0)
-    assert int(rig.active[row].sum()) == 1
+    assert active_controllers(w, "Brad") == 1
 
 
 def test_a_moving_character_is_tracked_and_moves_in_the_snapshot():
