@@ -129,7 +129,7 @@ class _Template:
             return ""
         values = np.empty(self.count)
         for array, take, at in zip(arrays, self.takes, self.slots, strict=True):
-            values[at] = np.round(array.reshape(-1).take(take), DECIMALS)
+            values[at] = array.reshape(-1).take(take)
         numbers = _Numbers.of(values)
         if numbers is None:
             return None
@@ -172,8 +172,10 @@ class _Numbers:
 
     @classmethod
     def of(cls, values: np.ndarray) -> _Numbers | None:
-        """Values already rounded to six decimals; None if one is not finite or not below 1e9."""
-        scaled = np.rint(values * _SCALE)  # k, exactly
+        """Values as `round(v, 6)` writes them; None if one is not finite or not below 1e9."""
+        # k = rint(v 1e6) is the scaled integer of round(v, 6) (numpy rounds so), and its
+        # sign that of v: a value rounding to 0 from below is written "-0.0" either way.
+        scaled = np.rint(values * _SCALE)
         magnitude = np.abs(scaled)
         top = magnitude.max()
         if not top < _LIMIT * _SCALE:  # also False for NaN
