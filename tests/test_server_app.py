@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from test_server_streams import Sink
+from test_server_streams import Sink, register_client, settle
 
 from realizer.errors import WorldError
 from realizer.feedback import Feedback
@@ -21,18 +21,12 @@ GAZE = '<bml id="{id}"><gaze id="g" target="bluebox" start="0" end="{end}"/></bm
 
 
 def _client(server: RealizerServer, number: int, **outbox: Any) -> tuple[Client, Sink]:
-    sink = Sink()
-    client = Client(number, sink, streams.Outbox(sink, **outbox), authenticated=True)  # type: ignore[arg-type]
-    server.register(client)
-    return client, sink
+    client = register_client(server, number, **outbox)
+    return client, client.connection
 
 
 def _say(server: RealizerServer, client: Client, **message: Any) -> None:
     server.handle_text(client, json.dumps(message))
-
-
-async def _settle(server: RealizerServer) -> None:
-    await asyncio.gather(*(c.outbox.flush() for c in server.clients.values()))
 
 
 def _json(sink: Sink, kind: str) -> list[dict[str, Any]]:
@@ -59,7 +53,7 @@ async def _close(server: RealizerServer) -> None:
 async def _tick(server: RealizerServer) -> None:
     """One tick, and everything it queued sent."""
     server.tick()
-    await _settle(server)
+    await settle(server)
 
 
 async def test_a_binary_subscriber_gets_one_schema_and_it_is_that_of_its_frames() -> None:
@@ -207,7 +201,7 @@ async def test_bml_with_a_lone_surrogate_is_invalid_bml_saying_so(character: str
     if character:
         message["character"] = character
     _say(server, client, **message)
-    await _settle(server)
+    await settle(server)
     [error] = _json(sink, "error")
     assert error["id"] == 7 and error["code"] == "bad_bml"
     assert "lone surrogate U+D800" in error["message"]
@@ -234,7 +228,7 @@ async def test_rotations_are_judged_by_the_worlds_threshold(coords: str) -> None
         rotation=degenerate,
         coords=coords,
     )
-    await _settle(server)
+    await settle(server)
     ok, error = json.loads(sink.sent[0]), json.loads(sink.sent[1])
     assert ok == {"type": "ok", "id": 1, "character": "A"}
     assert error["code"] == "bad_value" and "rotation of pawn p" in error["message"]
@@ -253,7 +247,7 @@ async def test_a_rotation_of_huge_components_keeps_its_direction(coords: str) ->
     huge = [1e308, 0.0, 0.0, 1e308]  # a half turn about x: the same in glTF and Unity
     _say(server, client, type="character.move", id=1, name="Brad", rotation=huge, coords=coords)
     _say(server, client, type="pose.set", id=2, character="Brad", joints={"spine1": huge})
-    await _settle(server)
+    await settle(server)
     assert [json.loads(m)["type"] for m in sink.sent] == ["ok", "ok"]
     half = np.sqrt(0.5)
     [brad] = [c for c in server.world.scene()["characters"] if c["name"] == "Brad"]
@@ -295,7 +289,7 @@ async def test_a_catch_up_burst_encodes_one_frame_but_sends_every_ticks_feedback
     _say(server, control, type="bml", character="Brad", bml=GAZE.format(id="quick", end=0.05))
     tick = server.world.tick_index
     server.run_ticks(4)
-    await _settle(server)
+    await settle(server)
     assert server.world.tick_index == tick + 4
     assert len(snapshots) == 1 and len(encodes) == 1
     [frame] = [streams.decode_binary(m) for m in watcher_sink.sent if isinstance(m, bytes)]
@@ -305,7 +299,7 @@ async def test_a_catch_up_burst_encodes_one_frame_but_sends_every_ticks_feedback
         assert ("block_start", "quick") in kinds and ("block_end", "quick") in kinds
     assert server.health()["tick_ms"]["samples"] == 4
     server.run_ticks(1)  # a tick on time still streams its frame
-    await _settle(server)
+    await settle(server)
     assert len(encodes) == 2
     await _close(server)
 
@@ -321,7 +315,7 @@ async def test_json_frames_are_encoded_once_per_convention_group(
         _say(server, client, type="subscribe", frames="json", coords=coords)
         sinks.append(sink)
     server.tick()
-    await _settle(server)
+    await settle(server)
     assert len(dumps) == 2  # gltf and godot share one text, unity has its own
     frames = [[m for m in sink.sent if '"type":"frame"' in m] for sink in sinks]
     assert all(len(f) == 1 for f in frames)
@@ -361,7 +355,7 @@ async def test_feedback_goes_to_the_followers_of_its_character_only() -> None:
     server.clients = _CountingScans(server.clients)
     server._route([_feedback("Brad", "b1"), _feedback("Rachel", "r1")])
     assert server.clients.scans == 0  # the followers are looked up, not searched for
-    await _settle(server)
+    await settle(server)
     told = {n: [f["block"] for f in _json(sink, "feedback")] for n, (_, sink) in clients.items()}
     assert told == {1: ["b1"], 2: ["r1"], 3: ["b1", "r1"], 4: [], 5: [], 6: ["r1"]}
     await _close(server)
@@ -374,7 +368,7 @@ async def test_a_follower_that_submitted_the_block_is_told_once() -> None:
     _say(server, client, type="bml", character="Brad", bml=GAZE.format(id="mine", end=0.05))
     for _ in range(6):
         server.tick()
-    await _settle(server)
+    await settle(server)
     kinds = [f["kind"] for f in _json(sink, "feedback") if f["block"] == "mine"]
     assert kinds.count("block_start") == 1 and kinds.count("block_end") == 1
     await _close(server)

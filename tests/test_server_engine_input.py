@@ -3,29 +3,25 @@ message's `coords`, and numbers that are numbers (the published schema's types, 
 
 from __future__ import annotations
 
-import asyncio
 import json
 from typing import Any
 
 import numpy as np
 import pytest
-from test_server_streams import Sink
+from test_server_streams import Sink, register_client, settle
 
-from server import streams
 from server.app import Client, RealizerServer, ServerConfig
 
 
 def _client(server: RealizerServer) -> tuple[Client, Sink]:
-    sink = Sink()
-    client = Client(1, sink, streams.Outbox(sink), authenticated=True)  # type: ignore[arg-type]
-    server.register(client)
-    return client, sink
+    client = register_client(server, 1)
+    return client, client.connection
 
 
 async def _ask(server: RealizerServer, client: Client, sink: Sink, **message: Any) -> Any:
     """Sends one message; its reply (the last message sent to the client)."""
     server.handle_text(client, json.dumps(message))
-    await asyncio.gather(*(c.outbox.flush() for c in server.clients.values()))
+    await settle(server)
     return json.loads(sink.sent[-1])
 
 

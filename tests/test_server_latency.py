@@ -4,12 +4,11 @@ assertions are on tick numbers and the order of stamps, never on durations."""
 
 from __future__ import annotations
 
-import asyncio
 import json
 
 import pytest
+from test_server_streams import register_client, settle
 
-from server import streams
 from server.app import Client, RealizerServer, ServerConfig
 
 GAZE = '<bml id="{id}" {extra}><gaze id="g" target="bluebox" start="0" end="1"/></bml>'
@@ -28,14 +27,7 @@ class _Log:
 
 
 def _client(server: RealizerServer, number: int, log: list[tuple[str, str | bytes]]) -> Client:
-    conn = _Log(f"c{number}", log)
-    client = Client(number, conn, streams.Outbox(conn), authenticated=True)  # type: ignore[arg-type]
-    server.register(client)
-    return client
-
-
-async def _settle(server: RealizerServer) -> None:
-    await asyncio.gather(*(c.outbox.flush() for c in server.clients.values()))
+    return register_client(server, number, _Log(f"c{number}", log))
 
 
 def _bml(client: Client, server: RealizerServer, block: str, extra: str = "") -> None:
@@ -51,11 +43,11 @@ async def test_a_block_is_stamped_until_every_subscriber_was_sent_its_first_fram
         server.handle_text(sub, json.dumps({"type": "subscribe", "frames": "binary"}))
     for _ in range(3):
         server.tick()
-    await _settle(server)
+    await settle(server)
     _bml(control, server, "b1")
     assert server.health()["latency"]["samples"] == 0  # queued, not started yet
     server.tick()  # tick 4 starts it and shows the gaze
-    await _settle(server)
+    await settle(server)
     [stamps] = server._latency.blocks()  # type: ignore[union-attr]
     assert stamps["block"] == "b1" and stamps["tick"] == 4
     order = ["arrived", "queued", "tick_started", "tick_ended", "first_sent", "last_sent"]
@@ -84,7 +76,7 @@ async def test_an_append_block_that_waits_its_turn_is_a_late_start() -> None:
     _bml(control, server, "second", 'composition="APPEND"')
     for _ in range(80):  # "first" ends after 1 s, then "second" starts
         server.tick()
-        await _settle(server)
+        await settle(server)
     blocks = {b["block"]: b["tick"] for b in server._latency.blocks()}  # type: ignore[union-attr]
     assert blocks == {"first": 1, "second": 61}
     assert server.health()["latency"]["late_starts"] == 1
@@ -111,12 +103,12 @@ async def test_frames_go_out_before_feedback_to_other_clients_but_after_a_client
     server.handle_text(frames_only, json.dumps({**subscribe, "feedback": False}))
     server.handle_text(both, json.dumps(subscribe))
     server.tick()
-    await _settle(server)
+    await settle(server)
     _bml(control, server, "b1")
-    await _settle(server)
+    await settle(server)
     log.clear()
     server.tick()  # b1 starts: feedback to control and to "both", a frame to 2 and 3
-    await _settle(server)
+    await settle(server)
     kinds = [(name, "frame" if isinstance(m, bytes) else json.loads(m)["type"]) for name, m in log]
     assert kinds.index(("c2", "frame")) < kinds.index(("c1", "feedback"))
     assert kinds.index(("c3", "feedback")) < kinds.index(("c3", "frame"))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+from typing import Any
 
 import numpy as np
 import pytest
@@ -246,6 +247,21 @@ class Sink:
 
     async def send(self, message: str | bytes) -> None:
         self.sent.append(message)
+
+
+def register_client(
+    server: RealizerServer, number: int, connection: Any = None, **outbox: Any
+) -> Client:
+    """A client of `server` on `connection` (a new Sink if None), counted among its clients."""
+    connection = Sink() if connection is None else connection
+    client = Client(number, connection, streams.Outbox(connection, **outbox), authenticated=True)
+    server.register(client)
+    return client
+
+
+async def settle(server: RealizerServer) -> None:
+    """Wait until every client's outbox has sent what it holds."""
+    await asyncio.gather(*(c.outbox.flush() for c in server.clients.values()))
 
 
 async def test_a_late_binary_subscriber_gets_the_current_schema_before_any_frame() -> None:
