@@ -12,6 +12,7 @@ traffic; the constructors and conversions (`between`, `power`, `from_euler`, ...
 from __future__ import annotations
 
 import functools
+import math
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -20,6 +21,9 @@ Array = NDArray[np.float64]
 
 # Below this norm a vector or quaternion part is treated as zero (no defined axis).
 EPS = 1e-12
+
+# From this many quaternions on, `mul` writes its products out instead of gathering them.
+WRITTEN_OUT_MIN = 512
 
 
 def _arr(x: ArrayLike) -> Array:
@@ -101,9 +105,9 @@ def mul(a: ArrayLike, b: ArrayLike, out: Array | None = None) -> Array:
     """Hamilton product `a * b` `(..., 4)`: rotate by b, then by a.
 
     `out`, when given, receives the product (it must not overlap `a` or `b`) and is returned.
-    Four numpy calls whatever the batch (a's signed matrix gathered, its products with b, one
-    sum over j in order), where writing out the 16 products costs 28: small batches, such as
-    forward kinematics' one joint per level, are dominated by the calls.
+    Below WRITTEN_OUT_MIN quaternions, four numpy calls (a's signed matrix gathered, its
+    products with b, one sum over j in order), where writing out the 16 products costs 28:
+    small batches are dominated by the calls. Both ways give the same bits.
     """
     a = _arr(a)
     b = _arr(b)
@@ -113,10 +117,42 @@ def mul(a: ArrayLike, b: ArrayLike, out: Array | None = None) -> Array:
     shape = a.shape if a.shape == b.shape else np.broadcast_shapes(a.shape, b.shape)
     if out is None:
         out = empty(shape[:-1], dtype=a.dtype)
+    if math.prod(shape) >= 4 * WRITTEN_OUT_MIN:
+        return _mul_written_out(a, b, out)
     terms = (a if a.shape == shape else np.broadcast_to(a, shape)).T[_H_INDEX]
     terms *= _h_sign(a.dtype, len(shape) - 1)
     terms *= (b if b.shape == shape else np.broadcast_to(b, shape)).T[None]
     np.add.reduce(terms, axis=1, out=out.T)
+    return out
+
+
+def _mul_written_out(a: Array, b: Array, out: Array) -> Array:
+    """`mul` as its 16 products, summed in `mul`'s order (j = 0..3), so bit-equal to it.
+
+    From about WRITTEN_OUT_MIN quaternions on, the gathered signed matrix costs more than
+    the 28 calls: its copy is four times the batch, and a strided one (forward kinematics'
+    level of a crowd) is slower still (measured: 2x at 1,000 and 10,000 characters).
+    """
+    ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bx, by, bz, bw = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    o = np.multiply(aw, bx, out=out[..., 0])
+    o -= az * by
+    o += ay * bz
+    o += ax * bw
+    o = np.multiply(az, bx, out=out[..., 1])
+    o += aw * by
+    o -= ax * bz
+    o += ay * bw
+    o = np.multiply(ay, bx, out=out[..., 2])
+    np.negative(o, out=o)
+    o += ax * by
+    o += aw * bz
+    o += az * bw
+    o = np.multiply(ax, bx, out=out[..., 3])
+    np.negative(o, out=o)
+    o -= ay * by
+    o -= az * bz
+    o += aw * bw
     return out
 
 

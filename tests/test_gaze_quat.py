@@ -27,6 +27,25 @@ def test_mul_matches_scipy(a: np.ndarray, b: np.ndarray) -> None:
     assert _same_rotation(quat.mul(a, b), expected)
 
 
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_mul_of_a_crowd_is_bit_equal_to_each_quaternion_alone(dtype: type) -> None:
+    # Large batches take the written-out product, single quaternions the gathered one: a
+    # character's result must not depend on the size of the crowd it is in.
+    rng = np.random.default_rng(3)
+    n = 4 * quat.WRITTEN_OUT_MIN
+    a = quat.component_major(quat.normalize(rng.normal(size=(n, 2, 4))), dtype)
+    b = quat.component_major(quat.normalize(rng.normal(size=(n, 2, 4))), dtype)
+    crowd = quat.mul(a, b)
+    alone = np.stack([quat.mul(a[k], b[k]) for k in range(n)])
+    np.testing.assert_array_equal(crowd, alone)
+    strided = quat.mul(a[:, 1], b[:, 0])  # views with the components far apart, as in FK
+    np.testing.assert_array_equal(strided, [quat.mul(a[k, 1], b[k, 0]) for k in range(n)])
+    expected = Rotation.from_quat(a.reshape(-1, 4)) * Rotation.from_quat(b.reshape(-1, 4))
+    np.testing.assert_allclose(
+        np.abs(quat.dot(crowd.reshape(-1, 4), expected.as_quat())), 1.0, atol=1e-5
+    )
+
+
 @settings(max_examples=60, deadline=None)
 @given(unit, vec)
 def test_rotate_matches_scipy(q: np.ndarray, v: np.ndarray) -> None:
