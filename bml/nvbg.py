@@ -110,11 +110,14 @@ class NVBG:
                 "expected 'vrExpress <speaker> <addressee> <msgId> <act>...</act>', got "
                 f"{line[:60]!r}"
             )
-        speaker, addressee, msg_id, xml = match.groups()
-        text = self._run(
-            xml, character=speaker, block_id=msg_id, speaker=speaker, addressee=addressee
+        speaker, addressee, msg_id, act = match.groups()
+        return speaker, msg_id, self.expand_act(speaker, addressee, msg_id, act)
+
+    def expand_act(self, speaker: str, addressee: str, msg_id: str, act: str) -> str:
+        """The BML of a vrExpress message whose header is already read, as ``vrexpress`` gives."""
+        return self._run(
+            act, character=speaker, block_id=msg_id, speaker=speaker, addressee=addressee
         )
-        return speaker, msg_id, text
 
     def _run(self, xml: str, *, character: str, block_id: str, **extra: str) -> str:
         try:

@@ -25,6 +25,10 @@ _PROLOG_DOCTYPE = re.compile(
 _SBM_PREFIX = re.compile(r"\bsbm:")
 _SBM_DECLARED = re.compile(r"xmlns:sbm\s*=")
 _WRAPPER = f'<sbm-wrapper xmlns:sbm="{SBM_NS_PREFIX}">'
+# A surrogate code point in a str is no character (JSON joins an escaped pair into one): it comes
+# from a JSON "\ud800" escape without its other half, or from a codec such as UTF-7, and libxml2
+# fails on it with a message that does not say where it is.
+_SURROGATE = re.compile("[\ud800-\udfff]")
 
 
 def _make_parser() -> etree.XMLParser:
@@ -41,7 +45,8 @@ def _make_parser() -> etree.XMLParser:
 
 
 def decode(data: str | bytes, max_bytes: int) -> str:
-    """The document as text, after the size cap; BMLError if it is too big or not decodable."""
+    """The document as text, after the size cap; BMLError if it is too big, not decodable, or
+    holds a lone surrogate (not a character at all)."""
     if isinstance(data, str):
         size = len(data.encode("utf-8", errors="surrogatepass"))
         text = data
@@ -56,6 +61,14 @@ def decode(data: str | bytes, max_bytes: int) -> str:
         )
     if text is None:
         text = _decode_bytes(bytes(data))
+    lone = _SURROGATE.search(text)
+    if lone:
+        raise BMLError(
+            PARSING_FAILURE,
+            f"the document is not valid Unicode text: character {lone.start() + 1} is a lone "
+            f"surrogate U+{ord(lone.group()):04X}; expected whole characters (a JSON "
+            "\\uD800-\\uDFFF escape must be half of a high-low pair)",
+        )
     return text
 
 

@@ -30,7 +30,7 @@ from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
 
-from bml.errors import PARSING_FAILURE, BMLError
+from bml.errors import BMLError
 from bml.nvbg import NVBG, NVBGError
 from gaze.skeleton import Skeleton, SkeletonError
 from realizer.clock import TickSchedule
@@ -384,13 +384,14 @@ class RealizerServer:
     def register(self, client: Client) -> None:
         """Counts `client` among the connected ones (its frames stamped with --latency-stats)."""
         self.clients[client.number] = client
-        client.outbox.on_drop = self._count_drop
+        client.outbox.on_drop = lambda reason: self._dropped(client, reason)
         if self._latency is not None:
             stats, number = self._latency, client.number
             client.outbox.on_frame_sent = lambda tick: stats.frame_sent(number, tick)
 
-    def _count_drop(self) -> None:
+    def _dropped(self, client: Client, reason: str) -> None:
         self.dropped_clients += 1
+        log.warning("client %d dropped: %s", client.number, reason)
 
     async def _handle(self, connection: ServerConnection) -> None:
         number = next(self._numbers)
@@ -593,18 +594,8 @@ class RealizerServer:
         origin: Origin,
     ) -> None:
         """Queues a BML block and replies; its feedback goes to `origin` and to subscribers."""
-        try:
-            size = len(text.encode("utf-8"))
-        except UnicodeEncodeError as exc:
-            # Only a JSON string can carry one (a \ud800 escape); a text frame is valid UTF-8.
-            code = ord(text[exc.start])
-            err = BMLError(
-                PARSING_FAILURE,
-                f"the BML is not valid Unicode text: character {exc.start + 1} is a lone "
-                f"surrogate U+{code:04X}; a JSON \\uD800-\\uDFFF escape must be half of a "
-                "high-low pair",
-            )
-            self._reject(err, character or self._only_character(), origin)
+        # A lone surrogate (a JSON "\ud800" escape) is counted here and refused by parse_bml.
+        size = len(text.encode("utf-8", errors="surrogatepass"))
         if size > self.config.max_bml_bytes:
             raise protocol.ProtocolError(
                 "too_large",
@@ -663,12 +654,12 @@ class RealizerServer:
     def _handle_vh(self, client: Client, line: str) -> None:
         # A line whose header cannot be read has no agent and msgId to answer in VH form.
         try:
-            speaker, msg_id, xml = vhmsg.parse_header(line)
+            speaker, addressee, msg_id, xml = vhmsg.parse_header(line)
         except vhmsg.VHMessageError as exc:
             raise protocol.ProtocolError("bad_message", str(exc)) from None
         try:
             if line.startswith("vrExpress "):
-                bml = self._nvbg_engine().vrexpress(line)[2]
+                bml = self._nvbg_engine().expand_act(speaker, addressee, msg_id, xml)
             else:
                 bml = vhmsg.extract_bml(xml, msg_id)
         except (NVBGError, vhmsg.VHMessageError) as exc:

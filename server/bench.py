@@ -14,6 +14,7 @@ import importlib.util
 import math
 import statistics
 import time
+from collections.abc import Iterator
 
 import numpy as np
 
@@ -52,6 +53,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         bench_server.add_arguments(parser)
 
 
+def _ticks(warmup: int, seconds: float) -> Iterator[int]:
+    """The tick numbers a measurement runs: `warmup` ticks, then at least 15 timed ones, and
+    more while `seconds` have not passed since the first, at most 2000 timed ones."""
+    tick = 0
+    start = time.perf_counter()
+    while tick < warmup + 15 or (time.perf_counter() - start < seconds and tick < warmup + 2000):
+        yield tick
+        tick += 1
+
+
 def measure(
     n: int, skeleton: str = "smartbody", warmup: int = 10, seconds: float = 2.0
 ) -> tuple[float, float]:
@@ -82,9 +93,7 @@ def measure(
     dt = 1.0 / 60.0
     wall: list[float] = []
     cpu: list[float] = []
-    tick = 0
-    start = time.perf_counter()
-    while tick < warmup + 15 or (time.perf_counter() - start < seconds and tick < warmup + 2000):
+    for tick in _ticks(warmup, seconds):
         a = phase + 2.0 * math.pi * 0.25 * tick * dt
         targets[:, 0, 0] = 2.0 * np.sin(a)
         targets[:, 0, 1] = 1.6 + 0.3 * np.sin(2.0 * a)
@@ -94,7 +103,6 @@ def measure(
         if tick >= warmup:
             wall.append((time.perf_counter() - t0) * 1000.0)
             cpu.append((time.process_time() - c0) * 1000.0)
-        tick += 1
     return statistics.median(wall), statistics.median(cpu)
 
 
@@ -118,9 +126,7 @@ def measure_frames(
     json_ms: list[float] = []
     binary_ms: list[float] = []
     text, data = "", b""
-    tick = 0
-    start = time.perf_counter()
-    while tick < warmup + 15 or (time.perf_counter() - start < seconds and tick < warmup + 2000):
+    for tick in _ticks(warmup, seconds):
         world.tick()
         snapshot = world.snapshot()
         tracker.update(snapshot)
@@ -133,7 +139,6 @@ def measure_frames(
         if tick >= warmup:
             json_ms.append((t1 - t0) * 1000.0)
             binary_ms.append((t2 - t1) * 1000.0)
-        tick += 1
     return statistics.median(json_ms), statistics.median(binary_ms), len(text), len(data)
 
 

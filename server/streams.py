@@ -19,7 +19,6 @@ import asyncio
 import contextlib
 import dataclasses
 import json
-import logging
 import struct
 from collections import deque
 from collections.abc import Callable, Iterable
@@ -32,8 +31,6 @@ from websockets.exceptions import ConnectionClosed
 from realizer.frames import frame_json
 from realizer.snapshot import Snapshot
 from server import coords as coords_mod
-
-log = logging.getLogger(__name__)
 
 MAGIC = b"GZRF"
 BINARY_VERSION = 1
@@ -72,17 +69,16 @@ class SchemaTracker:
     def __init__(self) -> None:
         self.current = Schema(0, (), ())
 
-    def update(self, snapshot: Snapshot) -> bool:
-        """Adopts the snapshot's tables; True if they differ from the previous ones."""
+    def update(self, snapshot: Snapshot) -> None:
+        """Adopts the snapshot's tables: `current` is replaced only if they differ."""
         if (
             snapshot.characters == self.current.characters
             and snapshot.joint_names == self.current.joint_names
         ):
-            return False
+            return
         self.current = Schema(
             (self.current.number + 1) % 65536, snapshot.characters, snapshot.joint_names
         )
-        return True
 
 
 @dataclass(frozen=True)
@@ -249,8 +245,9 @@ class Outbox:
         self._frame_tick = 0
         # Called with a frame's tick once its send returned (`serve --latency-stats`).
         self.on_frame_sent: Callable[[int], None] | None = None
-        # Called once when the client is dropped, whatever the reason (the server counts drops).
-        self.on_drop: Callable[[], None] | None = None
+        # Called once, with the reason, when the client is dropped: the server, which knows
+        # which client this is, counts and logs the drop.
+        self.on_drop: Callable[[str], None] | None = None
         self._wake = asyncio.Event()
         self._idle = asyncio.Event()
         self._idle.set()
@@ -289,25 +286,22 @@ class Outbox:
         self._wake.set()
         self._idle.clear()
 
-    def check_stuck(self) -> bool:
-        """Drops the client if one send has been blocked too long; True if dropped by this call."""
+    def check_stuck(self) -> None:
+        """Drops the client if one send has been blocked too long."""
         if (
             not self.closed
             and self._sending_since is not None
             and self._clock() - self._sending_since > self._stuck_seconds
         ):
             self.drop(f"not reading: a send stayed blocked for over {self._stuck_seconds:g} s")
-            return True
-        return False
 
     def drop(self, reason: str) -> None:
         """Aborts the connection at once: closing politely would wait on its full buffer."""
         if self.dropped_reason is not None:
             return
         self.dropped_reason = reason
-        log.warning("dropping client: %s", reason)
         if self.on_drop is not None:
-            self.on_drop()
+            self.on_drop(reason)
         transport = self._connection.transport
         if transport is not None:
             transport.abort()

@@ -10,6 +10,8 @@ it has none.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 from lxml import etree
 
 from bml import xmlsafe
@@ -27,16 +29,24 @@ def is_vh_line(text: str) -> bool:
     return text.startswith(PREFIXES)
 
 
-def parse_header(line: str) -> tuple[str, str, str]:
-    """(agent, msgId, xml payload) of a `vrSpeak`, `vrExpress` or `vrAgentBML ... request`
-    line (a `vrExpress` agent is its speaker)."""
+class Header(NamedTuple):
+    """A VH line's header and xml payload; a `vrExpress` agent is its speaker, and `addressee`
+    is "" on a `vrAgentBML` line that names no recipient."""
+
+    agent: str
+    addressee: str
+    msg_id: str
+    xml: str
+
+
+def parse_header(line: str) -> Header:
+    """The header and xml payload of a `vrSpeak`, `vrExpress` or `vrAgentBML ... request` line."""
     kind, _, rest = line.partition(" ")
     if kind in ("vrSpeak", "vrExpress"):
         parts = rest.split(None, 3)
         if len(parts) < 4:
             raise VHMessageError(f"expected '{kind} <agent> <addressee> <msgId> <xml>'")
-        agent, _addressee, msg_id, xml = parts
-        return agent, msg_id, xml
+        return Header(*parts)
     if kind == "vrAgentBML":
         head, sep, xml = rest.partition(" request ")
         words = head.split()
@@ -44,7 +54,7 @@ def parse_header(line: str) -> tuple[str, str, str]:
             raise VHMessageError(
                 "expected 'vrAgentBML <agent> [<recipient>] <msgId> request <xml>'"
             )
-        return words[0], words[-1], xml
+        return Header(words[0], words[1] if len(words) == 3 else "", words[-1], xml)
     raise VHMessageError(f"expected a vrSpeak, vrExpress or vrAgentBML line, got {kind!r}")
 
 

@@ -104,6 +104,28 @@ def test_str_with_encoding_declaration_parses() -> None:
     assert parse_block('<?xml version="1.0" encoding="UTF-8"?>\n<bml id="b"/>').id == "b"
 
 
+@pytest.mark.parametrize(
+    "doc",
+    [
+        '<bml id="b">\n<gaze id="g" target="blue\ud800box"/></bml>',
+        # UTF-7 decodes "+2AA-" to U+D800: a surrogate can come out of bytes too
+        b'<?xml version="1.0" encoding="utf-7"?><bml id="b"><gaze target="blue+2AA-"/></bml>',
+    ],
+)
+def test_a_lone_surrogate_is_refused_saying_where_it_is(doc: str | bytes) -> None:
+    err = error(doc)
+    text = doc if isinstance(doc, str) else doc.decode("utf-7")
+    assert f"character {text.index(chr(0xD800)) + 1} is a lone surrogate U+D800" in err.message
+    assert "high-low pair" in err.message
+
+
+def test_a_surrogate_pair_given_as_two_code_points_is_refused_at_the_first() -> None:
+    doc = '<bml id="b"><speech id="s"><text>\ud83d\ude00</text></speech></bml>'
+    assert (
+        f"character {doc.index(chr(0xD83D)) + 1} is a lone surrogate U+D83D" in error(doc).message
+    )
+
+
 def test_empty_and_whitespace() -> None:
     assert "empty" in error("").message
     assert "empty" in error("   \n ").message

@@ -229,6 +229,18 @@ def test_bad_requests_are_clear_errors(nvbg: NVBG) -> None:
         nvbg.expand('<!DOCTYPE x [<!ENTITY e SYSTEM "file:///etc/passwd">]><gaze>&e;</gaze>', "B")
 
 
+def test_a_lone_surrogate_in_a_request_is_located(nvbg: NVBG) -> None:
+    request = '<gaze target="blue\ud800box" style="GWT_EyeHead"/>'
+    with pytest.raises(NVBGError) as expanded:
+        nvbg.expand(request, "B")
+    where = f"character {request.index(chr(0xD800)) + 1} is a lone surrogate U+D800"
+    assert "not usable XML" in str(expanded.value) and where in str(expanded.value)
+    act = f"<act>{request}</act>"
+    with pytest.raises(NVBGError) as expressed:
+        nvbg.vrexpress(f"vrExpress Rachel Brad m1 {act}")
+    assert f"character {act.index(chr(0xD800)) + 1} is a lone surrogate" in str(expressed.value)
+
+
 # --- vrExpress ------------------------------------------------------------------------------
 
 VREXPRESS = (

@@ -666,6 +666,15 @@ def test_a_document_that_cannot_run_is_one_rejected_warning():
     assert [p.id for p in run(w, 0.1) if p.tag == "blockProgress"] == ["b2:start", "b2:end"]
 
 
+def test_a_lone_surrogate_is_a_rejected_warning_saying_where_it_is():
+    w = world()
+    doc = '<bml id="b1"><gaze id="g1" target="blue\ud800box"/></bml>'
+    [item] = w.submit_bml(doc, "Brad")
+    assert (item.kind, item.status) == ("warning", "rejected")
+    assert f"character {doc.index(chr(0xD800)) + 1} is a lone surrogate U+D800" in item.xml
+    assert run(w, 0.2) == []
+
+
 def test_parse_bml_queues_nothing_and_reject_is_the_rejected_warning():
     w = world(speech_rate_wpm=60.0)
     parsed = w.parse_bml('<bml id="p1"><speech id="s1"><text>one two three</text></speech></bml>')

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import logging
 from typing import Any
 
 import numpy as np
@@ -56,20 +57,28 @@ async def _tick(server: RealizerServer) -> None:
     await settle(server)
 
 
-async def test_a_binary_subscriber_gets_one_schema_and_it_is_that_of_its_frames() -> None:
+async def test_a_binary_subscriber_gets_one_schema_and_it_is_that_of_its_frames(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     server = RealizerServer(ServerConfig(port=0))
     client, sink = _client(server, 1)
-    await _tick(server)  # nobody streams: no schema is made yet
-    _say(server, client, type="subscribe", frames="binary")
+    snapshots = _count_calls(monkeypatch, server.world, "snapshot")
+    await _tick(server)
+    # Characters change while nobody streams, so no snapshot brings the schema up to date.
     _say(server, client, type="character.create", name="Late", skeleton="humanoid")
     await _tick(server)
+    assert snapshots == []
+    _say(server, client, type="subscribe", frames="binary")
     await _tick(server)
+    await _tick(server)
+    assert len(snapshots) == 2
     assert _kinds(sink) == ["ok", "ok", "schema", "binary", "binary"]
     [schema] = _json(sink, "schema")
     assert [c["name"] for c in schema["characters"]] == ["Brad", "Rachel", "Late"]
     for data in sink.sent[3:]:
         frame = streams.decode_binary(data)  # type: ignore[arg-type]
         assert frame.schema == schema["schema"] and sorted(frame.joints) == [0, 1, 2]
+        assert frame.joints[2].shape == (8, 4)  # Late's humanoid joints
     await _close(server)
 
 
@@ -123,31 +132,49 @@ class _Blocked:
         await asyncio.Event().wait()
 
 
-async def test_a_client_with_too_many_waiting_messages_counts_as_dropped() -> None:
+def _drop_warnings(caplog: pytest.LogCaptureFixture) -> list[str]:
+    return [
+        r.getMessage()
+        for r in caplog.records
+        if r.name == "gaze_realizer.server" and r.levelno == logging.WARNING
+    ]
+
+
+async def test_a_client_with_too_many_waiting_messages_counts_as_dropped(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
     server = RealizerServer(ServerConfig(port=0))
     conn = _Blocked()
-    client = Client(1, conn, streams.Outbox(conn, max_pending=3), authenticated=True)  # type: ignore[arg-type]
+    client = Client(3, conn, streams.Outbox(conn, max_pending=3), authenticated=True)  # type: ignore[arg-type]
     server.register(client)
-    for _ in range(5):
-        _say(server, client, type="scene")
+    with caplog.at_level(logging.WARNING, logger="gaze_realizer.server"):
+        for _ in range(5):
+            _say(server, client, type="scene")
     assert client.outbox.closed and "more than 3 messages" in (client.outbox.dropped_reason or "")
     assert server.health()["dropped_clients"] == 1
+    assert _drop_warnings(caplog) == ["client 3 dropped: more than 3 messages waiting to be sent"]
     await client.outbox.close()
 
 
-async def test_a_stuck_client_counts_once() -> None:
+async def test_a_stuck_client_counts_once_and_is_logged_once_by_its_number(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
     server = RealizerServer(ServerConfig(port=0))
     now = [0.0]
     conn = _Blocked()
     box = streams.Outbox(conn, stuck_seconds=1.0, clock=lambda: now[0])
-    client = Client(1, conn, box, authenticated=True)  # type: ignore[arg-type]
+    client = Client(7, conn, box, authenticated=True)  # type: ignore[arg-type]
     server.register(client)
     _say(server, client, type="scene")
     await asyncio.sleep(0)  # its sender is now blocked in send
     now[0] = 2.0
-    server.tick()
-    server.tick()
+    with caplog.at_level(logging.WARNING, logger="gaze_realizer.server"):
+        server.tick()
+        server.tick()
     assert box.closed and server.health()["dropped_clients"] == 1
+    assert _drop_warnings(caplog) == [
+        "client 7 dropped: not reading: a send stayed blocked for over 1 s"
+    ]
     await box.close()
 
 
@@ -209,6 +236,17 @@ async def test_bml_with_a_lone_surrogate_is_invalid_bml_saying_so(character: str
     if character:  # a named character is told of the refused document, as for any bad BML
         [warning] = _json(sink, "feedback")
         assert warning["kind"] == "warning" and "U+D800" in warning["xml"]
+    await _close(server)
+
+
+async def test_a_vrexpress_line_whose_act_is_not_xml_is_answered_in_vh_form() -> None:
+    # The header is read once, by vhmsg; what follows it is the NVBG rules' to refuse.
+    server = RealizerServer(ServerConfig(port=0))
+    client, sink = _client(server, 1)
+    server.handle_text(client, "vrExpress Rachel Brad m1 hello")
+    await settle(server)
+    [reply] = sink.sent
+    assert reply.startswith("vrAgentBML Rachel m1 end error the request is not usable XML")
     await _close(server)
 
 

@@ -89,8 +89,8 @@ def test_protocol_doc_schema_is_up_to_date() -> None:
 
 def _vh_request(line: str) -> tuple[str, str, str]:
     """(agent, msgId, BML text) of a VH line, read as the server reads it."""
-    agent, msg_id, xml = vhmsg.parse_header(line)
-    return agent, msg_id, vhmsg.extract_bml(xml, msg_id)
+    head = vhmsg.parse_header(line)
+    return head.agent, head.msg_id, vhmsg.extract_bml(head.xml, head.msg_id)
 
 
 def test_vrspeak_line_takes_the_bml_out_of_its_act() -> None:

@@ -15,7 +15,7 @@ from realizer.frames import frame_dict
 from realizer.snapshot import Snapshot
 from realizer.world import World
 from server import coords, streams
-from server.app import Client, RealizerServer, ServerConfig
+from server.app import Client, RealizerServer
 
 
 def _snapshot(tick: int = 7) -> Snapshot:
@@ -38,7 +38,7 @@ def _snapshot(tick: int = 7) -> Snapshot:
 
 def _encoder(snap: Snapshot) -> streams.FrameEncoder:
     tracker = streams.SchemaTracker()
-    assert tracker.update(snap)
+    tracker.update(snap)
     return streams.FrameEncoder(snap, tracker.current)
 
 
@@ -139,15 +139,19 @@ def test_each_encoding_is_built_once_per_tick() -> None:
 
 def test_schema_changes_only_when_tables_change() -> None:
     tracker = streams.SchemaTracker()
-    assert tracker.update(_snapshot(1))
-    assert not tracker.update(_snapshot(2))
-    message = json.loads(tracker.current.message())
+    tracker.update(_snapshot(1))
+    first = tracker.current
+    tracker.update(_snapshot(2))
+    # The same object, not an equal one: the server tells a client's schema is current by identity.
+    assert tracker.current is first
+    message = json.loads(first.message())
     assert message["schema"] == 1
     assert message["joint_sets"] == [["a", "b", "c"], ["a", "b", "c", "d", "e"]]
     assert [c["joints"] for c in message["characters"]] == [0, 1, 0]
     fewer = _snapshot(3)
     object.__setattr__(fewer, "characters", ("Brad", "Rachel", "Zed"))
-    assert tracker.update(fewer) and tracker.current.number == 2
+    tracker.update(fewer)
+    assert tracker.current.number == 2 and tracker.current.characters == ("Brad", "Rachel", "Zed")
 
 
 def test_decode_rejects_what_is_not_a_frame() -> None:
@@ -213,15 +217,19 @@ async def test_a_stuck_client_is_aborted() -> None:
     now = [0.0]
     conn = _SlowConnection()
     box = streams.Outbox(conn, stuck_seconds=2.0, clock=lambda: now[0])
+    drops: list[str] = []
+    box.on_drop = drops.append
     box.offer_frame("frame-0")
     await asyncio.sleep(0)  # the sender is now blocked in send
     now[0] = 1.0
-    assert not box.check_stuck()
+    box.check_stuck()
+    assert not box.closed and not conn.transport.aborted
     now[0] = 2.5
-    assert box.check_stuck()
+    box.check_stuck()
     assert conn.transport.aborted and box.closed
-    assert not box.check_stuck()  # dropped once, counted once
-    assert "blocked for over 2 s" in (box.dropped_reason or "")
+    box.check_stuck()
+    assert len(drops) == 1  # dropped once, counted once
+    assert "blocked for over 2 s" in drops[0] and drops[0] == box.dropped_reason
     box.send("ignored after the drop")
     await box.close()
     assert conn.sent == []
@@ -262,35 +270,3 @@ def register_client(
 async def settle(server: RealizerServer) -> None:
     """Wait until every client's outbox has sent what it holds."""
     await asyncio.gather(*(c.outbox.flush() for c in server.clients.values()))
-
-
-async def test_a_late_binary_subscriber_gets_the_current_schema_before_any_frame() -> None:
-    # The server skips snapshots while nobody takes frames; characters change meanwhile.
-    server = RealizerServer(ServerConfig(port=0))
-    snapshots = []
-    take_snapshot = server.world.snapshot
-    server.world.snapshot = lambda: snapshots.append(1) or take_snapshot()  # type: ignore[method-assign]
-    for _ in range(3):
-        server.tick()
-    server.world.add_character("Late", "humanoid", (3.0, 0.0, 0.0))
-    server.tick()
-    assert snapshots == []
-    sink = Sink()
-    client = Client(1, sink, streams.Outbox(sink), authenticated=True)  # type: ignore[arg-type]
-    server.clients[1] = client
-    server.handle_text(client, json.dumps({"type": "subscribe", "frames": "binary"}))
-    await client.outbox.flush()
-    server.tick()
-    await client.outbox.flush()
-    assert snapshots == [1]
-    first_frame = next(i for i, m in enumerate(sink.sent) if isinstance(m, bytes))
-    schemas = [
-        json.loads(m)
-        for m in sink.sent[:first_frame]
-        if isinstance(m, str) and json.loads(m).get("type") == "schema"
-    ]
-    frame = streams.decode_binary(sink.sent[first_frame])  # type: ignore[arg-type]
-    assert schemas and schemas[-1]["schema"] == frame.schema
-    assert [c["name"] for c in schemas[-1]["characters"]] == ["Brad", "Rachel", "Late"]
-    assert sorted(frame.joints) == [0, 1, 2] and frame.joints[2].shape == (8, 4)
-    await client.outbox.close()
