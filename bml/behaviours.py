@@ -88,9 +88,10 @@ def settle(draft: Draft, *, pinned: set[str], bounded: set[str], smartbody: bool
     persists, as SmartBody gazes do until replaced. A speech pinned at start and end is
     stretched to that span: without audio its text timing is only an estimate.
     """
-    if draft.kind == "gaze" and smartbody and not {"relax", "end"} & (pinned | bounded):
+    if draft.kind == "gaze":
         assert isinstance(draft.spec, GazeSpec)
-        draft.spec = draft.spec.model_copy(update={"permanent": True})
+        if smartbody and not {"relax", "end"} & (pinned | bounded):
+            draft.spec = draft.spec.model_copy(update={"permanent": True})
         draft.segments = _gaze_segments(draft.spec)
     elif draft.kind == "speech" and {"start", "end"} <= pinned:
         offsets = [0.0] + [draft.rigid[s] for s in draft.syncs[1:]]
@@ -166,11 +167,12 @@ def _sync_refs(attrs: Attrs, syncs: tuple[str, ...]) -> dict[str, SyncRef] | Non
 
 
 def _gaze(element: etree._Element, beh_id: str, attrs: Attrs, ctx: _Context) -> Draft | None:
-    # Temporary until `settle` knows whether the block names its relax or end anywhere.
+    # Temporary until `settle` knows whether the block names its relax or end anywhere; the
+    # segments depend on that, so `settle` builds them.
     spec = read_gaze(element, attrs, permanent=False, warn=ctx.warn)
     if spec is None:
         return None
-    return Draft(beh_id, "gaze", _GAZE_SYNCS, _gaze_segments(spec), output=_GAZE_SYNCS, spec=spec)
+    return Draft(beh_id, "gaze", _GAZE_SYNCS, [], output=_GAZE_SYNCS, spec=spec)
 
 
 def _gaze_segments(spec: GazeSpec) -> list[Segment]:

@@ -14,6 +14,7 @@ from collections.abc import Callable
 
 from bml.plan import TargetSpec
 from gaze.keys import Key
+from gaze.params import ControllerParams
 
 from . import feedback as fb
 from . import targets
@@ -177,6 +178,10 @@ class Behaviours:
         except ValueError as err:
             _warn_dropped(char, brun, "CANNOT_CREATE_BEHAVIOR", str(err), out)
             return False
+        # A handle keeps the range of the slot it takes over, which was checked when it began.
+        if slot is None and (problem := _no_joints(char, brun, params)):
+            _warn_dropped(char, brun, "CANNOT_CREATE_BEHAVIOR", problem, out)
+            return False
         if slot is not None:
             if spec.fade_in:
                 group.rig.fade(row, slot.layer, to=1.0, seconds=spec.fade_in)
@@ -257,6 +262,22 @@ class Behaviours:
             stop_slot(char, releasing[0])
             return releasing[0].layer
         return None
+
+
+def _no_joints(char: Character, brun: BehaviourRun, params: ControllerParams) -> str | None:
+    """Why a gaze would move nothing: its joint range holds only keys the character's skeleton
+    has no joints for (a controller over them would run, report ready and turn nothing);
+    None when some joint is in range."""
+    joints = char.group.skeleton.key_joints
+    asked = [k for k in Key if params.low <= k <= params.high]
+    if any(joints[k] for k in asked):
+        return None
+    names = ", ".join(k.name for k in asked)
+    has = ", ".join(k.name for k in Key if joints[k])
+    return (
+        f"{brun.behaviour.kind} {brun.behaviour.id} asks for the keys {names} (sbm:joint-range "
+        f"/ influence), and {char.name}'s skeleton has no joints for them; it has joints for {has}"
+    )
 
 
 def owned_slot(char: Character, brun: BehaviourRun) -> Slot | None:

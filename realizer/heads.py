@@ -54,16 +54,19 @@ class HeadMovements:
         for move_id in [m for m, rec in self._moves.items() if rec[0] == row]:
             self.remove(move_id)
 
-    def angles(self, t: float, capacity: int) -> np.ndarray | None:
-        """Summed (pitch, heading, roll) degrees per row (capacity, 3) at time t, or None."""
+    def angles(self, t: float) -> layers.Moving | None:
+        """The rows the movements turn at time t (K,), increasing, with their summed (pitch,
+        heading, roll) degrees (K, 3); None when no movement runs."""
         if not self._moves:
             return None
         if self._arrays is None:
             ids = list(self._moves)
             recs = np.array([self._moves[m] for m in ids], dtype=float).reshape(-1, 6)
             stops = np.array([self._stops.get(m, np.inf) for m in ids])
+            rows, row_of_move = np.unique(recs[:, 0].astype(np.int64), return_inverse=True)
             self._arrays = (
-                recs[:, 0].astype(np.int64),
+                rows,
+                row_of_move,
                 recs[:, 1].astype(np.int64),
                 recs[:, 2],
                 recs[:, 3],
@@ -71,9 +74,7 @@ class HeadMovements:
                 layers.amplitude_deg(recs[:, 1].astype(np.int64), recs[:, 5]),
                 stops,
             )
-        rows, lexeme, begin, cycle, reps, peak, stops = self._arrays
+        rows, row_of_move, lexeme, begin, cycle, reps, peak, stops = self._arrays
         weight = layers.fade_weight(t, stops)
         angles = layers.head_angles(t, lexeme, begin, cycle, reps, peak, weight)
-        per_row = np.zeros((capacity, 3))
-        np.add.at(per_row, rows, angles)
-        return per_row
+        return layers.row_sums(rows, row_of_move, angles)

@@ -12,6 +12,9 @@ import numpy as np
 
 from gaze import quat
 
+# Character rows (K,), increasing, and a value per row (K, ...).
+Moving = tuple[np.ndarray, np.ndarray]
+
 LEXEMES = ("NOD", "SHAKE", "TILT")
 NOD, SHAKE, TILT = 0, 1, 2
 
@@ -103,31 +106,48 @@ def head_additive(angles: np.ndarray, chain: np.ndarray, joints: int) -> np.ndar
     return out
 
 
+def row_sums(rows: np.ndarray, owner: np.ndarray, values: np.ndarray) -> Moving:
+    """Values of M items summed per character row, keeping only the rows that move.
+
+    rows (R,) the distinct rows, increasing; owner (M,) each item's index into `rows`; values
+    (M, k) -> the rows whose sum is not zero (K,) and those sums (K, k).
+    """
+    sums = np.zeros((rows.shape[0], values.shape[1]))
+    np.add.at(sums, owner, values)
+    moving = np.any(sums != 0.0, axis=1)
+    return rows[moving], sums[moving]
+
+
 def additive_layer(
-    head: np.ndarray | None,
-    eyes: np.ndarray | None,
+    head: Moving | None,
+    eyes: Moving | None,
     chain: np.ndarray,
     eye_joints: np.ndarray,
     joints: int,
-) -> tuple[np.ndarray, np.ndarray] | None:
-    """The additive layer of a tick from head angles (C, 3) over the neck chain and eye
-    offsets (C, 2) (pitch, heading degrees) on both eye joints: the rows that move (K,) and
-    their rotations (K, joints, 4), or None if no row moves. Rows at rest are left out, so
-    one nod in a crowd costs the engine one row."""
-    if head is None and eyes is None:
+) -> Moving | None:
+    """The additive layer of a tick from the rows the head movements move with their angles
+    (H,), (H, 3) over the neck chain, and the rows the saccades move with their eye offsets
+    (E,), (E, 2) (pitch, heading degrees) on both eye joints, each None when nothing runs: the
+    rows that move (K,) and their rotations (K, joints, 4), or None if no row moves. Rows at
+    rest are never looked at, so one nod in a crowd costs one row."""
+    given = [source for source in (head, eyes) if source is not None]
+    if not given:
         return None
-    moving = np.zeros((head if head is not None else eyes).shape[0], dtype=bool)
-    for angles in (head, eyes):
-        if angles is not None:
-            moving |= np.any(angles != 0.0, axis=1)
-    rows = np.flatnonzero(moving)
+    rows = np.unique(np.concatenate([source[0] for source in given]))
     if len(rows) == 0:
         return None
     if head is not None:
-        out = head_additive(head[rows], chain, joints)
+        out = head_additive(_spread(rows, *head), chain, joints)
     else:
         out = quat.identity((len(rows), joints))
     if eyes is not None:
-        e = eyes[rows]
+        e = _spread(rows, *eyes)
         out[:, eye_joints] = quat.from_euler(e[:, 0], e[:, 1], np.zeros(len(rows)))[:, None, :]
     return rows, out
+
+
+def _spread(rows: np.ndarray, some: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """`values` of the rows `some` at their places among `rows` (a sorted superset), 0 elsewhere."""
+    out = np.zeros((rows.shape[0], values.shape[1]))
+    out[np.searchsorted(rows, some)] = values
+    return out

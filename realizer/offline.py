@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -32,7 +31,7 @@ from .errors import WorldError
 from .feedback import Feedback
 from .frames import frame_dict
 from .scene import populate
-from .world import World
+from .world import World, is_finite_number, is_number
 
 # A day of simulation: far beyond any take, near enough to catch a typo in --seconds.
 MAX_SECONDS = 86_400.0
@@ -62,8 +61,7 @@ def frames(
 ) -> Iterator[dict]:
     """`render`, one frame at a time. The scene is built and the BML submitted at the call, so
     bad input raises WorldError before the first frame."""
-    numeric = isinstance(seconds, int | float) and not isinstance(seconds, bool)
-    if not (numeric and math.isfinite(seconds)):
+    if not is_finite_number(seconds):
         raise WorldError("bad_value", f"seconds must be a finite duration >= 0, got {seconds!r}")
     if not 0 <= seconds <= MAX_SECONDS:
         raise WorldError(
@@ -94,7 +92,7 @@ def _only_character(scene: object) -> str | None:
 
 def _scene_rate(scene: object) -> float:
     rate = scene.get("rate", 60.0) if isinstance(scene, dict) else 60.0
-    if isinstance(rate, bool) or not isinstance(rate, int | float):
+    if not is_number(rate):
         raise WorldError("bad_value", f"scene rate must be a number of Hz, got {rate!r}")
     return float(rate)
 

@@ -124,8 +124,8 @@ class RigGroup:
         the group's head movements and saccades as the additive layer. Updates pose and
         world_pos."""
         layer = layers.additive_layer(
-            self.heads.angles(t, self.capacity),
-            self.saccades.offsets(t, self.capacity),
+            self.heads.angles(t),
+            self.saccades.offsets(t),
             self.neck_chain,
             self.eye_joints,
             self.joints,

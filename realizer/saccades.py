@@ -18,6 +18,8 @@ import zlib
 
 import numpy as np
 
+from . import layers
+
 MODES = ("LISTEN", "TALK", "THINK")
 
 # Lee, Badler & Badler 2002 (SmartBody me_ct_saccade.cpp): share of saccades (%) per direction
@@ -141,26 +143,27 @@ class Saccades:
         for run_id in [r for r, rec in self._runs.items() if rec[0] == row]:
             self.remove(run_id)
 
-    def offsets(self, t: float, capacity: int) -> np.ndarray | None:
-        """Eye (pitch, heading) offsets (capacity, 2) degrees at time t, or None when idle."""
+    def offsets(self, t: float) -> layers.Moving | None:
+        """The rows whose eyes are off the target at time t (K,), increasing, with their eye
+        (pitch, heading) offsets (K, 2) degrees; None when idle."""
         if not self._runs:
             return None
         if self._flat is None:
             self._flat = self._flatten()
-        keys, times, origin, goal, duration, first, rows = self._flat
-        n = rows.shape[0]
+        keys, times, origin, goal, duration, first, rows, row_of_run = self._flat
+        n = first.shape[0]
         query = np.arange(n) * self._SPAN + (t - times[first])
         k = np.searchsorted(keys, query, side="right") - 1
         k = np.maximum(k, first)
         progress = minimum_jerk((t - times[k]) / duration[k])[:, None]
         per_run = origin[k] + (goal[k] - origin[k]) * progress
-        out = np.zeros((capacity, 2))
-        np.add.at(out, rows, per_run)
-        return out
+        return layers.row_sums(rows, row_of_run, per_run)
 
     def _flatten(self) -> tuple[np.ndarray, ...]:
         runs = list(self._runs.values())
-        rows = np.array([r[0] for r in runs], dtype=np.int64)
+        rows, row_of_run = np.unique(
+            np.array([r[0] for r in runs], dtype=np.int64), return_inverse=True
+        )
         times = np.concatenate([r[1] for r in runs])
         goal = np.concatenate([r[2] for r in runs])
         counts = np.array([len(r[1]) for r in runs])
@@ -173,4 +176,4 @@ class Saccades:
         amplitude = np.linalg.norm(goal - origin, axis=-1)
         duration = saccade_seconds(amplitude)
         keys = owner * self._SPAN + (times - times[first][owner])
-        return keys, times, origin, goal, duration, first, rows
+        return keys, times, origin, goal, duration, first, rows, row_of_run

@@ -56,14 +56,13 @@ class World:
         max_controllers: int = 8,
         speech_rate_wpm: float = SPEECH_RATE_WPM,
     ) -> None:
-        if not (_is_number(rate) and math.isfinite(rate) and rate > 0):
+        if not (is_finite_number(rate) and rate > 0):
             raise WorldError("bad_value", f"rate must be a finite tick rate > 0 Hz, got {rate!r}")
         limits = {"max_characters": max_characters, "max_controllers": max_controllers}
         for label, value in limits.items():
             if isinstance(value, bool) or not (isinstance(value, int) and value >= 1):
                 raise WorldError("bad_value", f"{label} must be an integer >= 1, got {value!r}")
-        wpm_ok = _is_number(speech_rate_wpm) and math.isfinite(speech_rate_wpm)
-        if not (wpm_ok and speech_rate_wpm > 0):
+        if not (is_finite_number(speech_rate_wpm) and speech_rate_wpm > 0):
             raise WorldError(
                 "bad_value", f"speech_rate_wpm must be > 0 words/minute, got {speech_rate_wpm!r}"
             )
@@ -562,9 +561,14 @@ def _check_name(name: object, what: str) -> None:
         )
 
 
-def _is_number(value: object) -> bool:
+def is_number(value: object) -> bool:
     """An int or float, not a bool (a Python bool is an int; True is not a rate of 1 Hz)."""
     return isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool)
+
+
+def is_finite_number(value: object) -> bool:
+    """A number (`is_number`) that is neither nan nor infinite."""
+    return is_number(value) and math.isfinite(value)
 
 
 def _vector(value: object, n: int, what: str) -> np.ndarray:
@@ -572,7 +576,7 @@ def _vector(value: object, n: int, what: str) -> np.ndarray:
     if isinstance(value, np.ndarray):
         numeric = value.dtype.kind in "iuf"
     else:
-        numeric = isinstance(value, Sequence) and all(_is_number(v) for v in value)
+        numeric = isinstance(value, Sequence) and all(is_number(v) for v in value)
     if not numeric or np.ndim(value) != 1 or len(value) != n:
         raise WorldError(
             "bad_value", f"{what} must be {n} numbers (not booleans or strings), got {value!r}"

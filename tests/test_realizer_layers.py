@@ -7,6 +7,7 @@ import pytest
 
 from gaze import quat
 from realizer import layers
+from realizer.heads import HeadMovements
 
 
 def _angles(lexeme, t, begin=0.0, cycle=0.5, reps=1, amount=1.0, weight=1.0):
@@ -83,10 +84,8 @@ def test_the_additive_layer_spreads_angles_over_the_chain():
 
 
 def test_the_additive_layer_holds_only_the_rows_that_move():
-    head = np.zeros((5, 3))
-    head[3] = [10.0, 0.0, 0.0]
-    eyes = np.zeros((5, 2))
-    eyes[1] = [0.0, 5.0]
+    head = (np.array([3]), np.array([[10.0, 0.0, 0.0]]))
+    eyes = (np.array([1]), np.array([[0.0, 5.0]]))
     chain, eye_joints = np.array([4, 5]), np.array([8, 9])
     rows, out = layers.additive_layer(head, eyes, chain, eye_joints, joints=10)
     assert rows.tolist() == [1, 3]
@@ -95,7 +94,42 @@ def test_the_additive_layer_holds_only_the_rows_that_move():
     assert float(quat.to_euler(out[0, 8])[1]) == pytest.approx(5.0)
     assert float(quat.to_euler(quat.mul(out[1, 4], out[1, 5]))[0]) == pytest.approx(10.0)
     assert np.allclose(out[1, eye_joints], [0, 0, 0, 1])
-    assert layers.additive_layer(np.zeros((5, 3)), None, chain, eye_joints, joints=10) is None
+    nothing = (np.zeros(0, dtype=np.int64), np.zeros((0, 3)))
+    assert layers.additive_layer(nothing, None, chain, eye_joints, joints=10) is None
+    assert layers.additive_layer(None, None, chain, eye_joints, joints=10) is None
+
+
+def test_row_sums_add_up_each_rows_items_and_leave_out_rows_at_rest():
+    rows = np.array([2, 7, 9])
+    owner = np.array([0, 1, 1, 2])  # row 7 has two items, which cancel out
+    values = np.array([[1.0, 0.0], [3.0, 1.0], [-3.0, -1.0], [0.0, 2.0]])
+    moving, sums = layers.row_sums(rows, owner, values)
+    assert moving.tolist() == [2, 9]
+    assert sums.tolist() == [[1.0, 0.0], [0.0, 2.0]]
+
+
+def test_head_movements_give_the_rows_they_turn_and_their_summed_angles():
+    heads = HeadMovements()
+    assert heads.angles(0.0) is None
+    heads.start(5, "NOD", 0.0, 1.0, 0.5, 1, 1.0)
+    heads.start(5, "SHAKE", 0.0, 1.0, 0.5, 1, 1.0)
+    heads.start(2, "TILT", 3.0, 4.0, 3.5, 1, 1.0)  # later: row 2 is at rest at t = 0.5
+    rows, angles = heads.angles(0.5)
+    assert rows.tolist() == [5]
+    code = np.array([layers.lexeme_code("NOD"), layers.lexeme_code("SHAKE")])
+    cycle = layers.cycle_seconds(1.0, 1)
+    begin = layers.window_start(0.0, 1.0, 0.5, cycle)
+    each = layers.head_angles(
+        0.5,
+        code,
+        np.full(2, begin),
+        np.full(2, cycle),
+        np.ones(2),
+        layers.amplitude_deg(code, np.ones(2)),
+        np.ones(2),
+    )
+    assert angles.tolist() == [(each[0] + each[1]).tolist()]
+    assert heads.angles(3.5)[0].tolist() == [2]
 
 
 def test_unknown_lexeme_is_named():

@@ -6,6 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from realizer import offline
@@ -99,6 +100,12 @@ def test_bad_scenes_are_named(scene, words):
 def test_bad_durations_are_named(seconds):
     with pytest.raises(WorldError, match="seconds"):
         offline.render(DEMO_SCENE, [], seconds)
+
+
+def test_numpy_numbers_are_durations_and_rates_as_the_world_takes_them():
+    # One number check for the render and the world: a numpy number is a number to both.
+    frames = offline.render({**DEMO_SCENE, "rate": np.int64(10)}, [], np.float32(0.5))
+    assert [f["tick"] for f in frames] == [1, 2, 3, 4, 5]
 
 
 def test_frames_stream_one_at_a_time():

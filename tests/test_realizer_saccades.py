@@ -70,6 +70,22 @@ def test_unknown_modes_are_named():
         saccades.Saccades().start(0, "DANCE", 0.0, 1.0, 1)
 
 
+def test_saccades_give_only_the_rows_whose_eyes_are_off_the_target():
+    runs = saccades.Saccades()
+    assert runs.offsets(0.0) is None
+    runs.start(4, "THINK", 0.0, 60.0, seed=3)
+    runs.start(1, "THINK", 100.0, 160.0, seed=3)  # not started yet: row 1 is on the target
+    times, goals = saccades.schedule("THINK", 0.0, 60.0, seed=3)
+    away = int(np.flatnonzero(np.linalg.norm(goals, axis=1) > 0)[0])
+    t = times[away] + 0.1  # the first look away, its saccade (at most 54 ms) over
+    assert t < times[away + 1]
+    rows, offsets = runs.offsets(t)
+    assert rows.tolist() == [4]
+    assert offsets == pytest.approx(goals[away][None, :])
+    rows, offsets = runs.offsets(0.0)  # on mutual gaze: no row at all
+    assert rows.shape == (0,) and offsets.shape == (0, 2)
+
+
 def _saccade(bid: str, start: float, end: float, mode: str = "TALK") -> Behaviour:
     return Behaviour(
         id=bid, kind="saccade", sync={"start": start, "end": end}, saccade=SaccadeSpec(mode=mode)

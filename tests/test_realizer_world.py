@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from lxml import etree
 from test_realizer_support import (
     BLUEBOX,
     active_controllers,
@@ -12,6 +13,7 @@ from test_realizer_support import (
     gaze,
     mid_eye,
     nod,
+    parse,
     run,
     syncs,
     world,
@@ -20,6 +22,7 @@ from test_realizer_support import (
 
 from bml.errors import BMLError
 from gaze import quat
+from gaze.skeleton import preset
 from realizer.world import World, WorldError
 
 # The engine computes in float32 (docs/gaze.md, "Precision"): agreement to this, in radians
@@ -308,6 +311,46 @@ def test_more_gazes_than_controllers_are_refused_with_a_warning():
     feedback = run(w, 1.0)
     warnings = [(p.type, p.id) for p in feedback if p.tag == "warningFeedback"]
     assert warnings == [("CANNOT_CREATE_BEHAVIOR", "b1:g3")]
+
+
+def _skeleton_without_back_and_chest() -> dict:
+    """The smartbody skeleton with its spine joints in no gaze key."""
+    obj = preset("smartbody").to_json()
+    del obj["keys"]["BACK"], obj["keys"]["CHEST"]
+    return obj
+
+
+def test_a_gaze_over_keys_the_skeleton_lacks_is_dropped_with_a_warning():
+    w = world()
+    w.add_character("Ann", _skeleton_without_back_and_chest(), position=(2.0, 0.0, 0.0))
+    gazes = block("b1", gaze("g1", 0.0, 2.0, low="BACK", high="CHEST"), nod("n1", 0.5, 1.5))
+    w.submit_block(gazes, "Ann")
+    first = w.tick()  # the block and the gaze start on this tick
+    [warning] = [etree.fromstring(f.xml.encode()) for f in first if f.kind == "warning"]
+    assert (warning.get("type"), warning.get("id")) == ("CANNOT_CREATE_BEHAVIOR", "b1:g1")
+    assert "gaze g1 asks for the keys BACK, CHEST" in warning.text
+    assert "Ann's skeleton has no joints for them; it has joints for NECK, HEAD, EYES" in (
+        warning.text
+    )
+    assert active_controllers(w, "Ann") == 0
+    feedback = parse(first, w.tick_index) + run(w, 2.5)
+    assert syncs(feedback, "b1:g1") == []
+    assert syncs(feedback, "b1:n1")[0][0] == "start"  # the rest of the block runs
+    assert [(p.id, p.status) for p in feedback if p.tag == "blockProgress"] == [
+        ("b1:start", None),
+        ("b1:end", "complete"),
+    ]
+
+
+def test_a_range_a_skeleton_holds_in_part_runs_without_a_warning():
+    w = world()
+    w.add_character("Ann", _skeleton_without_back_and_chest(), position=(2.0, 0.0, 0.0))
+    w.submit_block(block("b1", gaze("g1", 0.0, 2.0, low="BACK", high="NECK")), "Ann")
+    w.submit_block(block("b1", gaze("g1", 0.0, 2.0, low="BACK", high="CHEST")), "Brad")
+    feedback = run(w, 1.0)
+    assert [p for p in feedback if p.tag == "warningFeedback"] == []
+    assert active_controllers(w, "Ann") == 1 and active_controllers(w, "Brad") == 1
+    assert [s for s, _ in syncs(feedback, "b1:g1")].count("start") == 2
 
 
 def test_removing_a_character_ends_its_blocks_and_freezes_gazes_at_it():
