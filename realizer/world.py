@@ -136,9 +136,10 @@ class World:
     def remove_character(self, name: str) -> list[Feedback]:
         """Remove a character; its blocks end (interrupted) and gazes at it keep the last point."""
         char = self._character(name)
-        out = self._drop_submitted(name)
-        for run in list(char.blocks):
-            self._director.interrupt(char, run, self.tick_index, out, fade=False)
+        submitted = [r for r in self._submitted if r.character == name]
+        self._submitted = [r for r in self._submitted if r.character != name]
+        out: list[Feedback] = []
+        self._end_blocks(char, submitted, out, fade=False)
         del self._chars[name]
         del self._by_row[(char.group.source, char.row)]
         self._order_cache = None
@@ -300,21 +301,30 @@ class World:
         return out
 
     def shutdown(self) -> list[Feedback]:
-        """End (interrupted) everything pending or running; the end feedback."""
-        out = self._drop_submitted(None)
+        """End (interrupted) everything pending or running; the end feedback, character by
+        character in creation order, each one's blocks in the order they were planned."""
+        submitted: dict[str, list[BlockRun]] = {}
+        for r in self._submitted:
+            submitted.setdefault(r.character, []).append(r)
+        self._submitted = []
+        out: list[Feedback] = []
         for char in self._chars.values():
-            for run in list(char.blocks):
-                self._director.interrupt(char, run, self.tick_index, out, fade=True)
+            self._end_blocks(char, submitted.get(char.name, []), out, fade=True)
         return out
 
-    def _drop_submitted(self, name: str | None) -> list[Feedback]:
-        """End (interrupted) the blocks submitted but not yet admitted, of `name` or of all."""
-        dropped: list[BlockRun] = []
-        kept: list[BlockRun] = []
-        for r in self._submitted:
-            (dropped if name is None or r.character == name else kept).append(r)
-        self._submitted = kept
-        return [fb.block_end(r.character, r.id, self.time, "interrupted") for r in dropped]
+    def _end_blocks(
+        self, char: Character, submitted: list[BlockRun], out: list[Feedback], *, fade: bool
+    ) -> None:
+        """End (interrupted) the blocks of `char`, admitted ones then `submitted` (its blocks
+        not admitted yet, taken out of the queue by the caller).
+
+        That is the order they were planned: a character's blocks are kept in admission order
+        (a running block before the APPEND blocks queued behind it) and the next tick would
+        admit the submitted ones after them, in their order. Their clients hear the ends so.
+        """
+        for run in list(char.blocks):
+            self._director.interrupt(char, run, self.tick_index, out, fade=fade)
+        out.extend(fb.block_end(r.character, r.id, self.time, "interrupted") for r in submitted)
 
     def snapshot(self) -> Snapshot:
         """The state after the last tick, for streaming."""

@@ -515,6 +515,7 @@ class RealizerServer:
                 return {"character": msg.name}
             case protocol.CharacterRemove():
                 self._route(world.remove_character(msg.name))
+                self._tell_removed(msg.name)
                 return {"character": msg.name}
             case protocol.CharacterMove():
                 world.move_character(
@@ -569,6 +570,21 @@ class RealizerServer:
         client.schema_sent = None
         client.send_json(protocol.ok(msg.id))
         return None
+
+    def _tell_removed(self, name: str) -> None:
+        """Tells the clients whose subscription names `name` that it was removed.
+
+        Otherwise a subscriber taking feedback only could not tell a removed character from an
+        idle one, nor any subscriber know that its subscription waits for the name to come back.
+        A `"*"` subscription names no character and follows whichever exist: it is not told.
+        """
+        message = json.dumps(
+            protocol.character_removed(name, round(self.world.time, 6)), separators=(",", ":")
+        )
+        for client in self.clients.values():
+            sub = client.subscription
+            if sub is not None and sub.characters is not None and name in sub.characters:
+                client.outbox.send(message)
 
     def _skeleton(self, character: str, coords_name: str) -> dict[str, Any]:
         data = self.world.skeleton(character).to_json()

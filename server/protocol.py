@@ -245,6 +245,13 @@ def error(request_id: Any, code: str, message: str) -> dict[str, Any]:
     return {"type": "error", "id": request_id, "code": code, "message": message}
 
 
+def character_removed(name: str, time: float) -> dict[str, Any]:
+    """To a client whose subscription names `name`: that character was removed at simulation
+    `time`. The subscription still names it (`subscribed`), so a character created later under
+    that name is streamed to the client as this one was."""
+    return {"type": "character.removed", "character": name, "subscribed": True, "time": time}
+
+
 def schema_document() -> dict[str, Any]:
     """The JSON Schema of every client message (a oneOf discriminated on "type")."""
     schema = _ADAPTER.json_schema()

@@ -1,8 +1,9 @@
 """`gaze-realizer watch --character Brad`: live feedback and joint angles of one character.
 
-Feedback is printed as it arrives; a few times a second one line shows, for the top joint of
-each gaze key, its local (pitch, heading, roll) in degrees (positive pitch looks down, positive
-heading turns toward the character's left, docs/conventions.md).
+Feedback is printed as it arrives, and a line when the character is removed (the watch goes
+on, for a character created later under that name); a few times a second one line shows, for
+the top joint of each gaze key, its local (pitch, heading, roll) in degrees (positive pitch
+looks down, positive heading turns toward the character's left, docs/conventions.md).
 """
 
 from __future__ import annotations
@@ -93,6 +94,12 @@ async def watch(
                 shown = key_joints(msg)
             elif kind == "feedback":
                 print(f"t={msg.get('time', 0):8.3f}  {msg['xml']}", file=out)
+            elif kind == "character.removed":
+                print(
+                    f"t={msg['time']:8.3f}  {character} was removed; watching for a character "
+                    "created under that name",
+                    file=out,
+                )
             elif kind == "frame" and loop.time() >= next_print:
                 state = msg["characters"].get(character)
                 if state is not None:

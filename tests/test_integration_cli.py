@@ -109,6 +109,24 @@ async def test_watch_prints_feedback_and_joint_angles(server: RealizerServer) ->
     assert len(angle_lines) >= 2 and "HEAD p=" in angle_lines[-1]
 
 
+async def test_watch_says_when_its_character_is_removed(server: RealizerServer) -> None:
+    peer = await Peer.connect(url_of(server))
+    await peer.ok(type="character.create", name="Watched", position=[-3.0, 0.0, 0.0])
+    out = io.StringIO()
+    watcher = asyncio.create_task(watch(url_of(server), "Watched", seconds=1.0, out=out))
+    async with asyncio.timeout(PATIENCE):
+        while not any(  # noqa: ASYNC110 - polls the server until the watcher has subscribed
+            c.subscription is not None and c.subscription.characters == {"Watched"}
+            for c in server.clients.values()
+        ):
+            await asyncio.sleep(0.01)
+    await peer.ok(type="character.remove", name="Watched")
+    assert await watcher == 0
+    await peer.close()
+    [line] = [line for line in out.getvalue().splitlines() if "removed" in line]
+    assert line.endswith("Watched was removed; watching for a character created under that name")
+
+
 async def test_sigterm_ends_running_blocks_then_the_process_exits() -> None:
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     proc = await asyncio.create_subprocess_exec(

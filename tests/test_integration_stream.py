@@ -229,3 +229,49 @@ async def test_subscribed_feedback_and_unsubscribe(server: RealizerServer) -> No
     assert [m for m in watcher.messages[count:] if m.get("type") == "feedback"] == []
     await watcher.close()
     await driver.close()
+
+
+async def test_a_subscriber_is_told_when_a_character_it_names_is_removed_and_comes_back(
+    server: RealizerServer,
+) -> None:
+    driver = await Peer.connect(url_of(server))
+    named = await Peer.connect(url_of(server))
+    quiet = await Peer.connect(url_of(server))  # names it but takes neither frames nor feedback
+    everyone = await Peer.connect(url_of(server))
+    await driver.ok(type="character.create", name="Leaving", position=[3, 0, 0])
+    await named.ok(type="subscribe", characters=["Leaving", "Brad"], frames="json")
+    await quiet.ok(type="subscribe", characters=["Leaving"], frames="none", feedback=False)
+    await everyone.ok(type="subscribe", frames="none")
+    bml = '<bml id="{}"><gaze id="g" target="bluebox" start="0" end="600"/></bml>'
+    await driver.ok(type="bml", character="Leaving", bml=bml.format("long"))
+    await named.wait(lambda m: m.get("kind") == "block_start" and m["block"] == "long")
+    await named.wait_frame(lambda f: "Leaving" in f["characters"])
+    await driver.ok(type="character.remove", name="Leaving")
+
+    def removal(m: dict[str, Any]) -> bool:
+        return m.get("type") == "character.removed"
+
+    told = await named.wait(removal)
+    assert told == {**told, "type": "character.removed", "character": "Leaving", "subscribed": True}
+    assert sorted(told) == ["character", "subscribed", "time", "type"]
+    end = await named.block_ended("Leaving", "long")
+    assert end.message["status"] == "interrupted" and end.message["time"] == told["time"]
+    assert named.messages.index(end.message) < named.messages.index(told)  # the ends first
+    assert await quiet.wait(removal) == told
+    assert [m for m in quiet.messages if m.get("type") == "feedback"] == []
+    frame = await named.wait_frame(lambda f: "Leaving" not in f["characters"])
+    assert "Brad" in frame["characters"]
+    for peer in (driver, everyone):
+        await peer.ok(type="scene")  # anything sent before this reply has arrived
+        assert not any(removal(m) for m in peer.messages)
+    # The subscription kept the name, as the message says: a new Leaving is followed.
+    await driver.ok(type="character.create", name="Leaving", position=[3, 0, 0])
+    await driver.ok(type="bml", character="Leaving", bml=bml.format("again"))
+    await named.wait(lambda m: m.get("kind") == "block_start" and m["block"] == "again")
+    await named.wait_frame(lambda f: "Leaving" in f["characters"])
+    start = len(named.messages)
+    await driver.ok(type="character.remove", name="Leaving")
+    again = await named.wait(removal, start)
+    assert again["character"] == "Leaving" and again["time"] > told["time"]
+    for peer in (driver, named, quiet, everyone):
+        await peer.close()

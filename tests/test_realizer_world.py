@@ -324,20 +324,49 @@ def test_removing_a_character_ends_its_blocks_and_freezes_gazes_at_it():
     assert w.snapshot().characters == ("Brad",)
 
 
-def test_shutdown_ends_running_and_pending_blocks():
-    w = world()
+def _planned_blocks(w: World) -> None:
+    """Per character a running block, APPEND blocks queued behind it (one admitted, one only
+    submitted) and a block of Rachel's submitted between Brad's: the order they were planned is
+    b1 b2 b3 for Brad, r1 r2 for Rachel."""
     w.submit_block(block("b1", gaze("g1", 0.0, 10.0)), "Brad")
+    w.submit_block(block("r1", gaze("g1", 0.0, 10.0)), "Rachel")
     run(w, 0.5)
     w.submit_block(block("b2", gaze("g2", 0.0, 1.0), composition="APPEND"), "Brad")
-    w.submit_block(block("b3", gaze("g3", 0.0, 1.0)), "Rachel")
+    run(w, 0.1)
+    w.submit_block(block("r2", gaze("g2", 0.0, 1.0), composition="APPEND"), "Rachel")
+    w.submit_block(block("b3", gaze("g3", 0.0, 1.0), composition="APPEND"), "Brad")
+
+
+def test_shutdown_ends_every_block_in_the_order_it_was_planned():
+    w = world()
+    _planned_blocks(w)
     ended = w.shutdown()
-    assert sorted((f.block_id, f.status) for f in ended) == [
+    assert [(f.kind, f.character, f.block_id, f.status) for f in ended] == [
+        ("block_end", "Brad", "b1", "interrupted"),
+        ("block_end", "Brad", "b2", "interrupted"),
+        ("block_end", "Brad", "b3", "interrupted"),
+        ("block_end", "Rachel", "r1", "interrupted"),
+        ("block_end", "Rachel", "r2", "interrupted"),
+    ]
+    assert [p for p in run(w, 1.0) if p.tag != "syncPointProgress"] == []
+
+
+def test_removing_a_character_ends_its_blocks_in_the_order_they_were_planned():
+    w = world()
+    _planned_blocks(w)
+    ended = w.remove_character("Brad")
+    assert [(f.block_id, f.status) for f in ended] == [
         ("b1", "interrupted"),
         ("b2", "interrupted"),
         ("b3", "interrupted"),
     ]
-    assert all(f.kind == "block_end" for f in ended)
-    assert [p for p in run(w, 1.0) if p.tag != "syncPointProgress"] == []
+    # Rachel's blocks run on as planned.
+    later = run(w, 11.0)
+    assert [(p.id, p.status) for p in later if p.tag == "blockProgress"] == [
+        ("r1:end", "complete"),
+        ("r2:start", None),
+        ("r2:end", "complete"),
+    ]
 
 
 def test_characters_sharing_a_skeleton_share_one_rig():

@@ -189,6 +189,42 @@ async def test_a_block_submitted_while_shutting_down_ends_interrupted(style: str
         assert sink.sent == ["vrAgentBML Brad late end interrupted"]
 
 
+APPENDED = (
+    '<bml id="{id}" composition="APPEND"><gaze id="g" target="bluebox" start="0" end="1"/></bml>'
+)
+
+
+async def test_shutdown_ends_blocks_in_the_order_they_were_planned() -> None:
+    server = RealizerServer(ServerConfig(port=0))
+    client, sink = _client(server, 1)
+    vh, vh_sink = _client(server, 2)
+    watcher, watched = _client(server, 3)
+    _say(server, watcher, type="subscribe", frames="none")
+    for name in ("Brad", "Rachel"):
+        _say(server, client, type="bml", character=name, bml=GAZE.format(id=f"{name}1", end=9))
+    server.handle_text(vh, "vrSpeak Brad user vh1 " + GAZE.format(id="vh1", end=9))
+    server.tick()
+    # Queued behind the running blocks, submitted since the last tick (not admitted yet).
+    for name in ("Brad", "Rachel"):
+        _say(server, client, type="bml", character=name, bml=APPENDED.format(id=f"{name}2"))
+    server.handle_text(vh, "vrSpeak Brad user vh2 " + APPENDED.format(id="vh2"))
+    await server.stop()
+    planned = ["Brad1", "vh1", "Brad2", "vh2", "Rachel1", "Rachel2"]
+
+    def ends(box: Sink) -> list[tuple[str, str, str]]:
+        fb = _json(box, "feedback")
+        return [(f["character"], f["block"], f["status"]) for f in fb if f["kind"] == "block_end"]
+
+    want = [("Rachel" if b.startswith("Rachel") else "Brad", b, "interrupted") for b in planned]
+    assert ends(watched) == want
+    assert ends(sink) == [w for w in want if not w[1].startswith("vh")]
+    assert vh_sink.sent == [
+        "vrAgentBML Brad vh1 start",
+        "vrAgentBML Brad vh1 end interrupted",
+        "vrAgentBML Brad vh2 end interrupted",
+    ]
+
+
 # ---------------------------------------------------------------- bad input
 
 
