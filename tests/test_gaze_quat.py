@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.spatial.transform import Rotation
@@ -79,6 +79,8 @@ def test_slerp_matches_scipy(a: np.ndarray, b: np.ndarray, t: float) -> None:
     from scipy.spatial.transform import Slerp
 
     a, b = quat.normalize(a), quat.normalize(b)
+    # Half a turn apart (a dot product of 0) two arcs are equally short and either is right.
+    assume(abs(np.dot(a, b)) > 1e-6)
     if np.dot(a, b) < 0:
         b = -b
     expected = Slerp([0, 1], Rotation.from_quat([a, b]))([t]).as_quat()[0]
