@@ -130,6 +130,7 @@ def test_between_opposite_turns_about_vertical() -> None:
 @given(unit, unit, st.floats(0, 1))
 def test_fast_slerp_is_close_to_slerp(a: np.ndarray, b: np.ndarray, t: float) -> None:
     a, b = quat.normalize(a), quat.normalize(b)
+    assume(abs(np.dot(a, b)) > 1e-6)  # half a turn apart either arc is right (as above)
     exact = quat.slerp(a, b, t)
     assert quat.angle_between(quat.fast_slerp(a, b, np.float64(t)), exact) < 2e-3
     b_pos = np.where(b[3] < 0, -b, b)
