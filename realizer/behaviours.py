@@ -38,7 +38,8 @@ class Behaviours:
     """Behaviour actions on characters' slots and head movements.
 
     `resolve` turns a bml TargetSpec into a target tuple or (None, problem); deferred releases
-    go on `events` as ("release_slot", (character, slot)) and ("release_head", (character, id)).
+    go on `events` as ("release_slot", (character, slot)), ("release_head", (character, id))
+    and ("release_saccade", (character, id)).
     """
 
     def __init__(
@@ -106,9 +107,18 @@ class Behaviours:
 
     def interrupt(self, char: Character, brun: BehaviourRun, tick: int, fade: bool) -> None:
         """End a running behaviour early, fading its motion out (or at once, `fade` False);
-        saccades stop at once (the eyes go back to the target in one saccade's time or less)."""
+        eyes looking away in a saccade behaviour come back to the target in one saccade."""
         if brun.saccade is not None:
-            char.saccades.remove(brun.saccade)
+            if fade:
+                back = char.saccades.interrupt(brun.saccade, tick / self._rate)
+                self._events.push(
+                    tick + math.ceil(back * self._rate),
+                    RANK_RELEASE,
+                    "release_saccade",
+                    (char, brun.saccade),
+                )
+            else:
+                char.saccades.remove(brun.saccade)
             brun.saccade = None
         if brun.head is not None:
             if fade:
@@ -146,6 +156,8 @@ class Behaviours:
             return
         if kind == "release_head":
             char.heads.remove(item)
+        elif kind == "release_saccade":
+            char.saccades.remove(item)
         elif char.slots.get(item.layer) is item:
             stop_slot(char, item)
 

@@ -120,7 +120,8 @@ class Saccades:
     _SPAN = 1e7
 
     def __init__(self) -> None:
-        self._runs: dict[int, tuple[int, np.ndarray, np.ndarray]] = {}
+        # run id -> (row, move start times (K,), move origins (K, 2), move goals (K, 2))
+        self._runs: dict[int, tuple[int, np.ndarray, np.ndarray, np.ndarray]] = {}
         self._ids = itertools.count()
         self._flat: tuple[np.ndarray, ...] | None = None
 
@@ -129,11 +130,37 @@ class Saccades:
         name = (mode or "LISTEN").upper()
         if name not in MODES:
             raise ValueError(f"unknown saccade mode {mode!r}; expected one of {MODES}")
-        times, targets = schedule(name, start, end, seed)
+        times, goals = schedule(name, start, end, seed)
+        # Each move starts from the previous one's goal (the first from mutual gaze).
+        origins = np.zeros_like(goals)
+        origins[1:] = goals[:-1]
         run_id = next(self._ids)
-        self._runs[run_id] = (row, times, targets)
+        self._runs[run_id] = (row, times, origins, goals)
         self._flat = None
         return run_id
+
+    def interrupt(self, run_id: int, t: float) -> float:
+        """Cut a behaviour short at time `t`: the eyes come back to mutual gaze from where they
+        are, in one saccade, instead of jumping there. Returns the seconds until they land
+        (0 when they are there already, and the behaviour is gone); `remove` it after that."""
+        rec = self._runs.get(run_id)
+        k = -1 if rec is None else int(np.searchsorted(rec[1], t, side="right")) - 1
+        if rec is None or k < 0:
+            self.remove(run_id)
+            return 0.0
+        row, times, origins, goals = rec
+        here = _position(origins[k], goals[k], t - times[k])
+        if not np.any(here):
+            self.remove(run_id)
+            return 0.0
+        self._runs[run_id] = (
+            row,
+            np.append(times[: k + 1], t),
+            np.vstack((origins[: k + 1], here)),
+            np.vstack((goals[: k + 1], np.zeros(2))),
+        )
+        self._flat = None
+        return float(saccade_seconds(np.linalg.norm(here)))
 
     def remove(self, run_id: int) -> None:
         self._runs.pop(run_id, None)
@@ -155,8 +182,7 @@ class Saccades:
         query = np.arange(n) * self._SPAN + (t - times[first])
         k = np.searchsorted(keys, query, side="right") - 1
         k = np.maximum(k, first)
-        progress = minimum_jerk((t - times[k]) / duration[k])[:, None]
-        per_run = origin[k] + (goal[k] - origin[k]) * progress
+        per_run = _position(origin[k], goal[k], t - times[k], duration[k])
         return layers.row_sums(rows, row_of_run, per_run)
 
     def _flatten(self) -> tuple[np.ndarray, ...]:
@@ -165,15 +191,29 @@ class Saccades:
             np.array([r[0] for r in runs], dtype=np.int64), return_inverse=True
         )
         times = np.concatenate([r[1] for r in runs])
-        goal = np.concatenate([r[2] for r in runs])
+        origin = np.concatenate([r[2] for r in runs])
+        goal = np.concatenate([r[3] for r in runs])
         counts = np.array([len(r[1]) for r in runs])
         first = np.concatenate(([0], np.cumsum(counts)[:-1]))
         owner = np.repeat(np.arange(len(runs)), counts)
-        # Where each move starts from: the previous move's goal (mutual gaze for the first).
-        origin = np.zeros_like(goal)
-        origin[1:] = goal[:-1]
-        origin[first] = 0.0
-        amplitude = np.linalg.norm(goal - origin, axis=-1)
-        duration = saccade_seconds(amplitude)
+        duration = _durations(origin, goal)
         keys = owner * self._SPAN + (times - times[first][owner])
         return keys, times, origin, goal, duration, first, rows, row_of_run
+
+
+def _durations(origin: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """Main-sequence durations (s) `(...)` of the moves from `origin` to `goal` `(..., 2)`."""
+    return saccade_seconds(np.linalg.norm(goal - origin, axis=-1))
+
+
+def _position(
+    origin: np.ndarray,
+    goal: np.ndarray,
+    elapsed: np.ndarray | float,
+    duration: np.ndarray | None = None,
+) -> np.ndarray:
+    """Eye offsets `(..., 2)` of moves from `origin` to `goal` `(..., 2)` after `elapsed` s."""
+    if duration is None:
+        duration = _durations(origin, goal)
+    progress = minimum_jerk(np.asarray(elapsed) / duration)[..., None]
+    return origin + (goal - origin) * progress

@@ -127,3 +127,25 @@ def test_saccades_are_deterministic_across_worlds():
     first = trace()
     assert np.array_equal(first, trace())
     assert np.ptp(first[:, -1], axis=0).max() > 0.01  # the eyes did move
+
+
+def test_an_interrupted_look_away_comes_back_in_one_saccade_not_one_frame():
+    w = world(rate=120.0)
+    w.submit_block(block("b1", gaze("g1", 0.0, 30.0), _saccade("eyes", 1.0, 7.0, "THINK")), "Brad")
+    run(w, 1.0)
+    errors = [0.0]
+    while not (errors[-1] > 3.0 and abs(errors[-1] - errors[-2]) < 1e-3):  # looking away, still
+        w.tick()
+        errors.append(float(eye_errors(w, "Brad", BLUEBOX).max()))
+        assert w.time < 7.0, "no look away drawn"
+    away = errors[-1]
+    w.submit_block(block("b2", gaze("g2", 0.0, 30.0), composition="REPLACE"), "Brad")
+    back = _errors_over(w, 0.2)
+    # A saccade of this size lasts 25 ms + 2.4 ms/deg: several ticks at 120 Hz, each one
+    # closer to the target than the last, where the eyes used to jump back in one tick.
+    lasts = float(saccades.saccade_seconds(np.array(away))) * w.rate
+    moving = back[back > 1.0]
+    assert len(moving) >= int(lasts) - 1 >= 3, (away, back[:10])
+    assert np.all(np.diff(back[: len(moving) + 1]) < 0.0)
+    assert back[-1] < 1.0
+    assert w._chars["Brad"].saccades.offsets(w.time) is None  # released once it landed
