@@ -272,7 +272,7 @@ class RealizerServer:
                     "kind": fb.kind,
                     "block": fb.block_id,
                     "status": fb.status,
-                    "time": round(self.world.time, 6),
+                    "time": self._time(),
                     "xml": fb.xml,
                 },
                 separators=(",", ":"),
@@ -365,7 +365,7 @@ class RealizerServer:
             "status": "ok",
             "protocol": protocol.PROTOCOL_VERSION,
             "tick": self.world.tick_index,
-            "time": round(self.world.time, 6),
+            "time": self._time(),
             "rate": self.config.rate,
             "characters": len(self.world.characters),
             "pawns": len(self.world.pawns),
@@ -513,10 +513,11 @@ class RealizerServer:
                     _position_in(msg.coords, msg.position),
                     _quat_in(msg.coords, msg.rotation),
                 )
+                self._tell_named(msg.name, protocol.character_created(msg.name, self._time()))
                 return {"character": msg.name}
             case protocol.CharacterRemove():
                 self._route(world.remove_character(msg.name))
-                self._tell_removed(msg.name)
+                self._tell_named(msg.name, protocol.character_removed(msg.name, self._time()))
                 return {"character": msg.name}
             case protocol.CharacterMove():
                 world.move_character(
@@ -572,20 +573,24 @@ class RealizerServer:
         client.send_json(protocol.ok(msg.id))
         return None
 
-    def _tell_removed(self, name: str) -> None:
-        """Tells the clients whose subscription names `name` that it was removed.
+    def _tell_named(self, name: str, change: dict[str, Any]) -> None:
+        """Sends `change` (`character.created` or `character.removed`) to the clients whose
+        subscription names the character `name`.
 
         Otherwise a subscriber taking feedback only could not tell a removed character from an
-        idle one, nor any subscriber know that its subscription waits for the name to come back.
-        A `"*"` subscription names no character and follows whichever exist: it is not told.
+        idle one, nor any subscriber know that its subscription waits for the name to come back,
+        or that it came. A `"*"` subscription names no character and follows whichever exist:
+        it is not told.
         """
-        message = json.dumps(
-            protocol.character_removed(name, round(self.world.time, 6)), separators=(",", ":")
-        )
+        message = json.dumps(change, separators=(",", ":"))
         for client in self.clients.values():
             sub = client.subscription
             if sub is not None and sub.characters is not None and name in sub.characters:
                 client.outbox.send(message)
+
+    def _time(self) -> float:
+        """Simulation time as messages carry it (rounded as feedback is)."""
+        return round(self.world.time, 6)
 
     def _skeleton(self, character: str, coords_name: str) -> dict[str, Any]:
         data = self.world.skeleton(character).to_json()

@@ -245,6 +245,12 @@ def error(request_id: Any, code: str, message: str) -> dict[str, Any]:
     return {"type": "error", "id": request_id, "code": code, "message": message}
 
 
+def character_created(name: str, time: float) -> dict[str, Any]:
+    """To a client whose subscription names `name`: a character of that name was created at
+    simulation `time` and is followed from now on."""
+    return {"type": "character.created", "character": name, "time": time}
+
+
 def character_removed(name: str, time: float) -> dict[str, Any]:
     """To a client whose subscription names `name`: that character was removed at simulation
     `time`. The subscription still names it (`subscribed`), so a character created later under

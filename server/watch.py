@@ -1,9 +1,10 @@
 """`gaze-realizer watch --character Brad`: live feedback and joint angles of one character.
 
 Feedback is printed as it arrives, and a line when the character is removed (the watch goes
-on, for a character created later under that name); a few times a second one line shows, for
-the top joint of each gaze key, its local (pitch, heading, roll) in degrees (positive pitch
-looks down, positive heading turns toward the character's left, docs/conventions.md).
+on, for a character created later under that name) or created again; a few times a second
+one line shows, for the top joint of each gaze key, its local (pitch, heading, roll) in
+degrees (positive pitch looks down, positive heading turns toward the character's left,
+docs/conventions.md).
 """
 
 from __future__ import annotations
@@ -100,6 +101,10 @@ async def watch(
                     "created under that name",
                     file=out,
                 )
+            elif kind == "character.created":
+                print(f"t={msg['time']:8.3f}  {character} was created", file=out)
+                # It may have another skeleton than the one removed.
+                await ws.send(json.dumps({"type": "skeleton", "character": character}))
             elif kind == "frame" and loop.time() >= next_print:
                 state = msg["characters"].get(character)
                 if state is not None:

@@ -121,10 +121,19 @@ async def test_watch_says_when_its_character_is_removed(server: RealizerServer) 
         ):
             await asyncio.sleep(0.01)
     await peer.ok(type="character.remove", name="Watched")
+    # Back with another skeleton: the angle lines must follow the new one's key joints.
+    await peer.ok(type="character.create", name="Watched", skeleton="humanoid")
     assert await watcher == 0
     await peer.close()
-    [line] = [line for line in out.getvalue().splitlines() if "removed" in line]
-    assert line.endswith("Watched was removed; watching for a character created under that name")
+    lines = out.getvalue().splitlines()
+    [removed] = [k for k, line in enumerate(lines) if "removed" in line]
+    assert lines[removed].endswith(
+        "Watched was removed; watching for a character created under that name"
+    )
+    [created] = [k for k, line in enumerate(lines) if line.endswith("Watched was created")]
+    assert removed < created
+    # The old skeleton's joint names are not in the new frames: no angles without the refresh.
+    assert any("EYES p=" in line and "HEAD p=" in line for line in lines[created:]), lines
 
 
 async def test_sigterm_ends_running_blocks_then_the_process_exits() -> None:

@@ -266,6 +266,9 @@ async def test_a_subscriber_is_told_when_a_character_it_names_is_removed_and_com
         assert not any(removal(m) for m in peer.messages)
     # The subscription kept the name, as the message says: a new Leaving is followed.
     await driver.ok(type="character.create", name="Leaving", position=[3, 0, 0])
+    came = await named.wait(lambda m: m.get("type") == "character.created")
+    assert came == {"type": "character.created", "character": "Leaving", "time": came["time"]}
+    assert came["time"] >= told["time"] and await quiet.wait(lambda m: m == came) == came
     await driver.ok(type="bml", character="Leaving", bml=bml.format("again"))
     await named.wait(lambda m: m.get("kind") == "block_start" and m["block"] == "again")
     await named.wait_frame(lambda f: "Leaving" in f["characters"])
@@ -273,5 +276,9 @@ async def test_a_subscriber_is_told_when_a_character_it_names_is_removed_and_com
     await driver.ok(type="character.remove", name="Leaving")
     again = await named.wait(removal, start)
     assert again["character"] == "Leaving" and again["time"] > told["time"]
+    for peer in (driver, everyone):  # neither names the character: told of neither change
+        await peer.ok(type="scene")
+        changes = ("character.created", "character.removed")
+        assert not any(m.get("type") in changes for m in peer.messages)
     for peer in (driver, named, quiet, everyone):
         await peer.close()
