@@ -49,9 +49,10 @@ DTYPE = np.float32
 UNIT_TOLERANCE = 1e-6
 
 # A tick is split over worker threads only with at least this many active slots per worker:
-# numpy releases the GIL inside its loops, but on smaller arrays the threads would mostly
-# queue for it (measured: 1000 characters in two threads took twice as long as in one).
-CHUNK_SLOTS = 3000
+# numpy releases the GIL inside its loops, but on smaller arrays the threads mostly queue for
+# it (measured with two threads against one: 1,000 characters 2x slower, 10,000 8 % slower,
+# 20,000 15 % faster).
+CHUNK_SLOTS = 7000
 
 Z_AXIS = np.array([0.0, 0.0, 1.0])
 
