@@ -111,24 +111,14 @@ class Behaviours:
         if brun.saccade is not None:
             if fade:
                 back = char.saccades.interrupt(brun.saccade, tick / self._rate)
-                self._events.push(
-                    tick + math.ceil(back * self._rate),
-                    RANK_RELEASE,
-                    "release_saccade",
-                    (char, brun.saccade),
-                )
+                self._release_after(tick, back, "release_saccade", (char, brun.saccade))
             else:
                 char.saccades.remove(brun.saccade)
             brun.saccade = None
         if brun.head is not None:
             if fade:
                 char.heads.interrupt(brun.head, tick / self._rate)
-                self._events.push(
-                    tick + math.ceil(HEAD_FADE_S * self._rate),
-                    RANK_RELEASE,
-                    "release_head",
-                    (char, brun.head),
-                )
+                self._release_after(tick, HEAD_FADE_S, "release_head", (char, brun.head))
             else:
                 char.heads.remove(brun.head)
             brun.head = None
@@ -142,12 +132,11 @@ class Behaviours:
         if slot.handle:
             char.handles.pop(slot.handle, None)
         char.group.rig.fade(char.row, slot.layer, to=0.0, seconds=GAZE_INTERRUPT_FADE_S)
-        self._events.push(
-            tick + math.ceil(GAZE_INTERRUPT_FADE_S * self._rate),
-            RANK_RELEASE,
-            "release_slot",
-            (char, slot),
-        )
+        self._release_after(tick, GAZE_INTERRUPT_FADE_S, "release_slot", (char, slot))
+
+    def _release_after(self, tick: int, seconds: float, kind: str, payload: tuple) -> None:
+        """Queue the release `kind` of `payload` for the first tick `seconds` after `tick`."""
+        self._events.push(tick + math.ceil(seconds * self._rate), RANK_RELEASE, kind, payload)
 
     def release(self, kind: str, payload: tuple, alive: Callable[[Character], bool]) -> None:
         """A deferred release falling due; `alive` says whether the character still exists."""
