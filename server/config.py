@@ -34,6 +34,18 @@ class ServerConfig:
     latency_stats: bool = False  # stamp BML arrival and frame sends for GET /healthz
 
 
+# (option, lowest, highest, why the bound): checked before the server starts.
+INTEGER_RANGES: tuple[tuple[str, int, int, str], ...] = (
+    ("port", 0, 65535, ""),
+    # Binary frames number their character records in 16 bits (docs/protocol.md).
+    ("max_characters", 1, 65535, " (binary frames number characters in 16 bits)"),
+    ("max_controllers", 1, 2**31 - 1, ""),
+    ("max_clients", 1, 2**31 - 1, ""),
+    ("max_message_bytes", 1, 2**62, ""),
+    ("max_bml_bytes", 1, 2**62, ""),
+)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of `gaze-realizer serve`; their defaults are ServerConfig's."""
     d = ServerConfig()
@@ -106,6 +118,12 @@ def config_from_args(args: argparse.Namespace) -> ServerConfig:
         value = getattr(args, name)
         if not (math.isfinite(value) and value > 0):
             raise ValueError(f"--{name.replace('_', '-')} must be a positive number, got {value}")
+    for name, low, high, why in INTEGER_RANGES:
+        value = getattr(args, name)
+        if not low <= value <= high:
+            raise ValueError(
+                f"--{name.replace('_', '-')} must be an integer in {low}..{high}{why}, got {value}"
+            )
     return ServerConfig(
         host=args.host,
         port=args.port,

@@ -63,6 +63,26 @@ def test_non_positive_rates_are_refused(flag: str, caplog: pytest.LogCaptureFixt
     assert f"{flag} must be a positive number" in caplog.text
 
 
+@pytest.mark.parametrize(
+    ("flag", "value", "expected"),
+    [
+        ("--port", "70000", "--port must be an integer in 0..65535, got 70000"),
+        ("--max-characters", "0", "--max-characters must be an integer in 1..65535 ("),
+        ("--max-characters", "70000", "(binary frames number characters in 16 bits), got 70000"),
+        ("--max-controllers", "0", "--max-controllers must be an integer in 1..2147483647, got 0"),
+        ("--max-clients", "0", "--max-clients must be an integer in 1..2147483647, got 0"),
+        ("--max-message-bytes", "0", "--max-message-bytes must be an integer in 1..4611"),
+        ("--max-bml-bytes", "-5", "--max-bml-bytes must be an integer in 1..4611"),
+    ],
+)
+def test_limits_out_of_range_are_refused_before_serving(
+    flag: str, value: str, expected: str, caplog: pytest.LogCaptureFixture
+) -> None:
+    # Before: a traceback (0 characters, port 70000) or a server that could serve nobody.
+    assert app.run(_args(flag, value, "--no-demo")) == 2
+    assert expected in caplog.text
+
+
 def test_a_port_in_use_is_a_clear_failure(caplog: pytest.LogCaptureFixture) -> None:
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))
