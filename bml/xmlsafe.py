@@ -124,6 +124,14 @@ def load(text: str) -> etree._Element:
             PARSING_FAILURE,
             f"expected one root element, found {len(children)}",
         )
+    # Unwrapped, the parser itself refuses text around the root; the wrapper would take it in.
+    outside = [root.text, *(c.tail for c in root)]
+    if any(part is not None and part.strip() for part in outside):
+        raise BMLError(
+            PARSING_FAILURE,
+            "not well-formed XML: text outside the root element; expected only the <bml> "
+            "element (and comments) in the document",
+        )
     return children[0]
 
 

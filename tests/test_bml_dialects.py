@@ -62,6 +62,24 @@ def test_undeclared_prefix_error_positions_are_not_shifted_by_the_wrapper() -> N
     assert info.value.column < 60
 
 
+@pytest.mark.parametrize("text", ["junk<bml", "</bml>junk"], ids=["before", "after"])
+def test_text_outside_the_root_is_refused_with_or_without_the_sbm_declaration(text: str) -> None:
+    # The parser wraps a document with an undeclared sbm: prefix in an element of its own,
+    # which would have taken in text around <bml> that a declared document is refused for.
+    gaze = '<gaze id="g" target="x" sbm:joint-range="EYES"/>'
+    before, after = ("junk", "") if text == "junk<bml" else ("", "junk")
+    for doc in (
+        f'{before}<bml id="b" {SBM}>{gaze}</bml>{after}',
+        f'{before}<bml id="b">{gaze}</bml>{after}',
+    ):
+        with pytest.raises(BMLError) as info:
+            parse_block(doc)
+        assert info.value.type == "PARSING_FAILURE"
+    assert "text outside the root element" in str(info.value)
+    comment = parse_block(f'<bml id="b">{gaze}</bml> <!-- a comment after it is fine -->\n')
+    assert comment.behaviours[0].gaze.low == "EYES"
+
+
 def test_sbm_text_in_speech_without_sbm_markup() -> None:
     block = parse_block('<bml id="b"><speech id="s"><text>say sbm: twice</text></speech></bml>')
     assert block.behaviours[0].speech.text == "say sbm: twice"
