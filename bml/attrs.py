@@ -22,8 +22,19 @@ class Attrs:
         self.what = what
         self.warn = warn
         self.values: dict[str, str] = {}
+        spelled: dict[str, str] = {}
         for qname, value in element.attrib.items():
-            self.values[attribute_name(qname)] = value
+            name = attribute_name(qname)
+            if name in self.values:  # e.g. target and bml:target, or two SmartBody namespaces
+                warn(
+                    PARSING_FAILURE,
+                    f"{what}: attribute {quote(name)} is given twice (as {quote(spelled[name])} "
+                    f"and {quote(qname)}); expected it once; using the first, "
+                    f"{quote(self.values[name])}",
+                )
+                continue
+            self.values[name] = value
+            spelled[name] = qname
         self.used: set[str] = set()
 
     def has(self, name: str) -> bool:

@@ -546,3 +546,14 @@ def test_a_speech_sound_ref_is_not_read_as_a_sync_point() -> None:
     )
     assert block.warnings == []
     assert block.behaviours[0].speech.marks == {"ref": pytest.approx(0.4)}
+
+
+def test_an_attribute_given_twice_under_two_namespaces_is_named_and_the_first_kept() -> None:
+    core = "http://www.bml-initiative.org/bml/bml-1.0"
+    block = parse_block(
+        f'<bml id="b" xmlns:bml="{core}"><gaze id="g" target="Rachel" bml:target="Brad"/></bml>'
+    )
+    assert block.behaviours[0].gaze.target.name == "Rachel"
+    [warning] = block.warnings
+    assert warning.type == "PARSING_FAILURE" and warning.id == "b:g"
+    assert "'target' is given twice" in warning.text and f"{{{core}}}target" in warning.text
