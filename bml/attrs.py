@@ -25,16 +25,19 @@ class Attrs:
         spelled: dict[str, str] = {}
         for qname, value in element.attrib.items():
             name = attribute_name(qname)
-            if name in self.values:  # e.g. target and bml:target, or two SmartBody namespaces
-                warn(
-                    PARSING_FAILURE,
-                    f"{what}: attribute {quote(name)} is given twice (as {quote(spelled[name])} "
-                    f"and {quote(qname)}); expected it once; using the first, "
-                    f"{quote(self.values[name])}",
-                )
+            if name not in self.values:
+                self.values[name], spelled[name] = value, qname
                 continue
-            self.values[name] = value
-            spelled[name] = qname
+            # Given twice (target and bml:target, or in two SmartBody namespaces): the spelling
+            # without a namespace wins, as `element.get` (which reads ids) sees it; else the first.
+            first = spelled[name]
+            if first.startswith("{") and not qname.startswith("{"):
+                self.values[name], spelled[name] = value, qname
+            warn(
+                PARSING_FAILURE,
+                f"{what}: attribute {quote(name)} is given twice (as {quote(first)} and "
+                f"{quote(qname)}); expected it once; using {quote(self.values[name])}",
+            )
         self.used: set[str] = set()
 
     def has(self, name: str) -> bool:

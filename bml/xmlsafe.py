@@ -126,7 +126,7 @@ def load(text: str) -> etree._Element:
         )
     # Unwrapped, the parser itself refuses text around the root; the wrapper would take it in.
     outside = [root.text, *(c.tail for c in root)]
-    if any(part is not None and part.strip() for part in outside):
+    if any(part is not None and part.strip(" \t\r\n") for part in outside):  # XML's spaces
         raise BMLError(
             PARSING_FAILURE,
             "not well-formed XML: text outside the root element; expected only the <bml> "

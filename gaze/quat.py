@@ -117,6 +117,8 @@ def mul(a: ArrayLike, b: ArrayLike, out: Array | None = None) -> Array:
     shape = a.shape if a.shape == b.shape else np.broadcast_shapes(a.shape, b.shape)
     if out is None:
         out = empty(shape[:-1], dtype=a.dtype)
+    elif out.dtype != a.dtype:  # the two forms would round differently
+        raise ValueError(f"out must be {a.dtype} like the inputs, got {out.dtype}")
     if math.prod(shape) >= 4 * WRITTEN_OUT_MIN:
         return _mul_written_out(a, b, out)
     terms = (a if a.shape == shape else np.broadcast_to(a, shape)).T[_H_INDEX]
@@ -135,21 +137,26 @@ def _mul_written_out(a: Array, b: Array, out: Array) -> Array:
     """
     ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
     bx, by, bz, bw = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    # Each sum starts from +0 as the gathered one's does: -0 terms then add up to +0 there too.
     o = np.multiply(aw, bx, out=out[..., 0])
+    o += 0.0
     o -= az * by
     o += ay * bz
     o += ax * bw
     o = np.multiply(az, bx, out=out[..., 1])
+    o += 0.0
     o += aw * by
     o -= ax * bz
     o += ay * bw
     o = np.multiply(ay, bx, out=out[..., 2])
     np.negative(o, out=o)
+    o += 0.0
     o += ax * by
     o += aw * bz
     o += az * bw
     o = np.multiply(ax, bx, out=out[..., 3])
     np.negative(o, out=o)
+    o += 0.0
     o -= ay * by
     o -= az * bz
     o += aw * bw

@@ -111,7 +111,8 @@ class Behaviours:
         if brun.saccade is not None:
             if fade:
                 back = char.saccades.interrupt(brun.saccade, tick / self._rate)
-                self._release_after(tick, back, "release_saccade", (char, brun.saccade))
+                if back > 0.0:  # else the eyes are on the target and the run is gone
+                    self._release_after(tick, back, "release_saccade", (char, brun.saccade))
             else:
                 char.saccades.remove(brun.saccade)
             brun.saccade = None

@@ -153,6 +153,10 @@ class Saccades:
         if not np.any(here):
             self.remove(run_id)
             return 0.0
+        if not np.any(goals[k]):  # on the way back already: that saccade ends as it would
+            self._runs[run_id] = (row, times[: k + 1], origins[: k + 1], goals[: k + 1])
+            self._flat = None
+            return max(0.0, float(times[k] + _durations(origins[k], goals[k]) - t))
         self._runs[run_id] = (
             row,
             np.append(times[: k + 1], t),

@@ -577,8 +577,13 @@ def is_number(value: object) -> bool:
 
 
 def is_finite_number(value: object) -> bool:
-    """A number (`is_number`) that is neither nan nor infinite."""
-    return is_number(value) and math.isfinite(value)
+    """A number (`is_number`) that is neither nan nor infinite (nor an int beyond float)."""
+    if not is_number(value):
+        return False
+    try:
+        return math.isfinite(value)
+    except OverflowError:  # an int such as 10**400
+        return False
 
 
 def _vector(value: object, n: int, what: str) -> np.ndarray:

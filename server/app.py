@@ -586,6 +586,10 @@ class RealizerServer:
         for client in self.clients.values():
             sub = client.subscription
             if sub is not None and sub.characters is not None and name in sub.characters:
+                # A frame waiting to go out still shows a removed character: after the
+                # notice it would bring it back.
+                if change["type"] == "character.removed":
+                    client.outbox.withdraw_frame()
                 client.outbox.send(message)
 
     def _time(self) -> float:
@@ -701,8 +705,10 @@ class RealizerServer:
         engine = self._nvbg_engine()
         try:
             if msg.xml.lstrip().startswith("vrExpress "):
-                speaker, _msg_id, bml = engine.vrexpress(msg.xml.strip())
-                character = msg.character or speaker
+                # Read as a vrExpress text frame is, so both give the same errors.
+                header = vhmsg.parse_header(msg.xml.strip())
+                bml = engine.expand_act(header.agent, header.addressee, header.msg_id, header.xml)
+                character = msg.character or header.agent
             else:
                 character = msg.character or self._only_character()
                 if character is None:
@@ -710,7 +716,7 @@ class RealizerServer:
                         "unknown_character", "nvbg: give 'character'", msg.id
                     )
                 bml = engine.expand(msg.xml, character)
-        except NVBGError as exc:
+        except (NVBGError, vhmsg.VHMessageError) as exc:
             raise protocol.ProtocolError("bad_nvbg", str(exc), msg.id) from None
         client.send_json({"type": "nvbg", "id": msg.id, "character": character, "bml": bml})
         if msg.run:

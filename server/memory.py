@@ -11,7 +11,7 @@ largest tick's working set, which it needs again 1/60 s later anyway.
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
+import os
 import platform
 
 # glibc <malloc.h> parameter numbers for mallopt().
@@ -26,18 +26,20 @@ TRIM_THRESHOLD_BYTES = 512 * 1024 * 1024
 
 def tune_allocator() -> bool:
     """Raise glibc's mmap and trim thresholds for this process; False (nothing changed) on
-    another C library (macOS, musl), where the allocator is left as it is."""
+    another C library (macOS, musl), where the allocator is left as it is, and when the user
+    set either threshold (glibc's MALLOC_MMAP_THRESHOLD_, MALLOC_TRIM_THRESHOLD_) already."""
     if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
         return False
-    name = ctypes.util.find_library("c")
-    if name is None:
+    if {"MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_"} & set(os.environ):
         return False
-    mallopt = getattr(ctypes.CDLL(name), "mallopt", None)
+    # The process's own symbols include the C library's (and no ldconfig run to find it).
+    mallopt = getattr(ctypes.CDLL(None), "mallopt", None)
     if mallopt is None:
         return False
     mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
     mallopt.restype = ctypes.c_int
-    # Setting the mmap threshold also turns off glibc's own adjustment of both thresholds.
+    # Setting the mmap threshold also turns off glibc's own adjustment of both thresholds. A
+    # 32-bit glibc refuses 32 MiB (its ceiling is 512 KiB): then nothing is changed.
     return bool(mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES)) and bool(
         mallopt(M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES)
     )

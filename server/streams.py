@@ -286,6 +286,13 @@ class Outbox:
         self._wake.set()
         self._idle.clear()
 
+    def withdraw_frame(self) -> None:
+        """Forgets the frame not yet sent, if any (counted as dropped): it shows a scene the
+        client is about to be told has changed."""
+        if self._frame is not None:
+            self._frame = None
+            self.frames_dropped += 1
+
     def check_stuck(self) -> None:
         """Drops the client if one send has been blocked too long."""
         if (

@@ -40,6 +40,10 @@ def key_joints(skeleton: dict[str, Any]) -> list[tuple[str, str]]:
     return shown
 
 
+# The id of the skeleton request sent when the character is created again.
+REFRESH = "refresh"
+
+
 def angles_line(time: float, joints: dict[str, list[float]], shown: list[tuple[str, str]]) -> str:
     """One status line: `t=1.234 EYES eyeball_left p=+1.0 h=-12.3 r=+0.0 | ...`."""
     parts = []
@@ -88,6 +92,8 @@ async def watch(
                 break
             msg = json.loads(raw)
             kind = msg.get("type")
+            if kind == "error" and msg.get("id") == REFRESH:
+                continue  # the character went again before its skeleton came: a notice follows
             if kind == "error":
                 print(f"error {msg['code']}: {msg['message']}", file=out)
                 return 1
@@ -104,7 +110,8 @@ async def watch(
             elif kind == "character.created":
                 print(f"t={msg['time']:8.3f}  {character} was created", file=out)
                 # It may have another skeleton than the one removed.
-                await ws.send(json.dumps({"type": "skeleton", "character": character}))
+                request = {"type": "skeleton", "id": REFRESH, "character": character}
+                await ws.send(json.dumps(request))
             elif kind == "frame" and loop.time() >= next_print:
                 state = msg["characters"].get(character)
                 if state is not None:

@@ -557,3 +557,9 @@ def test_an_attribute_given_twice_under_two_namespaces_is_named_and_the_first_ke
     [warning] = block.warnings
     assert warning.type == "PARSING_FAILURE" and warning.id == "b:g"
     assert "'target' is given twice" in warning.text and f"{{{core}}}target" in warning.text
+    # The spelling without a namespace wins wherever it stands, as ids are read so.
+    block = parse_block(
+        f'<bml id="b" xmlns:bml="{core}"><gaze bml:id="first" id="g" target="Rachel"/></bml>'
+    )
+    [warning] = block.warnings
+    assert block.behaviours[0].id == "g" and warning.text.endswith("using 'g'")

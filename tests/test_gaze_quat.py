@@ -33,13 +33,24 @@ def test_mul_of_a_crowd_is_bit_equal_to_each_quaternion_alone(dtype: type) -> No
     # character's result must not depend on the size of the crowd it is in.
     rng = np.random.default_rng(3)
     n = 4 * quat.WRITTEN_OUT_MIN
-    a = quat.component_major(quat.normalize(rng.normal(size=(n, 2, 4))), dtype)
-    b = quat.component_major(quat.normalize(rng.normal(size=(n, 2, 4))), dtype)
+    raw = rng.normal(size=(2, n, 2, 4))
+    # Zero components, of either sign: a sum of -0 terms must come out as the gathered one's.
+    raw[rng.random(raw.shape) < 0.3] = 0.0
+    raw[rng.random(raw.shape) < 0.1] = -0.0
+    raw[..., 3] += 0.1 * (np.abs(raw).sum(axis=-1) == 0)
+    a, b = (quat.component_major(quat.normalize(r), dtype) for r in raw)
+    bits = np.uint32 if dtype == np.float32 else np.uint64
+
+    def same_bits(x: np.ndarray, y: np.ndarray) -> None:
+        np.testing.assert_array_equal(np.asarray(x).view(bits), np.asarray(y).view(bits))
+
     crowd = quat.mul(a, b)
     alone = np.stack([quat.mul(a[k], b[k]) for k in range(n)])
-    np.testing.assert_array_equal(crowd, alone)
+    same_bits(crowd, alone)
     strided = quat.mul(a[:, 1], b[:, 0])  # views with the components far apart, as in FK
-    np.testing.assert_array_equal(strided, [quat.mul(a[k, 1], b[k, 0]) for k in range(n)])
+    same_bits(strided, np.array([quat.mul(a[k, 1], b[k, 0]) for k in range(n)], dtype=dtype))
+    with pytest.raises(ValueError, match="out must be"):
+        quat.mul(a, b, out=quat.empty((n, 2), dtype=np.float16))
     expected = Rotation.from_quat(a.reshape(-1, 4)) * Rotation.from_quat(b.reshape(-1, 4))
     np.testing.assert_allclose(
         np.abs(quat.dot(crowd.reshape(-1, 4), expected.as_quat())), 1.0, atol=1e-5

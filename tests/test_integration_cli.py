@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import io
+import json
 import os
 import signal
 import subprocess
@@ -109,17 +110,23 @@ async def test_watch_prints_feedback_and_joint_angles(server: RealizerServer) ->
     assert len(angle_lines) >= 2 and "HEAD p=" in angle_lines[-1]
 
 
+async def _watching(server: RealizerServer, name: str, out: io.StringIO) -> asyncio.Task[int]:
+    """A one-second `watch` of `name` writing to `out`, once it has subscribed."""
+    watcher = asyncio.create_task(watch(url_of(server), name, seconds=1.0, out=out))
+    async with asyncio.timeout(PATIENCE):
+        while not any(  # noqa: ASYNC110 - polls the server until the watcher has subscribed
+            c.subscription is not None and c.subscription.characters == {name}
+            for c in server.clients.values()
+        ):
+            await asyncio.sleep(0.01)
+    return watcher
+
+
 async def test_watch_says_when_its_character_is_removed(server: RealizerServer) -> None:
     peer = await Peer.connect(url_of(server))
     await peer.ok(type="character.create", name="Watched", position=[-3.0, 0.0, 0.0])
     out = io.StringIO()
-    watcher = asyncio.create_task(watch(url_of(server), "Watched", seconds=1.0, out=out))
-    async with asyncio.timeout(PATIENCE):
-        while not any(  # noqa: ASYNC110 - polls the server until the watcher has subscribed
-            c.subscription is not None and c.subscription.characters == {"Watched"}
-            for c in server.clients.values()
-        ):
-            await asyncio.sleep(0.01)
+    watcher = await _watching(server, "Watched", out)
     await peer.ok(type="character.remove", name="Watched")
     # Back with another skeleton: the angle lines must follow the new one's key joints.
     await peer.ok(type="character.create", name="Watched", skeleton="humanoid")
@@ -134,6 +141,21 @@ async def test_watch_says_when_its_character_is_removed(server: RealizerServer) 
     assert removed < created
     # The old skeleton's joint names are not in the new frames: no angles without the refresh.
     assert any("EYES p=" in line and "HEAD p=" in line for line in lines[created:]), lines
+
+
+async def test_watch_goes_on_when_its_character_goes_again_before_its_skeleton_came(
+    server: RealizerServer,
+) -> None:
+    peer = await Peer.connect(url_of(server))
+    await peer.ok(type="character.create", name="Flicker", position=[-3.0, 0.0, 0.0])
+    out = io.StringIO()
+    watcher = await _watching(server, "Flicker", out)
+    # Sent back to back: the watcher's skeleton request after "created" finds no character.
+    for k, kind in enumerate(("character.remove", "character.create", "character.remove")):
+        await peer.ws.send(json.dumps({"type": kind, "id": 100 + k, "name": "Flicker"}))
+    assert await watcher == 0, out.getvalue()
+    await peer.close()
+    assert sum("Flicker was removed" in line for line in out.getvalue().splitlines()) == 2
 
 
 async def test_sigterm_ends_running_blocks_then_the_process_exits() -> None:

@@ -149,3 +149,21 @@ def test_an_interrupted_look_away_comes_back_in_one_saccade_not_one_frame():
     assert np.all(np.diff(back[: len(moving) + 1]) < 0.0)
     assert back[-1] < 1.0
     assert w._chars["Brad"].saccades.offsets(w.time) is None  # released once it landed
+
+
+def test_interrupting_a_return_under_way_lets_it_land_as_it_would():
+    runs = saccades.Saccades()
+    run_id = runs.start(0, "THINK", 0.0, 60.0, seed=3)
+    times, goals = saccades.schedule("THINK", 0.0, 60.0, seed=3)
+    k = int(np.flatnonzero(np.linalg.norm(goals, axis=1) > 0)[0]) + 1  # the first return
+    assert not goals[k].any()
+    lasts = float(saccades.saccade_seconds(np.linalg.norm(goals[k - 1])))
+    t = times[k] + 0.9 * lasts
+    before = runs.offsets(t)[1]
+    back = runs.interrupt(run_id, t)
+    # A new saccade from here would start at rest and take at least 25 ms: the eyes would
+    # stall just short of the target.
+    assert back == pytest.approx(0.1 * lasts)
+    assert runs.offsets(t)[1] == pytest.approx(before)
+    assert runs.offsets(t + back)[0].shape == (0,)  # landed
+    assert runs.offsets(times[k + 1] + 0.1)[0].shape == (0,)  # and no later look away

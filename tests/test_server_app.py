@@ -283,6 +283,15 @@ async def test_a_vrexpress_line_whose_act_is_not_xml_is_answered_in_vh_form() ->
     await settle(server)
     [reply] = sink.sent
     assert reply.startswith("vrAgentBML Rachel m1 end error the request is not usable XML")
+    # The same line in an nvbg message is read the same way and refused in the same words.
+    _say(server, client, type="nvbg", id=7, xml="vrExpress Rachel Brad m1 hello")
+    await settle(server)
+    error = json.loads(sink.sent[-1])
+    assert (error["type"], error["code"], error["id"]) == ("error", "bad_nvbg", 7)
+    assert reply.endswith(error["message"])
+    _say(server, client, type="nvbg", id=8, xml="vrExpress Rachel <act/>")
+    await settle(server)
+    assert json.loads(sink.sent[-1])["message"].startswith("expected 'vrExpress <agent>")
     await _close(server)
 
 
@@ -446,3 +455,18 @@ async def test_a_follower_that_submitted_the_block_is_told_once() -> None:
     kinds = [f["kind"] for f in _json(sink, "feedback") if f["block"] == "mine"]
     assert kinds.count("block_start") == 1 and kinds.count("block_end") == 1
     await _close(server)
+
+
+async def test_no_frame_showing_a_removed_character_follows_the_notice() -> None:
+    server = RealizerServer(ServerConfig(port=0))
+    client = register_client(server, 1)
+    subscribe = {"type": "subscribe", "id": 1, "characters": ["Brad"], "frames": "json"}
+    server.handle_text(client, json.dumps(subscribe))
+    await settle(server)
+    server.tick()  # a frame showing Brad waits to be sent
+    server.handle_text(client, json.dumps({"type": "character.remove", "id": 2, "name": "Brad"}))
+    await settle(server)
+    seen = [json.loads(m) for m in client.connection.sent]
+    told = next(k for k, m in enumerate(seen) if m["type"] == "character.removed")
+    assert not any("Brad" in m["characters"] for m in seen[told:] if m["type"] == "frame")
+    assert client.outbox.frames_dropped == 1  # the withdrawn one, counted as dropped

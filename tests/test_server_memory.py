@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import platform
 import subprocess
 import sys
@@ -51,6 +52,15 @@ def test_with_the_allocator_tuned_a_ticks_big_temporaries_cost_no_page_faults() 
     # fresh from the kernel; a reused heap takes (almost) none.
     assert untuned > 1000, untuned
     assert tuned < untuned / 20, (tuned, untuned)
+
+
+def test_thresholds_the_user_set_are_left_alone() -> None:
+    env = {**os.environ, "MALLOC_TRIM_THRESHOLD_": "131072"}
+    code = "from server import memory; print(memory.tune_allocator())"
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env
+    )
+    assert out.stdout.strip() == "False"
 
 
 def test_the_console_command_tunes_the_allocator_before_its_subcommand_runs(
