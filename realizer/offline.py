@@ -31,7 +31,7 @@ from .errors import WorldError
 from .feedback import Feedback
 from .frames import frame_dict
 from .scene import populate
-from .world import World, is_finite_number, is_number
+from .world import World, is_finite_number
 
 # A day of simulation: far beyond any take, near enough to catch a typo in --seconds.
 MAX_SECONDS = 86_400.0
@@ -92,8 +92,8 @@ def _only_character(scene: object) -> str | None:
 
 def _scene_rate(scene: object) -> float:
     rate = scene.get("rate", 60.0) if isinstance(scene, dict) else 60.0
-    if not is_number(rate):
-        raise WorldError("bad_value", f"scene rate must be a number of Hz, got {rate!r}")
+    if not is_finite_number(rate):
+        raise WorldError("bad_value", f"scene rate must be a finite number of Hz, got {rate!r}")
     return float(rate)
 
 

@@ -192,3 +192,13 @@ def test_the_render_command_does_not_send_a_characterid_block_to_the_only_charac
     args = parser.parse_args([str(scene), "--bml", str(bml), "--out", str(tmp_path / "f.jsonl")])
     assert offline.run(args) == 2
     assert "Rachel" in capsys.readouterr().err
+
+
+def test_an_integer_too_big_for_a_float_is_a_bad_value_not_an_overflow():
+    # math.isfinite(10**400) raises OverflowError: it must be a clear error like any bad number.
+    with pytest.raises(WorldError, match="seconds"):
+        offline.render(DEMO_SCENE, [], 10**400)
+    with pytest.raises(WorldError, match="rate"):
+        World(rate=10**400)
+    with pytest.raises(WorldError, match="rate"):
+        offline.render({**DEMO_SCENE, "rate": 10**400}, [], 1.0)
