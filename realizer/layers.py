@@ -19,9 +19,10 @@ LEXEMES = ("NOD", "SHAKE", "TILT")
 NOD, SHAKE, TILT = 0, 1, 2
 
 # Hale, Ward, Buccheri, Oliver & Hamilton 2020 (J Nonverbal Behav 44:63): slow nods 0.2–1.1 Hz,
-# fast nods 2.6–6.5 Hz; a cycle lasts no longer than the slowest nod (a behaviour with less time
-# than its repetitions need nods faster, as it asks).
-SLOWEST_CYCLE_S = 1.0 / 1.1
+# fast nods 2.6–6.5 Hz. A cycle lasts at most 1/1.1 s, the quickest slow nod, so one nod given a
+# long span is still a nod, not a slow lean (a behaviour with less time than its repetitions
+# need nods faster, as it asks).
+LONGEST_CYCLE_S = 1.0 / 1.1
 
 # Active neck range of motion, gaze-physiology.md §2.5 (learnmuscles.com): flexion 50°,
 # rotation 80° each side, lateral flexion 45° each side; as (pitch, heading, roll).
@@ -43,7 +44,7 @@ def lexeme_code(name: str) -> int:
 def cycle_seconds(duration: float, repetition: int) -> float:
     """Length of one cycle when `repetition` cycles share `duration` s, at a human pace."""
     reps = max(1, repetition)
-    return min(duration / reps, SLOWEST_CYCLE_S) if duration > 0 else 0.0
+    return min(duration / reps, LONGEST_CYCLE_S) if duration > 0 else 0.0
 
 
 def window_start(start: float, end: float, stroke: float, length: float) -> float:

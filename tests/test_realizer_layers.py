@@ -50,7 +50,7 @@ def test_profiles_start_and_end_at_rest_smoothly():
 
 def test_cycles_keep_a_human_pace():
     # A 5 s single nod is one natural cycle, not a 5 s crawl; 20 nods in 1 s take 0.05 s each.
-    assert layers.cycle_seconds(5.0, 1) == pytest.approx(layers.SLOWEST_CYCLE_S)
+    assert layers.cycle_seconds(5.0, 1) == pytest.approx(layers.LONGEST_CYCLE_S)
     assert layers.cycle_seconds(1.0, 20) == pytest.approx(1.0 / 20)
     assert layers.cycle_seconds(2.0, 4) == pytest.approx(0.5)
     assert layers.cycle_seconds(1e-5, 1) == pytest.approx(1e-5)
