@@ -506,6 +506,7 @@ class GazeRig:
         target_is_direction: Any,
         additive: Any = None,
         additive_rows: Any = None,
+        measure: bool = True,
     ) -> np.ndarray:
         """Advance every character by `dt` seconds; returns the final local pose `(C, J, 4)`.
 
@@ -515,12 +516,16 @@ class GazeRig:
         rotations applied over the gaze output (in each joint's frame): on the body before the
         eyes solve, on the eyes after it. With `additive_rows` `(K,)` (increasing row
         indices), `additive` is `(K, J, 4)` for those rows alone: one character nodding in a
-        crowd costs one row's work, not the crowd's.
+        crowd costs one row's work, not the crowd's. With `measure` False the tick skips the
+        error measure: `error_deg`, `acquired` and `settled` keep their values (a caller that
+        reads them only while some gaze awaits its target saves the measure on other ticks).
         """
         if isinstance(dt, bool) or not isinstance(dt, int | float) or not math.isfinite(dt):
             raise ValueError(f"dt must be a finite number of seconds, got {dt!r}")
         if dt <= 0.0:
             raise ValueError(f"dt must be > 0 seconds, got {dt!r}")
+        if not isinstance(measure, bool | np.bool_):
+            raise ValueError(f"measure must be True or False, got {measure!r}")
         c, nl, nj = self.capacity, self.layers, self._nj
         alive = self.alive
         root_pos = _array("root_pos", root_pos, (c, 3)).astype(DTYPE)
@@ -588,7 +593,8 @@ class GazeRig:
                 world_pos[rows], world_rot[rows] = pos, rot
         self._local = local
         self.world_pos, self.world_rot = world_pos, world_rot
-        self._measure(batch, world_t, dt)
+        if measure:
+            self._measure(batch, world_t, dt)
         return local.astype(np.float64)
 
     def _advance(self, chunk: _Chunk, frame: tuple[Any, ...]) -> tuple[np.ndarray, np.ndarray]:

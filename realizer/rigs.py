@@ -140,6 +140,8 @@ class RigGroup:
             is_direction,
             additive,
             additive_rows=rows,
+            # Only a gaze awaiting its `ready` needs to know whether it is on target.
+            measure=bool(self.awaiting.any()),
         )
         self.world_pos = np.array(self.rig.world_pos, copy=True)
 

@@ -462,3 +462,36 @@ def test_settled_marks_a_gaze_its_limits_stop_short_and_only_that() -> None:
     assert behind.rig.settled[0, 0] and not behind.rig.acquired[0, 0]
     assert behind.rig.error_deg[0, 0] > 30.0
     assert chasing > 100
+
+
+def test_a_tick_without_the_measure_moves_alike_and_keeps_the_last_measure() -> None:
+    measured, unmeasured = Scene(), Scene()
+    slow = ControllerParams(head_speed=60.0, eye_speed=60.0)  # a shift of many ticks
+    for scene in (measured, unmeasured):
+        scene.rig.start(0, 0, slow, order=0)
+        scene.targets[0, 0] = _point(30.0, 10.0, 2.0, 1.6)
+    for tick in range(90):
+        pose = measured.step(1.0 / 60.0)
+        off = unmeasured.rig.step(
+            1.0 / 60.0,
+            unmeasured.root_pos,
+            unmeasured.root_rot,
+            unmeasured.base,
+            unmeasured.targets,
+            unmeasured.is_dir,
+            measure=tick < 5,
+        )
+        np.testing.assert_array_equal(pose, off)  # the measure changes no motion
+    assert measured.rig.acquired[0, 0] and measured.rig.error_deg[0, 0] < 0.5
+    # The last measure, of tick 4, in mid-shift: far off and not yet acquired.
+    assert not unmeasured.rig.acquired[0, 0] and unmeasured.rig.error_deg[0, 0] > 5.0
+    with pytest.raises(ValueError, match="measure must be True or False"):
+        unmeasured.rig.step(
+            1.0 / 60.0,
+            unmeasured.root_pos,
+            unmeasured.root_rot,
+            unmeasured.base,
+            unmeasured.targets,
+            unmeasured.is_dir,
+            measure=1,
+        )

@@ -816,3 +816,26 @@ def test_a_rotation_of_huge_components_keeps_its_direction():
     np.testing.assert_allclose(snap.rotations[i], [half, 0.0, 0.0, half])
     spine1 = w.skeleton("Brad").index("spine1")
     np.testing.assert_allclose(snap.joints[i][spine1], [0.0, half, 0.0, half], atol=1e-6)
+
+
+def test_the_error_measure_runs_only_while_a_gaze_awaits_its_ready(monkeypatch):
+    from gaze.engine import GazeRig
+
+    measured: list[int] = []
+    original = GazeRig._measure
+
+    def counting(self, *args):
+        measured.append(w.tick_index)
+        return original(self, *args)
+
+    monkeypatch.setattr(GazeRig, "_measure", counting)
+    w = world()
+    w.submit_block(block("b1", gaze("g1", 0.0, 30.0)), "Brad")
+    fb = run(w, 1.5)
+    [ready] = [f.tick for f in fb if f.tag == "syncPointProgress" and f.id == "b1:g1:ready"]
+    # Measured from its start to its ready, then no more: nobody reads it after.
+    assert measured == list(range(1, ready + 1))
+    w.submit_block(block("b2", gaze("g2", 0.0, 30.0, target="Rachel")), "Brad")
+    fb = run(w, 1.5)
+    [again] = [f.tick for f in fb if f.tag == "syncPointProgress" and f.id == "b2:g2:ready"]
+    assert measured[-1] == again and again > ready + 1
