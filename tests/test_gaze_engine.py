@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -43,7 +44,7 @@ class Scene:
         self.additive: np.ndarray | None = None
         self.additive_rows: np.ndarray | None = None
 
-    def step(self, dt: float) -> np.ndarray:
+    def step(self, dt: float, measure: Any = True) -> np.ndarray:
         return self.rig.step(
             dt,
             self.root_pos,
@@ -53,6 +54,7 @@ class Scene:
             self.is_dir,
             self.additive,
             additive_rows=self.additive_rows,
+            measure=measure,
         )
 
     def run(self, seconds: float, rate: float = 60.0) -> np.ndarray:
@@ -472,26 +474,10 @@ def test_a_tick_without_the_measure_moves_alike_and_keeps_the_last_measure() -> 
         scene.targets[0, 0] = _point(30.0, 10.0, 2.0, 1.6)
     for tick in range(90):
         pose = measured.step(1.0 / 60.0)
-        off = unmeasured.rig.step(
-            1.0 / 60.0,
-            unmeasured.root_pos,
-            unmeasured.root_rot,
-            unmeasured.base,
-            unmeasured.targets,
-            unmeasured.is_dir,
-            measure=tick < 5,
-        )
+        off = unmeasured.step(1.0 / 60.0, measure=tick < 5)
         np.testing.assert_array_equal(pose, off)  # the measure changes no motion
     assert measured.rig.acquired[0, 0] and measured.rig.error_deg[0, 0] < 0.5
     # The last measure, of tick 4, in mid-shift: far off and not yet acquired.
     assert not unmeasured.rig.acquired[0, 0] and unmeasured.rig.error_deg[0, 0] > 5.0
     with pytest.raises(ValueError, match="measure must be True or False"):
-        unmeasured.rig.step(
-            1.0 / 60.0,
-            unmeasured.root_pos,
-            unmeasured.root_rot,
-            unmeasured.base,
-            unmeasured.targets,
-            unmeasured.is_dir,
-            measure=1,
-        )
+        unmeasured.step(1.0 / 60.0, measure=1)
