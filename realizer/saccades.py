@@ -164,7 +164,7 @@ class Saccades:
             np.vstack((goals[: k + 1], np.zeros(2))),
         )
         self._flat = None
-        return float(saccade_seconds(np.linalg.norm(here)))
+        return float(_durations(here, np.zeros(2)))
 
     def remove(self, run_id: int) -> None:
         self._runs.pop(run_id, None)
