@@ -19,11 +19,8 @@ skeleton's rest rotations are.
 
 from __future__ import annotations
 
-import itertools
 import math
-import os
-from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -47,12 +44,6 @@ DTYPE = np.float32
 
 # A quaternion whose squared norm is this close to 1 counts as unit (float32 rounding).
 UNIT_TOLERANCE = 1e-6
-
-# A tick is split over worker threads only with at least this many active slots per worker:
-# numpy releases the GIL inside its loops, but on smaller arrays the threads mostly queue for
-# it (measured with two threads against one: 1,000 characters 2x slower, 10,000 8 % slower,
-# 20,000 15 % faster).
-CHUNK_SLOTS = 7000
 
 Z_AXIS = np.array([0.0, 0.0, 1.0])
 
@@ -112,7 +103,6 @@ class GazeRig:
         *,
         layers: int = 8,
         capacity: int = 16,
-        threads: int | None = None,
     ) -> None:
         if not isinstance(skeleton, Skeleton):
             raise ValueError(f"skeleton must be a Skeleton, got {type(skeleton).__name__}")
@@ -120,12 +110,6 @@ class GazeRig:
             raise ValueError(f"layers must be an integer >= 1, got {layers!r}")
         if not isinstance(capacity, int) or capacity < 1:
             raise ValueError(f"capacity must be an integer >= 1, got {capacity!r}")
-        if threads is None:
-            threads = min(2, os.cpu_count() or 1)
-        if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
-            raise ValueError(f"threads must be an integer >= 1, got {threads!r}")
-        self._threads = threads
-        self._pool: ThreadPoolExecutor | None = None
         self.skeleton = skeleton
         self.layers = layers
         self.capacity = 0
@@ -236,6 +220,7 @@ class GazeRig:
             if old:
                 arr[:old] = getattr(self, name)
             setattr(self, name, arr)
+        self._row_arrays = tuple(fresh)
         self.capacity = capacity
 
     def add_character(self) -> int:
@@ -249,6 +234,13 @@ class GazeRig:
         self._reset_row(row)
         self.alive[row] = True
         return row
+
+    def reserve(self, capacity: int) -> None:
+        """Grow to hold at least `capacity` rows (exactly that many when it grows)."""
+        if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
+            raise ValueError(f"capacity must be an integer >= 1, got {capacity!r}")
+        if capacity > self.capacity:
+            self._grow(capacity)
 
     def remove_character(self, row: int) -> None:
         """Free `row`; its controllers stop."""
@@ -271,6 +263,70 @@ class GazeRig:
         self._root_rot[row] = quat.identity()
         for layer in range(self.layers):
             self._params.pop((row, layer), None)
+
+    def export_rows(self, rows: Any) -> RowState:
+        """Everything rows `rows` `(K,)` hold, characters, their slots' parameters and motion
+        state, as `import_rows` takes it on a rig of the same skeleton and layers."""
+        rows = self._row_indices(rows, self.capacity)
+        self._flush()
+        arrays = {name: np.array(getattr(self, name)[rows]) for name in self._row_arrays}
+        where = {int(r): k for k, r in enumerate(rows)}
+        params = {(where[r], layer): p for (r, layer), p in self._params.items() if r in where}
+        return RowState(arrays, params)
+
+    def import_rows(self, rows: Any, state: RowState) -> None:
+        """Put `state` (from `export_rows`) into rows `rows` `(K,)`, growing the rig to hold
+        them; what those rows held is replaced."""
+        rows = self._row_indices(rows, None)
+        if set(state.arrays) != set(self._row_arrays):
+            raise ValueError("state must come from export_rows of a rig like this one")
+        if any(len(a) != len(rows) for a in state.arrays.values()):
+            raise ValueError(f"state holds rows other than the {len(rows)} given")
+        if len(rows) and rows.max() >= self.capacity:
+            self._grow(max(2 * self.capacity, int(rows.max()) + 1))
+        self._flush()
+        for name, values in state.arrays.items():
+            getattr(self, name)[rows] = values
+        taken = {int(r) for r in rows}
+        self._params = {key: p for key, p in self._params.items() if key[0] not in taken}
+        for (k, layer), p in state.params.items():
+            self._params[(int(rows[k]), layer)] = p
+
+    def resume_rows(self, rows: Any, pose: Any, root_pos: Any, root_rot: Any) -> None:
+        """Rows whose motion state was lost (with the process that held it) go on from what
+        was last seen of them: local pose `(K, J, 4)` and root `(K, 3)`, `(K, 4)`. They stand
+        in that pose, and their slots keep parameters and weights and pursue their targets
+        afresh from it."""
+        rows = self._row_indices(rows, self.capacity)
+        k, nj = len(rows), self._nj
+        pose = _unit("pose", quat.component_major(_array("pose", pose, (k, nj, 4)), DTYPE), ...)
+        root_pos = _array("root_pos", root_pos, (k, 3))
+        root_rot = _unit("root_rot", _array("root_rot", root_rot, (k, 4)).astype(DTYPE), ...)
+        _check_finite("root_pos", root_pos)
+        self._flush()
+        self._local[rows] = pose
+        self._root_pos[rows] = root_pos
+        self._root_rot[rows] = root_rot
+        root_pos = root_pos.astype(DTYPE)
+        self.world_pos[rows], self.world_rot[rows] = forward_kinematics(
+            self.skeleton, root_pos, root_rot, pose
+        )
+        current = self._to_aligned_g(pose[:, self._gj], slice(None))[:, None]
+        self._m[rows] = current
+        self._y[rows] = current
+        self._still_for[rows] = 0.0
+
+    @staticmethod
+    def _row_indices(rows: Any, capacity: int | None) -> np.ndarray:
+        idx = np.asarray(rows)
+        if idx.ndim != 1 or (idx.size and idx.dtype.kind not in "iu"):
+            raise ValueError("rows must be a 1-D array of row indices")
+        idx = idx.astype(np.int64)
+        if idx.size and (idx.min() < 0 or (capacity is not None and idx.max() >= capacity)):
+            raise ValueError(f"rows must lie in [0, {capacity}), got {idx}")
+        if len(np.unique(idx)) != len(idx):
+            raise ValueError("rows must not repeat")
+        return idx
 
     def _check_row(self, row: int) -> None:
         if not isinstance(row, int | np.integer) or not 0 <= row < self.capacity:
@@ -519,13 +575,30 @@ class GazeRig:
         crowd costs one row's work, not the crowd's. With `measure` False the tick skips the
         error measure: `error_deg`, `acquired` and `settled` keep their values (a caller that
         reads them only while some gaze awaits its target saves the measure on other ticks).
+        Bad input raises ValueError before any state changes.
         """
+        inputs = self.checked(
+            dt, root_pos, root_rot, base_pose, targets, target_is_direction, additive, additive_rows
+        )
+        return self.advance(inputs, measure=measure)
+
+    def checked(
+        self,
+        dt: float,
+        root_pos: Any,
+        root_rot: Any,
+        base_pose: Any,
+        targets: Any,
+        target_is_direction: Any,
+        additive: Any = None,
+        additive_rows: Any = None,
+    ) -> StepInputs:
+        """`step`'s inputs checked and in the engine's storage, without changing any state:
+        ValueError saying what is wrong, else what `advance` takes."""
         if isinstance(dt, bool) or not isinstance(dt, int | float) or not math.isfinite(dt):
             raise ValueError(f"dt must be a finite number of seconds, got {dt!r}")
         if dt <= 0.0:
             raise ValueError(f"dt must be > 0 seconds, got {dt!r}")
-        if not isinstance(measure, bool | np.bool_):
-            raise ValueError(f"measure must be True or False, got {measure!r}")
         c, nl, nj = self.capacity, self.layers, self._nj
         alive = self.alive
         root_pos = _array("root_pos", root_pos, (c, 3)).astype(DTYPE)
@@ -540,17 +613,17 @@ class GazeRig:
             raise ValueError(f"target_is_direction must have shape {(c, nl)}, got {is_dir.shape}")
         # Every row alive (the usual crowd) needs no gather before the finiteness checks.
         live = slice(None) if alive.all() else alive
-        _check_finite("root_pos", root_pos[live])
+        # Whole arrays first: the usual input is finite everywhere, and one reduction over a
+        # whole array is much cheaper than gathering the rows or slots that count.
+        if not np.isfinite(root_pos).all():
+            _check_finite("root_pos", root_pos[live])
         root_rot = _unit("root_rot", root_rot, live)
         # The output starts as the base pose, in the engine's storage order. Each layer reads
         # its joints' base rotations from it before it writes them, and nothing writes a gaze
         # joint before its own layer, so it serves as the base pose too.
         local = _unit("base_pose", quat.component_major(base_pose, DTYPE), live)
-        # The active slots' targets (compiling the batch changes no state): checked, then cast.
-        batch = self._compiled()
-        sc, tdir = batch.sc, batch.tdir
-        world_t = targets[sc, batch.sl]
-        _check_finite("targets", world_t)
+        if not np.isfinite(targets).all():
+            _check_finite("targets", targets[self.active])
         add_rows = None
         if additive is not None:
             add_live = live
@@ -562,12 +635,25 @@ class GazeRig:
             additive = _unit("additive", quat.component_major(additive, DTYPE), add_live)
         elif additive_rows is not None:
             raise ValueError("additive_rows was given without additive")
+        return StepInputs(float(dt), root_pos, root_rot, local, targets, is_dir, additive, add_rows)
 
+    def advance(self, inputs: StepInputs, *, measure: bool = True) -> np.ndarray:
+        """One tick on inputs `checked` made for this rig; the final local pose `(C, J, 4)`."""
+        if not isinstance(measure, bool | np.bool_):
+            raise ValueError(f"measure must be True or False, got {measure!r}")
+        if len(inputs.root_pos) != self.capacity:
+            raise ValueError(
+                f"inputs hold {len(inputs.root_pos)} rows, the rig {self.capacity}; check again"
+            )
+        dt, root_pos, root_rot, local = inputs.dt, inputs.root_pos, inputs.root_rot, inputs.local
+        # The active slots' targets (compiling the batch changes no state), cast.
+        batch = self._compiled()
+        sc, tdir = batch.sc, batch.tdir
         self._advance_fades(dt)
         self._follow_roots(root_pos, root_rot)
-        tdir[:] = is_dir[sc, batch.sl]
+        tdir[:] = inputs.is_dir[sc, batch.sl]
         batch.weight[:] = self.weight[sc, batch.sl]
-        world_t = np.asfortranarray(world_t, dtype=DTYPE)
+        world_t = np.asfortranarray(inputs.targets[sc, batch.sl], dtype=DTYPE)
         if tdir.any():
             norm = np.sqrt(_norm2(world_t))[:, None]
             far = world_t * (FAR / np.maximum(norm, quat.EPS))
@@ -580,47 +666,36 @@ class GazeRig:
             batch.smooth = np.asfortranarray(smoothing_step(batch.keep, dt))
             batch.smooth_poly = quat.slerp_poly(batch.smooth)
             batch.dt = dt
-            batch.chunks = None
-        chunks = self._chunks(batch)
-        prev = (self.world_pos, self.world_rot)
-        frame = (root_pos, root_rot, local, (additive, add_rows), world_t, prev)
-        if len(chunks) == 1:
-            world_pos, world_rot = self._advance(chunks[0], frame)
-        else:
-            world_pos, world_rot = quat.empty((c, nj), 3, DTYPE), quat.empty((c, nj), 4, DTYPE)
-            done = self._workers().map(lambda chunk: self._advance(chunk, frame), chunks)
-            for (rows, _, _), (pos, rot) in zip(chunks, done, strict=True):
-                world_pos[rows], world_rot[rows] = pos, rot
+        self._tick(batch, inputs, world_t)
         self._local = local
-        self.world_pos, self.world_rot = world_pos, world_rot
         if measure:
             self._measure(batch, world_t, dt)
         return local.astype(np.float64)
 
-    def _advance(self, chunk: _Chunk, frame: tuple[Any, ...]) -> tuple[np.ndarray, np.ndarray]:
-        """One tick of the rows and slots of `chunk`: writes their local pose into `local`
-        and returns their world positions and rotations."""
-        root_pos, root_rot, local, (additive, add_rows), world_t, (prev_pos, prev_rot) = frame
-        rows, b, slots = chunk
+    def _tick(self, b: _Batch, inputs: StepInputs, world_t: np.ndarray) -> None:
+        """Solve, layer and pose every row: writes the local pose into `inputs.local` and the
+        world pose into `world_pos` and `world_rot`."""
+        root_pos, root_rot, local = inputs.root_pos, inputs.root_rot, inputs.local
+        additive, at = inputs.additive, inputs.additive_rows
         nb, sk = self._nb, self.skeleton
         body, eyes = slice(0, nb), slice(nb, nb + 2)
-        local, world_t = local[rows], world_t[slots]
         # The body solves against last tick's pose (SmartBody's frame-to-frame relaxation).
-        self._solve(b, body, world_t, prev_pos[rows], prev_rot[rows], root_rot[rows])
+        self._solve(b, body, world_t, self.world_pos, self.world_rot, root_rot)
         self._layer(b, body, self._body, local)
         if additive is not None:
-            additive, at = _chunk_additive(additive, add_rows, rows)
             _add(local, additive, at, self._not_eyes, self._not_eyes_idx)
-        world_pos, world_rot = forward_kinematics(sk, root_pos[rows], root_rot[rows], local)
+        world_pos, world_rot = forward_kinematics(sk, root_pos, root_rot, local)
         # The eyes solve against this tick's head: they hold the target as it moves (VOR).
-        self._solve(b, eyes, world_t, world_pos, world_rot, root_rot[rows])
+        self._solve(b, eyes, world_t, world_pos, world_rot, root_rot)
         self._layer(b, eyes, self._eyes, local)
         if additive is not None:
             _add(local, additive, at, self._eyes, self._eyes)
         if self._below_eyes:
-            return forward_kinematics(sk, root_pos[rows], root_rot[rows], local)
-        world_rot[:, self._eyes] = quat.mul(world_rot[:, self._eye_parent], local[:, self._eyes])
-        return world_pos, world_rot
+            world_pos, world_rot = forward_kinematics(sk, root_pos, root_rot, local)
+        else:
+            eyes_rot = quat.mul(world_rot[:, self._eye_parent], local[:, self._eyes])
+            world_rot[:, self._eyes] = eyes_rot
+        self.world_pos, self.world_rot = world_pos, world_rot
 
     def _additive_rows(self, value: Any) -> np.ndarray:
         try:
@@ -635,29 +710,6 @@ class GazeRig:
                 f"additive_rows must increase strictly within 0..{self.capacity - 1}, got {rows}"
             )
         return rows
-
-    def _chunks(self, b: _Batch) -> list[_Chunk]:
-        """The batch split into runs of character rows with their slots, one per worker, for
-        crowds of at least CHUNK_SLOTS active slots per worker; one chunk (the whole rig)
-        otherwise. Every operation of a tick is row-local, so the split changes no result."""
-        if b.chunks is not None:
-            return b.chunks
-        m = len(b.sc)
-        count = max(1, min(self._threads, m // CHUNK_SLOTS))
-        if count == 1:
-            b.chunks = [(slice(None), b, slice(None))]
-            return b.chunks
-        bounds = [0] + [int(b.sc[k * m // count]) for k in range(1, count)] + [self.capacity]
-        b.chunks = []
-        for lo, hi in itertools.pairwise(bounds):
-            m0, m1 = np.searchsorted(b.sc, [lo, hi])
-            b.chunks.append((slice(lo, hi), _sub_batch(b, int(m0), int(m1), lo), slice(m0, m1)))
-        return b.chunks
-
-    def _workers(self) -> ThreadPoolExecutor:
-        if self._pool is None:
-            self._pool = ThreadPoolExecutor(self._threads, thread_name_prefix="gaze-rig")
-        return self._pool
 
     def _follow_roots(self, root_pos: np.ndarray, root_rot: np.ndarray) -> None:
         """Carry last tick's pose along with characters whose root moved (or who are new), so
@@ -862,6 +914,35 @@ class GazeRig:
 
 
 @dataclass
+class StepInputs:
+    """One tick's inputs, checked (`GazeRig.checked`) and in the engine's storage, for C rows.
+
+    root_pos `(C, 3)` and root_rot `(C, 4)` (unit) float32; local `(C, J, 4)` float32 in
+    component-major order, the base pose that the tick overwrites with its output; targets
+    `(C, L, 3)` float64 and is_dir `(C, L)`; additive `(C, J, 4)`, or `(K, J, 4)` for the
+    increasing rows additive_rows `(K,)`, float32 component-major, or None.
+    """
+
+    dt: float
+    root_pos: np.ndarray
+    root_rot: np.ndarray
+    local: np.ndarray
+    targets: np.ndarray
+    is_dir: np.ndarray
+    additive: np.ndarray | None
+    additive_rows: np.ndarray | None
+
+
+@dataclass
+class RowState:
+    """What some rows of a rig hold (`GazeRig.export_rows`): its per-row arrays by name, each
+    `(K, ...)`, and the running slots' parameters by (position in the rows, layer)."""
+
+    arrays: dict[str, np.ndarray]
+    params: dict[tuple[int, int], ControllerParams]
+
+
+@dataclass
 class _Batch:
     """The active (character, slot) pairs of one tick, M of them, gathered into arrays.
 
@@ -897,31 +978,6 @@ class _Batch:
     step: np.ndarray | None = None
     smooth: np.ndarray | None = None
     smooth_poly: np.ndarray | None = None
-    chunks: list[_Chunk] | None = None  # for this dt: `step` and `smooth` are sliced
-
-
-# Character rows, their slots' batch (rows counted from the chunk's first), and the slots.
-_Chunk = tuple[slice, _Batch, slice]
-
-# The _Batch fields that hold one entry per slot along their first axis and a chunk uses
-# (`_measure`'s prio_flat and prio_vectors index the whole rig: it runs on the whole batch).
-_PER_SLOT = (
-    "sl", "tdir", "weight", "order", "origin", "off", "bias", "tw", "tw_poly", "speed",
-    "keep", "lim", "blend", "m", "y", "hint_pending", "twist", "step", "smooth", "smooth_poly",
-)  # fmt: skip
-
-
-def _chunk_additive(
-    additive: np.ndarray, add_rows: np.ndarray | None, rows: slice
-) -> tuple[np.ndarray, np.ndarray | None]:
-    """The additive rotations of a chunk's rows and where they go in the chunk: `None` for
-    every row (`additive` is `(C, J, 4)`), else the chunk-relative rows `(K,)`."""
-    if add_rows is None:
-        return additive[rows], None
-    lo = rows.start or 0
-    hi = len(add_rows) if rows.stop is None else int(np.searchsorted(add_rows, rows.stop))
-    k0 = int(np.searchsorted(add_rows, lo))
-    return additive[k0:hi], add_rows[k0:hi] - lo
 
 
 def _add(
@@ -934,14 +990,6 @@ def _add(
     elif len(at):
         where = (at[:, None], idx[None, :])
         local[where] = quat.mul(local[where], additive[:, idx])
-
-
-def _sub_batch(b: _Batch, m0: int, m1: int, row0: int) -> _Batch:
-    """Slots `m0:m1` of `b` as views (writes reach `b`), their rows counted from `row0`."""
-    sc = b.sc[m0:m1] - row0
-    part = {name: getattr(b, name)[m0:m1] for name in _PER_SLOT}
-    plan = layer_plan(sc, part["order"], part["sl"])
-    return replace(b, sc=sc, row_run=_row_run(sc), plan=plan, chunks=None, **part)
 
 
 # Per-30 Hz-frame retention of the smoothing is capped so that a joint always moves on

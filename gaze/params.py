@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from types import MappingProxyType
 from typing import Any
 
@@ -141,6 +141,12 @@ class ControllerParams:
         set_(self, "bias", bias)
         if not isinstance(self.offset, Offset):
             raise ValueError(f"offset must be an Offset, got {type(self.offset).__name__}")
+
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        # Pickled (to worker processes) as plain dicts, built and checked again on arrival:
+        # the read-only mappings themselves do not pickle.
+        values = (getattr(self, f.name) for f in fields(self))
+        return (ControllerParams, tuple(dict(v) if isinstance(v, Mapping) else v for v in values))
 
     @property
     def priority_key(self) -> Key:

@@ -67,6 +67,16 @@ class Skeleton:
         )
         object.__setattr__(self, "parent_step", cheap_index(self.parents + 1))
 
+    def __getstate__(self) -> dict[str, Any]:
+        # Pickled field for field (to worker processes), not rebuilt: normalizing the rest
+        # rotations again could move their last bits, and a worker must tick bit for bit alike.
+        return {**self.__dict__, "key_joints": dict(self.key_joints)}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state, key_joints=MappingProxyType(state["key_joints"]))
+        for arr in (self.parents, self.offsets, self.rest):
+            arr.setflags(write=False)
+
     def _step(self, depth: int, idx: np.ndarray) -> tuple[Any, Any]:
         """A depth level's (joints, parents) as the cheapest index: a slice where possible."""
         par = None if depth == 0 else self.parents[idx]

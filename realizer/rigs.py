@@ -1,21 +1,22 @@
-"""One rig group per distinct skeleton: a GazeRig and the per-row arrays the world feeds it."""
+"""One rig group per distinct skeleton: a gaze rig and the per-row arrays the world feeds it."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from gaze import quat
-from gaze.engine import GazeRig
 from gaze.keys import Key
 from gaze.skeleton import Skeleton, forward_kinematics
 
 from . import layers, targets
 from .heads import HeadMovements
 from .saccades import Saccades
+from .shards import ShardedRig
 
 
 class RigGroup:
-    """Characters sharing one skeleton, in the rows of one GazeRig.
+    """Characters sharing one skeleton, in the rows of one rig (a GazeRig that ticks big
+    crowds over several processes, realizer.shards).
 
     Arrays have the rig's capacity C in rows, J joints, L controller layers:
     root_pos (C, 3), root_rot (C, 4), base (C, J, 4) underlying local pose, pose (C, J, 4)
@@ -29,7 +30,7 @@ class RigGroup:
         self.skeleton = skeleton
         self.joints = len(skeleton.names)
         self.layers = layers
-        self.rig = GazeRig(skeleton, layers=layers, capacity=4)
+        self.rig = ShardedRig(skeleton, layers=layers, capacity=4)
         self.neck_chain = np.array(
             [j for key in (Key.NECK, Key.HEAD) for j in skeleton.key_joints.get(key, ())],
             dtype=np.int64,
@@ -64,7 +65,8 @@ class RigGroup:
         fresh = {
             "root_pos": np.zeros((cap, 3)),
             "root_rot": quat.identity((cap,)),
-            "base": rest.copy(),
+            # In the engine's storage order, which makes its per-tick conversion a plain cast.
+            "base": np.asfortranarray(rest),
             "pose": rest.copy(),
             "world_pos": np.zeros((cap, joints, 3)),
             "kind": np.zeros((cap, layers), dtype=np.int8),
@@ -106,6 +108,10 @@ class RigGroup:
         self.kind[row] = targets.NONE
         self.awaiting[row] = False
         self.members -= 1
+
+    def close(self) -> None:
+        """Stop the rig's worker processes, if it has any."""
+        self.rig.close()
 
     def refresh_row(self, row: int) -> None:
         """Recompute one row's joint positions from its pose, after a move or when added."""

@@ -311,6 +311,12 @@ class World:
             self._end_blocks(char, submitted.get(char.name, []), out, fade=True)
         return out
 
+    def close(self) -> None:
+        """Stop the worker processes big crowds tick in (realizer.shards); a world ticks in
+        this one process after it."""
+        for group in self._groups:
+            group.close()
+
     def _end_blocks(
         self, char: Character, submitted: list[BlockRun], out: list[Feedback], *, fade: bool
     ) -> None:

@@ -165,6 +165,7 @@ class RealizerServer:
                 await self._tick_task
             self._tick_task = None
         self._route(self.world.shutdown())
+        self.world.close()
         clients = list(self.clients.values())
         if clients:
             with contextlib.suppress(TimeoutError):

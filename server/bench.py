@@ -40,6 +40,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--seconds", type=float, default=2.0, help="timing budget per size (at least 15 ticks)"
     )
     parser.add_argument(
+        "--shards",
+        type=int,
+        default=None,
+        help="processes a big crowd may tick in (default: one per core, at most 2; 1: one)",
+    )
+    parser.add_argument(
         "--frames",
         action="store_true",
         help="measure the encoding of streamed frames instead: ms per JSON and per binary frame",
@@ -64,20 +70,26 @@ def _ticks(warmup: int, seconds: float) -> Iterator[int]:
 
 
 def measure(
-    n: int, skeleton: str = "smartbody", warmup: int = 10, seconds: float = 2.0
-) -> tuple[float, float]:
-    """Median (wall, CPU) ms per tick of a rig with `n` characters gazing at moving targets.
+    n: int,
+    skeleton: str = "smartbody",
+    warmup: int = 10,
+    seconds: float = 2.0,
+    shards: int | None = None,
+) -> tuple[float, float, int]:
+    """Median (wall, CPU) ms per tick of the realizer's rig (`realizer.shards.ShardedRig`)
+    with `n` characters gazing at moving targets, and the processes it ticked in.
 
     The CPU time of this process is reported beside the wall clock because on a shared
-    machine other processes stretch the wall clock but not the work done.
+    machine other processes stretch the wall clock but not the work done; a worker process's
+    share of a sharded tick is not in it.
     """
     from gaze import quat
-    from gaze.engine import GazeRig
     from gaze.params import ControllerParams
     from gaze.skeleton import preset
+    from realizer.shards import ShardedRig
 
     sk = preset(skeleton)
-    rig = GazeRig(sk, layers=2, capacity=n)
+    rig = ShardedRig(sk, layers=2, capacity=n, shards=shards)
     params = ControllerParams()
     for _ in range(n):
         rig.add_character()
@@ -86,24 +98,40 @@ def measure(
     c, j = rig.capacity, len(sk.names)
     root_pos = np.zeros((c, 3))
     root_rot = quat.identity(c)
-    base = quat.identity((c, j))
+    base = np.asfortranarray(quat.identity((c, j)))  # as the realizer keeps it (rigs.py)
     targets = np.zeros((c, rig.layers, 3))
     is_dir = np.zeros((c, rig.layers), dtype=bool)
     phase = np.linspace(0.0, 2.0 * math.pi, c, endpoint=False)
     dt = 1.0 / 60.0
     wall: list[float] = []
     cpu: list[float] = []
-    for tick in _ticks(warmup, seconds):
-        a = phase + 2.0 * math.pi * 0.25 * tick * dt
+
+    def tick(k: int) -> None:
+        a = phase + 2.0 * math.pi * 0.25 * k * dt
         targets[:, 0, 0] = 2.0 * np.sin(a)
         targets[:, 0, 1] = 1.6 + 0.3 * np.sin(2.0 * a)
         targets[:, 0, 2] = 1.0 + np.cos(a)
-        t0, c0 = time.perf_counter(), time.process_time()
         rig.step(dt, root_pos, root_rot, base, targets, is_dir)
-        if tick >= warmup:
-            wall.append((time.perf_counter() - t0) * 1000.0)
-            cpu.append((time.process_time() - c0) * 1000.0)
-    return statistics.median(wall), statistics.median(cpu)
+        rig.world_pos  # noqa: B018  the realizer reads it every tick (a sharded rig gathers it)
+
+    # A crowd big enough to shard waits for its worker processes to come up.
+    k, since = 0, time.perf_counter()
+    while rig.shards > 1 and n >= rig.shard_slots and not rig.sharded:
+        if time.perf_counter() - since > 30.0:
+            break
+        tick(k)
+        k += 1
+    try:
+        for t in _ticks(warmup, seconds):
+            t0, c0 = time.perf_counter(), time.process_time()
+            tick(k + t)
+            if t >= warmup:
+                wall.append((time.perf_counter() - t0) * 1000.0)
+                cpu.append((time.process_time() - c0) * 1000.0)
+        processes = rig.shards if rig.sharded else 1
+    finally:
+        rig.close()
+    return statistics.median(wall), statistics.median(cpu), processes
 
 
 def measure_frames(
@@ -158,6 +186,9 @@ def run(args: argparse.Namespace) -> int:
     if any(n < 1 for n in sizes):
         print("error: --sizes must all be >= 1")
         return 2
+    if args.shards is not None and args.shards < 1:
+        print("error: --shards must be >= 1")
+        return 2
     try:
         preset(args.skeleton)
     except SkeletonError as exc:
@@ -166,15 +197,17 @@ def run(args: argparse.Namespace) -> int:
     if args.frames:
         return _run_frames(sizes, args)
     print(f"gaze engine, skeleton {args.skeleton}, all keys, moving target; median of ticks")
-    print(f"{'characters':>10}  {'ms/tick':>9}  {'cpu ms':>8}  {'us/char':>8}  {'60 Hz frame':>11}")
+    head = f"{'characters':>10}  {'ms/tick':>9}  {'cpu ms':>8}  {'us/char':>8}  {'60 Hz frame':>11}"
+    print(f"{head}  processes")
     results = {}
     for n in sizes:
-        ms, cpu = measure(n, args.skeleton, args.warmup, args.seconds)
+        ms, cpu, procs = measure(n, args.skeleton, args.warmup, args.seconds, args.shards)
         results[n] = ms
         share = 100.0 * ms / FRAME_MS
-        print(f"{n:>10}  {ms:>9.3f}  {cpu:>8.3f}  {1000.0 * ms / n:>8.2f}  {share:>10.1f}%")
+        row = f"{n:>10}  {ms:>9.3f}  {cpu:>8.3f}  {1000.0 * ms / n:>8.2f}  {share:>10.1f}%"
+        print(f"{row}  {procs:>9}")
     if 1000 not in results:
-        results[1000] = measure(1000, args.skeleton, args.warmup, args.seconds)[0]
+        results[1000] = measure(1000, args.skeleton, args.warmup, args.seconds, args.shards)[0]
     print(f"1000 characters: {results[1000]:.3f} ms/tick")
     return 0
 

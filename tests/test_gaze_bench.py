@@ -15,12 +15,23 @@ def test_bench_prints_the_table_and_the_1000_line(capsys: pytest.CaptureFixture[
     assert code == 0
     rows = [line for line in out if re.match(r"^\s+\d+\s+\d+\.\d+\s+\d+\.\d+", line)]
     assert [int(r.split()[0]) for r in rows] == [1, 1000]
-    assert all(r.strip().endswith("%") for r in rows)
+    # The share of a 60 Hz frame, then the processes: crowds this small tick in one.
+    assert all(re.search(r"\d%\s+1$", r) for r in rows)
     assert re.fullmatch(r"1000 characters: \d+\.\d{3} ms/tick", out[-1])
     assert sum(line.startswith("1000 characters:") for line in out) == 1
+
+
+def test_bench_ticks_a_big_crowd_in_two_processes(capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["bench", "--sizes", "2500", "--warmup", "1", "--seconds", "0", "--shards", "2"]
+    assert main(argv) == 0
+    row = next(
+        line for line in capsys.readouterr().out.splitlines() if line.split()[:1] == ["2500"]
+    )
+    assert row.split()[-1] == "2"
 
 
 def test_bench_rejects_bad_options(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["bench", "--skeleton", "robot"]) == 2
     assert "robot" in capsys.readouterr().out
     assert main(["bench", "--sizes", "0"]) == 2
+    assert main(["bench", "--shards", "0"]) == 2

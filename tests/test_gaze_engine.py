@@ -26,11 +26,9 @@ Z = np.array([0.0, 0.0, 1.0])
 class Scene:
     """One rig and the per-tick inputs of its characters (all rows at the origin, facing +Z)."""
 
-    def __init__(
-        self, skeleton: str = "smartbody", n: int = 1, layers: int = 2, threads: int | None = None
-    ) -> None:
+    def __init__(self, skeleton: str = "smartbody", n: int = 1, layers: int = 2) -> None:
         self.sk = preset(skeleton)
-        self.rig = GazeRig(self.sk, layers=layers, capacity=n, threads=threads)
+        self.rig = GazeRig(self.sk, layers=layers, capacity=n)
         self.rows = [self.rig.add_character() for _ in range(n)]
         self.resize()
 

@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 from test_gaze_engine import Scene, _point
 
-from gaze import engine, quat
+from gaze import quat
 from gaze.keys import Key
 from gaze.layering import layer_plan
 from gaze.params import ControllerParams
+from gaze.skeleton import forward_kinematics
 
 # The engine computes in float32 (docs/gaze.md, "Precision"): agreement to this, in radians
 # or meters, is agreement to its working precision.
@@ -177,50 +178,11 @@ def test_a_character_in_a_batch_of_100_moves_exactly_as_alone() -> None:
         assert np.array_equal(alone.rig.world_rot[0], batch.rig.world_rot[row])
 
 
-def test_a_tick_split_over_threads_equals_one_thread(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(engine, "CHUNK_SLOTS", 10)
-    rng = np.random.default_rng(11)
-    scenes = [Scene(n=60, threads=1), Scene(n=60, threads=3)]
-    for scene in scenes:
-        scene.rig.remove_character(17)  # a gap in the rows
-        nod = quat.identity((scene.rig.capacity, len(scene.sk.names)))
-        nod[:, scene.sk.key_joints[Key.HEAD][0]] = quat.from_euler(8.0, 0.0, 0.0)
-        scene.additive = nod
-    for row in range(60):
-        if row == 17:
-            continue
-        seed = int(rng.integers(0, 1000))
-        local = np.random.default_rng(seed)
-        aim = _point(local.uniform(-120, 120), local.uniform(-30, 30), 2.0, 1.6)
-        glance = _point(local.uniform(-90, 90), 0.0, 1.0, 1.6)
-        for scene in scenes:
-            scene.rig.start(row, 0, ControllerParams(), order=0)
-            scene.targets[row, 0] = aim
-            scene.root_pos[row] = (0.3 * row, 0.0, 0.0)
-            if seed % 3 == 0:
-                scene.rig.start(row, 1, ControllerParams(low=Key.NECK), order=1, fade_in=0.3)
-                scene.targets[row, 1] = glance
-            if seed % 5 == 0:
-                scene.is_dir[row, 0] = True
-    poses = [scene.run(0.5) for scene in scenes]
-    chunks = scenes[1].rig._batch.chunks
-    assert chunks is not None and len(chunks) == 3  # the split really happened
-    np.testing.assert_array_equal(poses[1], poses[0])
-    one, three = (scene.rig for scene in scenes)
-    np.testing.assert_array_equal(three.world_rot, one.world_rot)
-    np.testing.assert_array_equal(three.world_pos, one.world_pos)
-    np.testing.assert_array_equal(three.error_deg, one.error_deg)
-
-
-@pytest.mark.parametrize("threads", [1, 3])
-def test_additive_for_some_rows_equals_the_whole_crowds(
-    monkeypatch: pytest.MonkeyPatch, threads: int
-) -> None:
+def test_additive_for_some_rows_equals_the_whole_crowds() -> None:
     """Nods given for the nodding rows alone move the crowd exactly as a full additive
-    array that is identity elsewhere, also when the rows fall in different chunks."""
-    monkeypatch.setattr(engine, "CHUNK_SLOTS", 10)
+    array that is identity elsewhere."""
     nodding = np.array([2, 25, 26, 50])
-    scenes = [Scene(n=60, threads=1), Scene(n=60, threads=threads)]
+    scenes = [Scene(n=60), Scene(n=60)]
     for scene in scenes:
         for row in range(60):
             scene.rig.start(row, 0, ControllerParams(), order=0)
@@ -239,7 +201,6 @@ def test_additive_for_some_rows_equals_the_whole_crowds(
         scenes[1].additive, scenes[1].additive_rows = sparse, nodding
         poses = [scene.step(1.0 / 60.0) for scene in scenes]
         np.testing.assert_array_equal(poses[1], poses[0])
-    assert threads == 1 or len(scenes[1].rig._batch.chunks) == 3
     np.testing.assert_array_equal(scenes[1].rig.world_rot, scenes[0].rig.world_rot)
     # The nodding rows really differ from a still neighbour aiming the same way.
     alone = Scene(n=60)
@@ -309,3 +270,71 @@ def test_the_layer_plan_stacks_each_rows_slots_by_order_then_layer() -> None:
             same = rows == rows[k]
             below = same & ((order < order[k]) | ((order == order[k]) & (layer < layer[k])))
             assert plan.rank[k] == np.count_nonzero(below)
+
+
+def _moving_crowd(n: int) -> Scene:
+    scene = Scene(n=n)
+    for row in range(n):
+        scene.rig.start(row, 0, ControllerParams(time_hint=0.6), order=0)
+        scene.targets[row, 0] = _point(25.0 * row - 40.0, 10.0, 2.0, 1.6)
+    scene.rig.start(1, 1, ControllerParams(low=Key.NECK), order=1, fade_in=0.4)
+    scene.targets[1, 1] = _point(-60.0, 0.0, 1.0, 1.6)
+    return scene
+
+
+def test_rows_exported_and_imported_elsewhere_move_on_bit_for_bit() -> None:
+    """A character moved mid-shift into another rig, at another row, goes on exactly as if it
+    had stayed: every array of its state travels, its slots' parameters too."""
+    stay, moved = _moving_crowd(3), Scene(n=1)
+    stay.run(0.25)
+    state = stay.rig.export_rows([1, 2])
+    moved.rig.import_rows([5, 2], state)  # grows the rig to hold row 5
+    moved.resize()
+    moved.targets[[5, 2]] = stay.targets[[1, 2]]
+    assert moved.rig.params(5, 1) == stay.rig.params(1, 1)
+    for _ in range(20):
+        pose_stay, pose_moved = stay.step(1.0 / 60.0), moved.step(1.0 / 60.0)
+        np.testing.assert_array_equal(pose_moved[[5, 2]], pose_stay[[1, 2]])
+        np.testing.assert_array_equal(moved.rig.weight[[5, 2]], stay.rig.weight[[1, 2]])
+        np.testing.assert_array_equal(moved.rig.error_deg[[5, 2]], stay.rig.error_deg[[1, 2]])
+    with pytest.raises(ValueError, match="repeat"):
+        moved.rig.import_rows([3, 3], state)
+    with pytest.raises(ValueError, match="rows other than"):
+        moved.rig.import_rows([3], state)
+
+
+def test_resumed_rows_stand_in_the_pose_given_and_pursue_their_targets_from_it() -> None:
+    scene = _moving_crowd(2)
+    scene.run(0.3)
+    rest = scene.sk.rest[None]
+    other = np.array(scene.rig.world_rot[1])
+    scene.rig.resume_rows([0], rest, scene.root_pos[:1], scene.root_rot[:1])
+    _, rest_rot = forward_kinematics(scene.sk, scene.root_pos[:1], scene.root_rot[:1], rest)
+    np.testing.assert_allclose(scene.rig.world_rot[0], rest_rot[0], atol=1e-6)
+    np.testing.assert_array_equal(scene.rig.world_rot[1], other)  # the other row is untouched
+    first = scene.step(1.0 / 60.0)
+    # From the rest pose, one tick moves the joints at most their speed allows.
+    turned = quat.angle(quat.mul(quat.conj(rest[0]), first[0]))
+    assert np.degrees(turned.max()) <= 1000.0 / 60.0 + 1e-3
+    scene.run(2.0)
+    assert np.all(scene.eye_errors(0) < 0.5)
+    bad = np.full((1, len(scene.sk.names), 4), np.nan)
+    with pytest.raises(ValueError, match="non-finite"):
+        scene.rig.resume_rows([0], bad, [[0.0, 0.0, 0.0]], [[0.0, 0.0, 0.0, 1.0]])
+
+
+def test_checked_input_changes_nothing_and_advance_is_step() -> None:
+    one, two = _moving_crowd(3), _moving_crowd(3)
+    one.targets[2, 0] = np.nan
+    with pytest.raises(ValueError, match="targets"):
+        one.step(1.0 / 60.0)
+    one.targets[2, 0] = two.targets[2, 0]
+    for _ in range(10):
+        inputs = one.rig.checked(
+            1.0 / 60.0, one.root_pos, one.root_rot, one.base, one.targets, one.is_dir
+        )
+        np.testing.assert_array_equal(one.rig.advance(inputs), two.step(1.0 / 60.0))
+    one.rig.reserve(64)
+    assert one.rig.capacity == 64
+    with pytest.raises(ValueError, match="rows"):
+        one.rig.advance(inputs)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import pickle
 from typing import Any
 
 import numpy as np
@@ -13,7 +14,7 @@ from gaze import quat
 from gaze.engine import GazeRig
 from gaze.keys import Key, parse_key
 from gaze.limits import swing_twist
-from gaze.params import ControllerParams, Limits
+from gaze.params import Bias, ControllerParams, Limits
 from gaze.skeleton import Skeleton, SkeletonError, forward_kinematics, preset
 
 # The engine computes in float32 (docs/gaze.md, "Precision"): agreement to this, in radians
@@ -291,3 +292,25 @@ def test_a_rest_rotation_of_huge_components_keeps_its_direction() -> None:
     obj["joints"][1]["rotation"] = [1e308, 1e308, 0.0, 0.0]
     sk = Skeleton.from_json(obj)
     np.testing.assert_allclose(sk.rest[1], [np.sqrt(0.5), np.sqrt(0.5), 0.0, 0.0])
+
+
+@pytest.mark.parametrize("name", ["smartbody", "humanoid"])
+def test_a_skeleton_and_parameters_pickle_exactly(name: str) -> None:
+    """Worker processes get skeletons and parameters pickled: they must come back bit for bit
+    (the rest rotations are not normalized again) and as read-only as they left."""
+    sk = preset(name)
+    back = pickle.loads(pickle.dumps(sk))
+    assert back.names == sk.names and dict(back.key_joints) == dict(sk.key_joints)
+    for field in ("parents", "offsets", "rest"):
+        assert getattr(back, field).tobytes() == getattr(sk, field).tobytes()
+        assert not getattr(back, field).flags.writeable
+    with pytest.raises(TypeError):
+        back.key_joints[Key.EYES] = ()  # type: ignore[index]
+    params = ControllerParams(
+        low=Key.NECK,
+        limits={"HEAD": Limits(10.0, 12.0, 30.0, 5.0)},
+        bias={Key.HEAD: Bias(pitch=3.0)},
+        task_weights={"EYES": 1.0, "HEAD": 0.25},
+    )
+    again = pickle.loads(pickle.dumps(params))
+    assert again == params and repr(again) == repr(params)

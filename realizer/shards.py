@@ -1,0 +1,684 @@
+"""Big crowds over several processes: a GazeRig whose rows tick in parallel.
+
+numpy holds the GIL between its calls, so two threads ticking halves of a rig mostly wait for
+each other (docs/gaze.md, "Cost"); two processes do not. `ShardedRig` is a `GazeRig` to its
+callers. Below `SHARD_SLOTS` active slots it is one rig. From there on its rows are dealt out
+round by round (`_Deal`): shard 0 ticks its share in this process, the others each in a worker
+process, all at once. A tick is row-local, so every row moves exactly as it would in one rig.
+
+The rig `mirror` holds every row's parameters and is what callers read: it checks each call
+and each tick's input before a shard sees them, so errors stay synchronous, and after each tick
+it holds the shards' poses, errors and weights. A worker that dies or fails loses its rows'
+motion state only: they go on in this process from their last pose, and the rig stays whole.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import pickle
+import socket
+import subprocess
+import sys
+import weakref
+from multiprocessing import resource_tracker
+from multiprocessing.connection import Connection
+from multiprocessing.shared_memory import SharedMemory
+from typing import Any
+
+import numpy as np
+
+from gaze import quat
+from gaze.engine import DTYPE, GazeRig, RowState, StepInputs
+from gaze.params import ControllerParams
+from gaze.skeleton import Skeleton
+
+log = logging.getLogger(__name__)
+
+# Sharding starts at this many active slots and ends below a quarter of it. Below, the second
+# process costs more than it saves: every shard pays the tick's fixed cost of about a thousand
+# numpy calls (docs/gaze.md, "Cost").
+SHARD_SLOTS = 2000
+
+# Rows are dealt to the shards in rounds of this many, each shard taking one run of every
+# round, so that copying a shard's rows moves runs of values, not single ones. A rig of at least
+# ROUND rows keeps its capacity a multiple of ROUND.
+ROUND = 512
+
+# A worker that has not answered a tick in this long is taken for dead.
+WORKER_TIMEOUT_S = 10.0
+
+# The outputs of a sharded tick gathered into the mirror only when read.
+_LAZY = ("world_pos", "world_rot", "error_deg", "acquired", "settled")
+
+# The GazeRig calls a worker replays, in order, on its rows.
+_CALLS = frozenset(
+    {"reserve", "import_rows", "remove_character", "start", "update", "fade", "stop"}
+)
+
+
+def default_shards() -> int:
+    """One shard per core, at most two (the machines we run on have two)."""
+    return max(1, min(2, os.cpu_count() or 1))
+
+
+class ShardedRig:
+    """A GazeRig (same calls, same arrays) that ticks big crowds in `shards` processes."""
+
+    def __init__(
+        self,
+        skeleton: Skeleton,
+        *,
+        layers: int = 8,
+        capacity: int = 16,
+        shards: int | None = None,
+        shard_slots: int | None = None,
+    ) -> None:
+        shards = default_shards() if shards is None else shards
+        shard_slots = SHARD_SLOTS if shard_slots is None else shard_slots
+        if isinstance(shards, bool) or not isinstance(shards, int) or shards < 1:
+            raise ValueError(f"shards must be an integer >= 1, got {shards!r}")
+        if isinstance(shard_slots, bool) or not isinstance(shard_slots, int) or shard_slots < 1:
+            raise ValueError(f"shard_slots must be an integer >= 1, got {shard_slots!r}")
+        self.shards = shards
+        self._deal = _Deal(shards)
+        self.mirror = GazeRig(skeleton, layers=layers, capacity=self._deal.rounded(capacity))
+        self.shard_slots = shard_slots
+        self._local: GazeRig | None = None  # shard 0 while sharded
+        self._workers: list[_Worker] = []  # shards 1.. (started before they are needed)
+        self._sharded = False
+        self._one_process = False  # a worker failed, or the rig closed: no sharding again
+        self._last: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        # While sharded: each shard's latest outputs (its rig, or a worker's views), and the
+        # outputs not yet gathered into the mirror since they changed.
+        self._sources: list[tuple[int, Any]] = []
+        self._stale: set[str] = set()
+
+    # -- what callers read ------------------------------------------------------------
+
+    @property
+    def sharded(self) -> bool:
+        """Whether the rows tick in several processes now."""
+        return self._sharded
+
+    def __getattr__(self, name: str) -> Any:
+        # Everything not sharding-specific (capacity, alive, world_pos, acquired, params(),
+        # key_values(), ...) is the mirror's; outputs of a sharded tick are gathered into it
+        # when first read (world_rot, say, is read only for some targets).
+        if name.startswith("__") or name in ("mirror", "_stale"):
+            raise AttributeError(name)
+        if name in self._stale:
+            self._gather_output(name)
+        return getattr(self.mirror, name)
+
+    def _gather_output(self, name: str) -> None:
+        deal, m = self._deal, self.mirror
+        for k, source in self._sources:
+            deal.view(getattr(m, name), k)[...] = deal.compact(getattr(source, name), k)
+        self._stale.discard(name)
+
+    # -- calls: checked by the mirror, replayed on the row's shard ----------------------
+
+    def add_character(self) -> int:
+        """A free row for a new character in its rest pose; grows capacity when full."""
+        for name in list(self._stale):  # the shards' outputs, while they fit the mirror
+            self._gather_output(name)
+        old = self.mirror.capacity
+        row = self.mirror.add_character()
+        if self.mirror.capacity != old:
+            self.mirror.reserve(self._deal.rounded(self.mirror.capacity))
+            if self._sharded:
+                self._reserve()
+        self._replay(row, "import_rows", self.mirror.export_rows([row]))
+        return row
+
+    def remove_character(self, row: int) -> None:
+        """Free `row`; its controllers stop."""
+        self.mirror.remove_character(row)
+        self._replay(row, "remove_character")
+
+    def start(
+        self, row: int, layer: int, params: ControllerParams, *, order: int, fade_in: float = 0.0
+    ) -> None:
+        """GazeRig.start."""
+        self.mirror.start(row, layer, params, order=order, fade_in=fade_in)
+        self._replay(row, "start", layer, params, order=order, fade_in=fade_in)
+
+    def update(self, row: int, layer: int, params: ControllerParams) -> None:
+        """GazeRig.update."""
+        self.mirror.update(row, layer, params)
+        self._replay(row, "update", layer, params)
+
+    def fade(self, row: int, layer: int, *, to: float, seconds: float) -> None:
+        """GazeRig.fade."""
+        self.mirror.fade(row, layer, to=to, seconds=seconds)
+        self._replay(row, "fade", layer, to=to, seconds=seconds)
+
+    def stop(self, row: int, layer: int) -> None:
+        """GazeRig.stop."""
+        self.mirror.stop(row, layer)
+        self._replay(row, "stop", layer)
+
+    def _replay(self, row: int, name: str, *args: Any, **kwargs: Any) -> None:
+        if not self._sharded:
+            return
+        shard, local = self._deal.owner(row)
+        args = ([local], *args) if name == "import_rows" else (local, *args)
+        if shard == 0:
+            assert self._local is not None
+            getattr(self._local, name)(*args, **kwargs)
+        else:
+            self._workers[shard - 1].calls.append((name, args, kwargs))
+
+    def _rows(self, k: int) -> np.ndarray:
+        """The mirror's rows that shard k holds, in the order of the shard's own rows."""
+        return self._deal.view(np.arange(self.mirror.capacity), k).ravel()
+
+    def _count(self, k: int) -> int:
+        return self._deal.count(k, self.mirror.capacity)
+
+    def _reserve(self) -> None:
+        assert self._local is not None
+        self._local.reserve(self._count(0))
+        for k, worker in enumerate(self._workers, start=1):
+            worker.calls.append(("reserve", (self._count(k),), {}))
+
+    # -- the tick -----------------------------------------------------------------------
+
+    def step(
+        self,
+        dt: float,
+        root_pos: Any,
+        root_rot: Any,
+        base_pose: Any,
+        targets: Any,
+        target_is_direction: Any,
+        additive: Any = None,
+        additive_rows: Any = None,
+        measure: bool = True,
+    ) -> np.ndarray:
+        """GazeRig.step, over the shards at once when sharded."""
+        inputs = self.mirror.checked(
+            dt, root_pos, root_rot, base_pose, targets, target_is_direction, additive, additive_rows
+        )
+        if not isinstance(measure, bool | np.bool_):
+            raise ValueError(f"measure must be True or False, got {measure!r}")
+        self._plan()
+        if not self._sharded:
+            pose = self.mirror.advance(inputs, measure=measure)
+            self._last = (pose, inputs.root_pos, inputs.root_rot)
+            return pose
+        return self._advance(inputs, bool(measure))
+
+    def _plan(self) -> None:
+        """Shard, or stop sharding, as the number of active slots asks."""
+        if self.shards == 1 or self._one_process:
+            return
+        slots = int(np.count_nonzero(self.mirror.active))
+        if self._sharded:
+            if slots < self.shard_slots // 4:
+                self._unshard()
+            return
+        if slots < self.shard_slots // 2:
+            return
+        if not self._workers:  # start them early: a new Python takes a while to come up
+            try:
+                self._workers = [_Worker(self.mirror) for _ in range(self.shards - 1)]
+            except OSError as exc:
+                log.error("cannot start gaze workers (%s); ticking in one process", exc)
+                self._one_process = True
+                return
+        if slots < self.shard_slots or self.mirror.capacity % ROUND:
+            return
+        try:
+            ready = all(worker.ready() for worker in self._workers)
+        except _WorkerFailed as failure:
+            log.error("a gaze worker failed to start (%s); ticking in one process", failure)
+            self.close()
+            return
+        if ready:
+            self._shard()
+
+    def _shard(self) -> None:
+        m = self.mirror
+        states = [m.export_rows(self._rows(k)) for k in range(self.shards)]
+        self._local = GazeRig(m.skeleton, layers=m.layers, capacity=self._count(0))
+        self._local.import_rows(np.arange(self._count(0)), states[0])
+        for k, (worker, state) in enumerate(zip(self._workers, states[1:], strict=True), 1):
+            n = self._count(k)
+            worker.calls.append(("reserve", (n,), {}))
+            worker.calls.append(("import_rows", (np.arange(n), state), {}))
+        # The shards' outputs are copied into these block by block: they must be contiguous.
+        m.world_pos, m.world_rot = np.asfortranarray(m.world_pos), np.asfortranarray(m.world_rot)
+        for name in ("weight", "error_deg", "acquired", "settled"):
+            setattr(m, name, np.ascontiguousarray(getattr(m, name)))
+        self._sharded = True
+
+    def _unshard(self, lost: frozenset[int] = frozenset(), resume: Any = None) -> None:
+        """Bring every shard's rows back into the mirror. The rows of the workers numbered in
+        `lost` resume from `resume` (pose, root_pos, root_rot, each over all rows)."""
+        assert self._local is not None
+        self._take_back(0, self._local.export_rows(np.arange(self._count(0))))
+        for k, worker in enumerate(self._workers, start=1):
+            if k not in lost:
+                try:
+                    self._take_back(k, worker.export(self._count(k)))
+                    continue
+                except _WorkerFailed as failure:
+                    log.error("gaze worker %d failed (%s); its rows go on from here", k, failure)
+                    if resume is None:
+                        resume = self._resume_from()
+            rows = self._rows(k)
+            self.mirror.resume_rows(rows, *(a[rows] for a in resume))
+        for worker in self._workers:
+            worker.close()
+        self._workers, self._local, self._sharded = [], None, False
+        self._sources, self._stale = [], set()
+
+    def _take_back(self, k: int, state: RowState) -> None:
+        self.mirror.import_rows(self._rows(k), state)
+
+    def _resume_from(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What lost rows go on from, over all rows: the last tick's pose and roots, the rest
+        pose at the origin for rows added since (a new row stands so)."""
+        m = self.mirror
+        pose = np.array(np.broadcast_to(m.skeleton.rest, (m.capacity, m._nj, 4)))
+        root_pos, root_rot = np.zeros((m.capacity, 3)), quat.identity(m.capacity)
+        if self._last is not None:
+            n = min(len(self._last[0]), m.capacity)
+            for mine, last in zip((pose, root_pos, root_rot), self._last, strict=True):
+                mine[:n] = last[:n]
+        return pose, root_pos, root_rot
+
+    def _advance(self, inputs: StepInputs, measure: bool) -> np.ndarray:
+        deal, m = self._deal, self.mirror
+        lost: set[int] = set()
+        for k, worker in enumerate(self._workers, start=1):
+            try:
+                worker.tick(inputs, deal, k, measure)
+            except _WorkerFailed as failure:
+                log.error("gaze worker %d failed (%s); its rows go on here", k, failure)
+                lost.add(k)
+        assert self._local is not None
+        pose = np.empty((m.capacity, m._nj, 4), order="F")
+        own = self._local.advance(_part(inputs, deal), measure=measure)
+        deal.view(pose, 0)[...] = deal.compact(own, 0)
+        parts: list[tuple[int, Any]] = [(0, self._local)]
+        for k, worker in enumerate(self._workers, start=1):
+            if k in lost:
+                continue
+            try:
+                parts.append((k, worker.result()))
+            except _WorkerFailed as failure:
+                log.error("gaze worker %d failed (%s); its rows go on here", k, failure)
+                lost.add(k)
+        self._sources = parts
+        for k, part in parts:
+            if k:
+                deal.view(pose, k)[...] = deal.compact(part.pose, k)
+        # The weights now: lost rows resume with them. The rest when first read.
+        self._gather_output("weight")
+        self._stale |= set(_LAZY) if measure else {"world_pos", "world_rot"}
+        if lost:
+            # The lost rows stand still this tick, where they were last seen, and go on from
+            # there in this process; the others have ticked.
+            resume = self._resume_from()
+            for k in lost:
+                rows = self._rows(k)
+                pose[rows] = resume[0][rows]
+            self._unshard(frozenset(lost), resume)
+            self._one_process = True
+        self._last = (pose, inputs.root_pos, inputs.root_rot)
+        return pose
+
+    def close(self) -> None:
+        """Stop the worker processes (this rig ticks in one process afterwards)."""
+        if self._sharded:
+            self._unshard()
+        for worker in self._workers:
+            worker.close()
+        self._workers = []
+        self._one_process = True
+
+
+class _Deal:
+    """How the rows are dealt: in every round of ROUND rows, shard k holds the run
+    `bounds[k]..bounds[k + 1] - 1`. A shard's own rows number its runs one after the other."""
+
+    def __init__(self, shards: int) -> None:
+        # Even shares: this process checks the whole tick's input and gathers the outputs,
+        # a worker copies its rows in and out of shared memory, and at 10,000 characters the
+        # two come out alike (an uneven split measured slower either way).
+        self.bounds = [ROUND * k // shards for k in range(shards + 1)]
+        self.widths = np.diff(self.bounds)
+
+    def rounded(self, capacity: int) -> int:
+        """`capacity` rounded up to whole rounds, from one round on (below, it is kept)."""
+        return capacity if capacity < ROUND else -(-capacity // ROUND) * ROUND
+
+    def owner(self, row: int) -> tuple[int, int]:
+        """The shard of mirror row `row` and its row there."""
+        q, offset = divmod(row, ROUND)
+        k = int(np.searchsorted(self.bounds, offset, side="right")) - 1
+        return k, q * int(self.widths[k]) + offset - self.bounds[k]
+
+    def count(self, k: int, capacity: int) -> int:
+        """Rows shard k holds of a rig of `capacity` rows (a multiple of ROUND)."""
+        return capacity // ROUND * int(self.widths[k])
+
+    def view(self, a: np.ndarray, k: int) -> np.ndarray:
+        """Shard k's rows of the mirror's `a` `(C, ...)`: a view `(C / ROUND, width, ...)`."""
+        return _rounds(a, ROUND)[:, self.bounds[k] : self.bounds[k + 1]]
+
+    def compact(self, a: np.ndarray, k: int) -> np.ndarray:
+        """Shard k's own `a` `(n, ...)` shaped as `view` shapes the mirror's rows (a view
+        when it is contiguous, as every array written through it is)."""
+        if not (a.flags.c_contiguous or a.flags.f_contiguous):
+            a = np.asfortranarray(a)
+        return _rounds(a, int(self.widths[k]))
+
+    def gather(self, a: np.ndarray, k: int) -> np.ndarray:
+        """A compact copy of shard k's rows of the mirror's `a`, in `a`'s memory order."""
+        if not (a.flags.c_contiguous or a.flags.f_contiguous):
+            a = np.ascontiguousarray(a)
+        order = "C" if a.flags.c_contiguous else "F"
+        out = np.empty((self.count(k, len(a)), *a.shape[1:]), a.dtype, order=order)
+        self.compact(out, k)[...] = self.view(a, k)
+        return out
+
+    def additive(self, inputs: StepInputs, k: int) -> tuple[np.ndarray | None, Any]:
+        """Shard k's additive rotations and the shard rows they go to (None: every row)."""
+        additive, at = inputs.additive, inputs.additive_rows
+        if additive is None:
+            return None, None
+        if at is None:
+            return self.gather(additive, k), None
+        q, offset = np.divmod(at, ROUND)
+        mine = (offset >= self.bounds[k]) & (offset < self.bounds[k + 1])
+        local = q[mine] * int(self.widths[k]) + offset[mine] - self.bounds[k]
+        return np.asfortranarray(additive[mine]), local
+
+
+def _rounds(a: np.ndarray, width: int) -> np.ndarray:
+    """`a` `(R width, ...)`, C- or Fortran-contiguous, as a view `(R, width, ...)`."""
+    rest = a.shape[1:]
+    q = a.shape[0] // width
+    if a.flags.c_contiguous:
+        return a.reshape((q, width, *rest))
+    if a.flags.f_contiguous:
+        return a.reshape((width, q, *rest), order="F").swapaxes(0, 1)
+    raise ValueError("a shard copies contiguous arrays only")
+
+
+def _part(inputs: StepInputs, deal: _Deal) -> StepInputs:
+    """Shard 0's inputs, numbered as its own rows."""
+    additive, at = deal.additive(inputs, 0)
+    return StepInputs(
+        inputs.dt,
+        deal.gather(inputs.root_pos, 0),
+        deal.gather(inputs.root_rot, 0),
+        deal.gather(inputs.local, 0),
+        deal.gather(inputs.targets, 0),
+        deal.gather(inputs.is_dir, 0),
+        additive,
+        at,
+    )
+
+
+class _WorkerFailed(Exception):
+    def __init__(self, worker: _Worker, reason: str) -> None:
+        super().__init__(reason)
+        self.worker = worker
+
+
+class _Views:
+    """A worker's tick inputs and outputs for up to n rows, over one shared memory block.
+
+    Inputs: root_pos (n, 3), root_rot (n, 4), local (n, J, 4), additive (n, J, 4) and
+    additive_rows (n,), targets (n, L, 3), is_dir (n, L). Outputs: pose (n, J, 4), world_pos
+    (n, J, 3), world_rot (n, J, 4), weight, error_deg, acquired, settled (n, L). Each array has
+    the order the engine keeps it in, so no copy reorders it.
+    """
+
+    def __init__(self, buf: Any, n: int, j: int, nl: int) -> None:
+        offset = 0
+        for name, shape, dtype, order in _fields(n, j, nl):
+            setattr(self, name, np.ndarray(shape, dtype, buffer=buf, offset=offset, order=order))
+            offset += _nbytes(shape, dtype)
+
+    @staticmethod
+    def size(n: int, j: int, nl: int) -> int:
+        return sum(_nbytes(shape, dtype) for _, shape, dtype, _ in _fields(n, j, nl))
+
+
+def _fields(n: int, j: int, nl: int) -> list[tuple[str, tuple[int, ...], Any, str]]:
+    f32, f64 = DTYPE, np.float64
+    return [
+        ("root_pos", (n, 3), f32, "C"),
+        ("root_rot", (n, 4), f32, "C"),
+        ("local", (n, j, 4), f32, "F"),
+        ("additive", (n, j, 4), f32, "F"),
+        ("additive_rows", (n,), np.int64, "C"),
+        ("targets", (n, nl, 3), f64, "C"),
+        ("is_dir", (n, nl), np.bool_, "C"),
+        ("pose", (n, j, 4), f64, "F"),
+        ("world_pos", (n, j, 3), f32, "F"),
+        ("world_rot", (n, j, 4), f32, "F"),
+        ("weight", (n, nl), f64, "F"),
+        ("error_deg", (n, nl), f64, "F"),
+        ("acquired", (n, nl), np.bool_, "F"),
+        ("settled", (n, nl), np.bool_, "F"),
+    ]
+
+
+def _nbytes(shape: tuple[int, ...], dtype: Any) -> int:
+    """An array's bytes, rounded up to a cache line so that the next one starts aligned."""
+    return (int(np.prod(shape)) * np.dtype(dtype).itemsize + 63) // 64 * 64
+
+
+class _Worker:
+    """The parent's end of one worker process: its shared memory, its pipe, the calls it has
+    still to replay (sent with the next tick, in order)."""
+
+    def __init__(self, mirror: GazeRig) -> None:
+        # A fresh interpreter, not multiprocessing's spawn, which would import the parent's
+        # main module again, nor fork, which would copy a server's threads and sockets.
+        ours, theirs = socket.socketpair()
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
+        code = f"from realizer.shards import _serve; _serve({theirs.fileno()})"
+        self._process = subprocess.Popen(
+            [sys.executable, "-c", code], pass_fds=(theirs.fileno(),), env=env, close_fds=True
+        )
+        theirs.close()
+        self._conn = Connection(ours.detach())
+        self._conn.send((mirror.skeleton, mirror.layers))
+        self._j, self._nl = mirror._nj, mirror.layers
+        self._ready = False
+        self._shm: SharedMemory | None = None
+        self._views: _Views | None = None
+        self._rows = 0
+        self.calls: list[tuple[str, tuple[Any, ...], dict[str, Any]]] = []
+        # The process and the shared memory go when this does, at the latest at exit.
+        self._blocks: list[SharedMemory] = []
+        self._closer = weakref.finalize(self, _stop, self._process, self._conn, self._blocks)
+
+    def ready(self) -> bool:
+        """Whether the process is up (it says so once it has imported the engine)."""
+        if not self._ready and self._conn.poll(0):
+            self._ready = self._receive() == ("ready",)
+        return self._ready
+
+    def tick(self, inputs: StepInputs, deal: _Deal, k: int, measure: bool) -> None:
+        """Send shard k's rows of `inputs` and the pending calls; `result` waits."""
+        n = deal.count(k, len(inputs.root_pos))
+        if self._views is None or self._rows != n:
+            self._attach(n)
+        v = self._views
+        assert v is not None
+        for name in ("root_pos", "root_rot", "local", "targets", "is_dir"):
+            source = getattr(inputs, name)
+            if not (source.flags.c_contiguous or source.flags.f_contiguous):
+                source = np.ascontiguousarray(source)
+            deal.compact(getattr(v, name), k)[...] = deal.view(source, k)
+        additive, at = deal.additive(inputs, k)
+        add = None if additive is None else -1 if at is None else len(at)
+        if additive is not None:
+            v.additive[: len(additive)] = additive
+        if at is not None:
+            v.additive_rows[: len(at)] = at
+        self._send(("tick", self.calls, inputs.dt, add, measure))
+        self.calls = []
+
+    def result(self) -> _Views:
+        """The outputs of the tick sent last (views valid until the next tick)."""
+        reply = self._receive()
+        if reply != ("ticked",):
+            raise _WorkerFailed(self, f"tick answered {reply!r}")
+        assert self._views is not None
+        return self._views
+
+    def export(self, n: int) -> RowState:
+        """Rows 0..n-1 of the worker's rig, after replaying the pending calls."""
+        self._send(("export", self.calls, n))
+        self.calls = []
+        reply = self._receive()
+        if not (isinstance(reply, tuple) and reply[:1] == ("state",)):
+            raise _WorkerFailed(self, f"export answered {reply!r}")
+        return reply[1]
+
+    def close(self) -> None:
+        self._views = None
+        self._closer()
+
+    def _attach(self, n: int) -> None:
+        self._release()
+        self._shm = SharedMemory(create=True, size=_Views.size(n, self._j, self._nl))
+        self._blocks.append(self._shm)
+        self._views = _Views(self._shm.buf, n, self._j, self._nl)
+        self._rows = n
+        self._send(("attach", self._shm.name, n))
+
+    def _release(self) -> None:
+        if self._shm is not None:
+            self._views = None
+            _free(self._shm)
+            self._blocks.remove(self._shm)
+            self._shm = None
+
+    def _send(self, message: tuple[Any, ...]) -> None:
+        try:
+            self._conn.send(message)
+        except (OSError, ValueError, TypeError, pickle.PicklingError) as exc:
+            raise _WorkerFailed(self, f"cannot reach it: {exc}") from None
+
+    def _receive(self) -> Any:
+        try:
+            if not self._conn.poll(WORKER_TIMEOUT_S):
+                raise _WorkerFailed(self, f"no answer in {WORKER_TIMEOUT_S:g} s")
+            return self._conn.recv()
+        except (EOFError, OSError) as exc:
+            raise _WorkerFailed(self, f"it is gone ({type(exc).__name__})") from None
+
+
+def _stop(process: subprocess.Popen[bytes], conn: Connection, blocks: list[SharedMemory]) -> None:
+    with contextlib.suppress(OSError, ValueError):
+        conn.send(("close",))
+    try:
+        process.wait(timeout=2.0)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait(timeout=2.0)
+    conn.close()
+    for shm in blocks:
+        _free(shm)
+    blocks.clear()
+
+
+def _free(shm: SharedMemory) -> None:
+    # Views of it may live on (a caller's reference to an output): unlinking frees the block
+    # once the last of them goes.
+    with contextlib.suppress(BufferError):
+        shm.close()
+    shm.unlink()
+
+
+def _serve(fd: int) -> None:
+    """A worker process: one GazeRig, ticked on the parent's word until it closes the socket
+    `fd`."""
+    conn = Connection(fd)
+    try:
+        skeleton, layers = conn.recv()
+    except (EOFError, OSError):
+        return
+    rig = GazeRig(skeleton, layers=layers, capacity=1)
+    shm: SharedMemory | None = None
+    views: _Views | None = None
+    conn.send(("ready",))
+    while True:
+        try:
+            message = conn.recv()
+        except (EOFError, OSError):
+            return
+        kind = message[0]
+        try:
+            if kind == "close":
+                return
+            if kind == "attach":
+                _, name, rows = message
+                if shm is not None:
+                    views = None
+                    shm.close()
+                shm = SharedMemory(name=name)
+                # The parent owns the block: without this, this process's resource tracker
+                # would unlink it (with a warning) when this process ends.
+                resource_tracker.unregister(shm._name, "shared_memory")  # type: ignore[attr-defined]
+                views = _Views(shm.buf, rows, rig._nj, layers)
+                continue
+            _replay(rig, message[1])
+            if kind == "export":
+                conn.send(("state", rig.export_rows(np.arange(message[2]))))
+                continue
+            _, _, dt, add, measure = message
+            assert views is not None
+            pose = rig.advance(_inputs(views, dt, add), measure=measure)
+            _write_outputs(views, rig, pose, measure)
+            conn.send(("ticked",))
+        except Exception as exc:  # the parent must hear of any failure, whatever it is
+            conn.send(("failed", f"{type(exc).__name__}: {exc}"))
+
+
+def _replay(rig: GazeRig, calls: list[tuple[str, tuple[Any, ...], dict[str, Any]]]) -> None:
+    for name, args, kwargs in calls:
+        if name not in _CALLS:
+            raise ValueError(f"a worker does not replay {name!r}")
+        getattr(rig, name)(*args, **kwargs)
+
+
+def _inputs(v: _Views, dt: float, add: int | None) -> StepInputs:
+    additive = rows = None
+    if add == -1:
+        additive = np.array(v.additive, order="F")
+    elif add is not None:
+        additive, rows = np.array(v.additive[:add], order="F"), v.additive_rows[:add].copy()
+    return StepInputs(
+        dt,
+        v.root_pos.copy(),
+        v.root_rot.copy(),
+        np.array(v.local, order="F"),
+        v.targets.copy(),
+        v.is_dir.copy(),
+        additive,
+        rows,
+    )
+
+
+def _write_outputs(v: _Views, rig: GazeRig, pose: np.ndarray, measure: bool) -> None:
+    v.pose[...] = pose
+    v.world_pos[...] = rig.world_pos
+    v.world_rot[...] = rig.world_rot
+    v.weight[...] = rig.weight
+    if measure:
+        v.error_deg[...] = rig.error_deg
+        v.acquired[...] = rig.acquired
+        v.settled[...] = rig.settled
