@@ -270,8 +270,12 @@ class GazeRig:
         rows = self._row_indices(rows, self.capacity)
         self._flush()
         arrays = {name: np.array(getattr(self, name)[rows]) for name in self._row_arrays}
-        where = {int(r): k for k, r in enumerate(rows)}
-        params = {(where[r], layer): p for (r, layer), p in self._params.items() if r in where}
+        params = {
+            (k, layer): self._params[(int(r), layer)]
+            for k, r in enumerate(rows)
+            for layer in range(self.layers)
+            if (int(r), layer) in self._params
+        }
         return RowState(arrays, params)
 
     def import_rows(self, rows: Any, state: RowState) -> None:
@@ -287,8 +291,9 @@ class GazeRig:
         self._flush()
         for name, values in state.arrays.items():
             getattr(self, name)[rows] = values
-        taken = {int(r) for r in rows}
-        self._params = {key: p for key, p in self._params.items() if key[0] not in taken}
+        for r in rows:
+            for layer in range(self.layers):
+                self._params.pop((int(r), layer), None)
         for (k, layer), p in state.params.items():
             self._params[(int(rows[k]), layer)] = p
 
@@ -580,7 +585,7 @@ class GazeRig:
         inputs = self.checked(
             dt, root_pos, root_rot, base_pose, targets, target_is_direction, additive, additive_rows
         )
-        return self.advance(inputs, measure=measure)
+        return self.advance(inputs, measure=measure).astype(np.float64)
 
     def checked(
         self,
@@ -638,7 +643,9 @@ class GazeRig:
         return StepInputs(float(dt), root_pos, root_rot, local, targets, is_dir, additive, add_rows)
 
     def advance(self, inputs: StepInputs, *, measure: bool = True) -> np.ndarray:
-        """One tick on inputs `checked` made for this rig; the final local pose `(C, J, 4)`."""
+        """One tick on inputs `checked` made for this rig. Returns the final local pose
+        `(C, J, 4)` as the rig keeps it (float32, component-major; the next tick replaces it),
+        which `step` returns as float64."""
         if not isinstance(measure, bool | np.bool_):
             raise ValueError(f"measure must be True or False, got {measure!r}")
         if len(inputs.root_pos) != self.capacity:
@@ -670,7 +677,7 @@ class GazeRig:
         self._local = local
         if measure:
             self._measure(batch, world_t, dt)
-        return local.astype(np.float64)
+        return local
 
     def _tick(self, b: _Batch, inputs: StepInputs, world_t: np.ndarray) -> None:
         """Solve, layer and pose every row: writes the local pose into `inputs.local` and the

@@ -130,7 +130,8 @@ class ShardedRig:
             self.mirror.reserve(self._deal.rounded(self.mirror.capacity))
             if self._sharded:
                 self._reserve()
-        self._replay(row, "import_rows", self.mirror.export_rows([row]))
+        if self._sharded:
+            self._replay(row, "import_rows", self.mirror.export_rows([row]))
         return row
 
     def remove_character(self, row: int) -> None:
@@ -206,7 +207,7 @@ class ShardedRig:
             raise ValueError(f"measure must be True or False, got {measure!r}")
         self._plan()
         if not self._sharded:
-            pose = self.mirror.advance(inputs, measure=measure)
+            pose = self.mirror.advance(inputs, measure=measure).astype(np.float64)
             self._last = (pose, inputs.root_pos, inputs.root_rot)
             return pose
         return self._advance(inputs, bool(measure))
@@ -462,7 +463,7 @@ def _fields(n: int, j: int, nl: int) -> list[tuple[str, tuple[int, ...], Any, st
         ("additive_rows", (n,), np.int64, "C"),
         ("targets", (n, nl, 3), f64, "C"),
         ("is_dir", (n, nl), np.bool_, "C"),
-        ("pose", (n, j, 4), f64, "F"),
+        ("pose", (n, j, 4), f32, "F"),
         ("world_pos", (n, j, 3), f32, "F"),
         ("world_rot", (n, j, 4), f32, "F"),
         ("weight", (n, nl), f64, "F"),
