@@ -106,11 +106,13 @@ def measure(
     wall: list[float] = []
     cpu: list[float] = []
 
-    def tick(k: int) -> None:
+    def move_targets(k: int) -> None:
         a = phase + 2.0 * math.pi * 0.25 * k * dt
         targets[:, 0, 0] = 2.0 * np.sin(a)
         targets[:, 0, 1] = 1.6 + 0.3 * np.sin(2.0 * a)
         targets[:, 0, 2] = 1.0 + np.cos(a)
+
+    def tick() -> None:
         rig.step(dt, root_pos, root_rot, base, targets, is_dir)
         rig.world_pos  # noqa: B018  the realizer reads it every tick (a sharded rig gathers it)
 
@@ -119,12 +121,14 @@ def measure(
     while rig.shards > 1 and n >= rig.shard_slots and not rig.sharded:
         if time.perf_counter() - since > 30.0:
             break
-        tick(k)
+        move_targets(k)
+        tick()
         k += 1
     try:
         for t in _ticks(warmup, seconds):
+            move_targets(k + t)
             t0, c0 = time.perf_counter(), time.process_time()
-            tick(k + t)
+            tick()
             if t >= warmup:
                 wall.append((time.perf_counter() - t0) * 1000.0)
                 cpu.append((time.process_time() - c0) * 1000.0)
