@@ -119,6 +119,9 @@ def pursue(
     # y_next lies in y's hemisphere, so the chord tells whether any joint would outrun its
     # step; usually none does, and `_limit_step` would return y_next bit for bit.
     chord = y_next - y
-    if not (quat.dot(chord, chord) > 2.0 * bound[..., 2]).any():
-        return m, y_next
-    return m, _limit_step(y, y_next, bound)
+    if (quat.dot(chord, chord) > 2.0 * bound[..., 2]).any():
+        y_next = _limit_step(y, y_next, bound)
+    # A joint without smoothing (s = 1) outputs m itself, bit for bit as in a batch with no
+    # smoothing at all: a joint's motion must not depend on the others in its batch.
+    np.copyto(y_next, m, where=(s >= 1.0)[..., None])
+    return m, y_next

@@ -31,6 +31,7 @@ import numpy as np
 
 from gaze import quat
 from gaze.engine import DTYPE, GazeRig, RowState, StepInputs
+from gaze.keys import Key
 from gaze.params import ControllerParams
 from gaze.skeleton import Skeleton
 
@@ -51,6 +52,9 @@ WORKER_TIMEOUT_S = 10.0
 
 # The outputs of a sharded tick gathered into the mirror only when read.
 _LAZY = ("world_pos", "world_rot", "error_deg", "acquired", "settled")
+
+# The GazeRig reads a worker answers.
+_READS = frozenset({"key_values"})
 
 # The GazeRig calls a worker replays, in order, on its rows.
 _CALLS = frozenset(
@@ -112,6 +116,12 @@ class ShardedRig:
             self._gather_output(name)
         return getattr(self.mirror, name)
 
+    def _settle(self) -> None:
+        """Gather every output not gathered yet: a call about to change a row's outputs in the
+        mirror must not have them overwritten by an older tick's later."""
+        for name in list(self._stale):
+            self._gather_output(name)
+
     def _gather_output(self, name: str) -> None:
         deal, m = self._deal, self.mirror
         for k, source in self._sources:
@@ -122,8 +132,7 @@ class ShardedRig:
 
     def add_character(self) -> int:
         """A free row for a new character in its rest pose; grows capacity when full."""
-        for name in list(self._stale):  # the shards' outputs, while they fit the mirror
-            self._gather_output(name)
+        self._settle()  # also while the shards' outputs still fit the mirror
         old = self.mirror.capacity
         row = self.mirror.add_character()
         if self.mirror.capacity != old:
@@ -136,6 +145,7 @@ class ShardedRig:
 
     def remove_character(self, row: int) -> None:
         """Free `row`; its controllers stop."""
+        self._settle()
         self.mirror.remove_character(row)
         self._replay(row, "remove_character")
 
@@ -143,23 +153,69 @@ class ShardedRig:
         self, row: int, layer: int, params: ControllerParams, *, order: int, fade_in: float = 0.0
     ) -> None:
         """GazeRig.start."""
+        self._settle()
         self.mirror.start(row, layer, params, order=order, fade_in=fade_in)
         self._replay(row, "start", layer, params, order=order, fade_in=fade_in)
 
     def update(self, row: int, layer: int, params: ControllerParams) -> None:
         """GazeRig.update."""
+        self._settle()
         self.mirror.update(row, layer, params)
         self._replay(row, "update", layer, params)
 
     def fade(self, row: int, layer: int, *, to: float, seconds: float) -> None:
         """GazeRig.fade."""
+        self._settle()
         self.mirror.fade(row, layer, to=to, seconds=seconds)
         self._replay(row, "fade", layer, to=to, seconds=seconds)
 
     def stop(self, row: int, layer: int) -> None:
         """GazeRig.stop."""
+        self._settle()
         self.mirror.stop(row, layer)
         self._replay(row, "stop", layer)
+
+    def key_values(self, row: int, layer: int) -> dict[Key, dict[str, Any]]:
+        """GazeRig.key_values, from the shard that ticks the row (a time hint changes its
+        speeds there)."""
+        values = self.mirror.key_values(row, layer)  # checks the slot
+        if not self._sharded:
+            return values
+        shard, local = self._deal.owner(row)
+        if shard == 0:
+            assert self._local is not None
+            return self._local.key_values(local, layer)
+        try:
+            return self._workers[shard - 1].ask("key_values", local, layer)
+        except _WorkerFailed as failure:
+            self._lose(shard, failure)
+            return self.mirror.key_values(row, layer)
+
+    def export_rows(self, rows: Any) -> RowState:
+        """GazeRig.export_rows (the rig ticks in one process again first)."""
+        self._gather_all()
+        return self.mirror.export_rows(rows)
+
+    def import_rows(self, rows: Any, state: RowState) -> None:
+        """GazeRig.import_rows (the rig ticks in one process again first)."""
+        self._gather_all()
+        self.mirror.import_rows(rows, state)
+        self.mirror.reserve(self._deal.rounded(self.mirror.capacity))
+
+    def reserve(self, capacity: int) -> None:
+        """GazeRig.reserve (the rig ticks in one process again first)."""
+        self._gather_all()
+        self.mirror.reserve(self._deal.rounded(capacity))
+
+    def resume_rows(self, rows: Any, pose: Any, root_pos: Any, root_rot: Any) -> None:
+        """GazeRig.resume_rows (the rig ticks in one process again first)."""
+        self._gather_all()
+        self.mirror.resume_rows(rows, pose, root_pos, root_rot)
+
+    def _gather_all(self) -> None:
+        """Every row's whole state back in the mirror, for calls that read or move it."""
+        if self._sharded:
+            self._unshard()
 
     def _replay(self, row: int, name: str, *args: Any, **kwargs: Any) -> None:
         if not self._sharded:
@@ -203,14 +259,21 @@ class ShardedRig:
         inputs = self.mirror.checked(
             dt, root_pos, root_rot, base_pose, targets, target_is_direction, additive, additive_rows
         )
+        return self.advance(inputs, measure=measure).astype(np.float64)
+
+    def advance(self, inputs: StepInputs, *, measure: bool = True) -> np.ndarray:
+        """GazeRig.advance: the final local pose `(C, J, 4)`, float32."""
         if not isinstance(measure, bool | np.bool_):
             raise ValueError(f"measure must be True or False, got {measure!r}")
+        if len(inputs.root_pos) != self.mirror.capacity:
+            return self.mirror.advance(inputs, measure=measure)  # which refuses them
         self._plan()
         if not self._sharded:
-            pose = self.mirror.advance(inputs, measure=measure).astype(np.float64)
-            self._last = (pose, inputs.root_pos, inputs.root_rot)
-            return pose
-        return self._advance(inputs, bool(measure))
+            pose = self.mirror.advance(inputs, measure=measure)
+        else:
+            pose = self._advance(inputs, bool(measure))
+        self._last = (pose, inputs.root_pos, inputs.root_rot)
+        return pose
 
     def _plan(self) -> None:
         """Shard, or stop sharding, as the number of active slots asks."""
@@ -222,6 +285,10 @@ class ShardedRig:
                 self._unshard()
             return
         if slots < self.shard_slots // 2:
+            if self._workers and slots < self.shard_slots // 4:
+                for worker in self._workers:  # started for a crowd that did not come
+                    worker.close()
+                self._workers = []
             return
         if not self._workers:  # start them early: a new Python takes a while to come up
             try:
@@ -256,26 +323,37 @@ class ShardedRig:
             setattr(m, name, np.ascontiguousarray(getattr(m, name)))
         self._sharded = True
 
-    def _unshard(self, lost: frozenset[int] = frozenset(), resume: Any = None) -> None:
-        """Bring every shard's rows back into the mirror. The rows of the workers numbered in
-        `lost` resume from `resume` (pose, root_pos, root_rot, each over all rows)."""
-        assert self._local is not None
-        self._take_back(0, self._local.export_rows(np.arange(self._count(0))))
-        for k, worker in enumerate(self._workers, start=1):
-            if k not in lost:
-                try:
-                    self._take_back(k, worker.export(self._count(k)))
-                    continue
-                except _WorkerFailed as failure:
-                    log.error("gaze worker %d failed (%s); its rows go on from here", k, failure)
-                    if resume is None:
-                        resume = self._resume_from()
-            rows = self._rows(k)
-            self.mirror.resume_rows(rows, *(a[rows] for a in resume))
-        for worker in self._workers:
-            worker.close()
-        self._workers, self._local, self._sharded = [], None, False
-        self._sources, self._stale = [], set()
+    def _unshard(self, lost: frozenset[int] = frozenset()) -> None:
+        """Bring every shard's rows back into the mirror and stop the workers. The live rows
+        of the workers numbered in `lost`, and of any that fails to hand its rows back, resume
+        from what was last seen of them; after such a failure the rig stays in one process."""
+        lost = set(lost)
+        try:
+            assert self._local is not None
+            self._take_back(0, self._local.export_rows(np.arange(self._count(0))))
+            for k, worker in enumerate(self._workers, start=1):
+                if k not in lost:
+                    try:
+                        self._take_back(k, worker.export(self._count(k)))
+                        continue
+                    except _WorkerFailed as failure:
+                        log.error("gaze worker %d failed (%s); its rows go on here", k, failure)
+                        lost.add(k)
+                        self._one_process = True
+                rows = self._rows(k)
+                rows = rows[self.mirror.alive[rows]]
+                resume = self._resume_from()
+                self.mirror.resume_rows(rows, *(a[rows] for a in resume))
+        finally:
+            for k, worker in enumerate(self._workers, start=1):
+                worker.close(kill=k in lost)
+            self._workers, self._local, self._sharded = [], None, False
+            self._sources, self._stale = [], set()
+
+    def _lose(self, k: int, failure: _WorkerFailed) -> None:
+        log.error("gaze worker %d failed (%s); its rows go on here", k, failure)
+        self._unshard(frozenset({k}))
+        self._one_process = True
 
     def _take_back(self, k: int, state: RowState) -> None:
         self.mirror.import_rows(self._rows(k), state)
@@ -294,6 +372,8 @@ class ShardedRig:
 
     def _advance(self, inputs: StepInputs, measure: bool) -> np.ndarray:
         deal, m = self._deal, self.mirror
+        self._settle()
+        self._sources = []  # the workers' views change now
         lost: set[int] = set()
         for k, worker in enumerate(self._workers, start=1):
             try:
@@ -302,7 +382,7 @@ class ShardedRig:
                 log.error("gaze worker %d failed (%s); its rows go on here", k, failure)
                 lost.add(k)
         assert self._local is not None
-        pose = np.empty((m.capacity, m._nj, 4), order="F")
+        pose = np.empty((m.capacity, m._nj, 4), DTYPE, order="F")
         own = self._local.advance(_part(inputs, deal), measure=measure)
         deal.view(pose, 0)[...] = deal.compact(own, 0)
         parts: list[tuple[int, Any]] = [(0, self._local)]
@@ -328,9 +408,8 @@ class ShardedRig:
             for k in lost:
                 rows = self._rows(k)
                 pose[rows] = resume[0][rows]
-            self._unshard(frozenset(lost), resume)
+            self._unshard(frozenset(lost))
             self._one_process = True
-        self._last = (pose, inputs.root_pos, inputs.root_rot)
         return pose
 
     def close(self) -> None:
@@ -548,13 +627,30 @@ class _Worker:
             raise _WorkerFailed(self, f"export answered {reply!r}")
         return reply[1]
 
-    def close(self) -> None:
+    def ask(self, name: str, *args: Any) -> Any:
+        """The answer of the worker's rig to a read (`name` in `_READS`), after it replays the
+        pending calls."""
+        self._send(("ask", self.calls, name, args))
+        self.calls = []
+        reply = self._receive()
+        if not (isinstance(reply, tuple) and reply[:1] == ("answer",)):
+            raise _WorkerFailed(self, f"{name} answered {reply!r}")
+        return reply[1]
+
+    def close(self, *, kill: bool = False) -> None:
+        """Stop the process (at once with `kill`: it is lost already) and free its memory."""
         self._views = None
+        if kill:
+            with contextlib.suppress(OSError):
+                self._process.kill()
         self._closer()
 
     def _attach(self, n: int) -> None:
         self._release()
-        self._shm = SharedMemory(create=True, size=_Views.size(n, self._j, self._nl))
+        try:
+            self._shm = SharedMemory(create=True, size=_Views.size(n, self._j, self._nl))
+        except OSError as exc:
+            raise _WorkerFailed(self, f"no shared memory for its rows: {exc}") from None
         self._blocks.append(self._shm)
         self._views = _Views(self._shm.buf, n, self._j, self._nl)
         self._rows = n
@@ -597,10 +693,9 @@ def _stop(process: subprocess.Popen[bytes], conn: Connection, blocks: list[Share
 
 
 def _free(shm: SharedMemory) -> None:
-    # Views of it may live on (a caller's reference to an output): unlinking frees the block
-    # once the last of them goes.
-    with contextlib.suppress(BufferError):
-        shm.close()
+    # numpy's views of the block do not keep it mapped: none may be read after this (the rig
+    # copies what it keeps of a worker's outputs, and drops the views first).
+    shm.close()
     shm.unlink()
 
 
@@ -637,6 +732,12 @@ def _serve(fd: int) -> None:
                 views = _Views(shm.buf, rows, rig._nj, layers)
                 continue
             _replay(rig, message[1])
+            if kind == "ask":
+                _, _, name, args = message
+                if name not in _READS:
+                    raise ValueError(f"a worker does not answer {name!r}")
+                conn.send(("answer", getattr(rig, name)(*args)))
+                continue
             if kind == "export":
                 conn.send(("state", rig.export_rows(np.arange(message[2]))))
                 continue

@@ -134,6 +134,8 @@ def test_a_sharded_rig_ticks_bit_for_bit_as_one_rig() -> None:
         c.is_dir[5, 0] = True
         c.rig.start(worker_row, 1, ControllerParams(low=Key.NECK), order=1, fade_in=0.3)
         c.rig.update(2, 0, ControllerParams(bias={Key.HEAD: Bias(pitch=10.0)}, time_hint=0.5))
+        # Smoothing on one row of shard 0 only: the other rows of its batch must not change.
+        c.rig.update(1, 0, ControllerParams(smoothing={Key.EYES: 0.2}))
         c.rig.fade(4, 0, to=0.2, seconds=0.5)
         c.rig.stop(6, 0)
 
@@ -267,3 +269,75 @@ def test_rows_are_dealt_in_runs_and_numbered_in_their_shard() -> None:
     three = shards._Deal(3)
     assert three.bounds == [0, 2, 5, 8] and sum(three.count(k, 32) for k in range(3)) == 32
     assert deal.rounded(4) == 4 and deal.rounded(9) == 16 and deal.rounded(16) == 16
+
+
+def _worker_rows(n: int = 40) -> list[int]:
+    return [r for r in range(n) if shards._Deal(2).owner(r)[0] == 1]
+
+
+def test_calls_right_after_a_tick_are_not_undone_by_its_outputs() -> None:
+    """The outputs of a sharded tick are gathered when read; a call on a worker's row between
+    the tick and the read must stand (stop clears the row's error, remove its pose)."""
+    pair = _pair()
+    _until_sharded(pair)
+    stopped, removed, started = _worker_rows()[:3]
+    for _ in range(5):
+        for crowd in pair:
+            crowd.step()
+    _both(pair, lambda c: c.rig.stop(stopped, 0))
+    _both(pair, lambda c: c.rig.remove_character(removed))
+    _both(pair, lambda c: c.rig.start(started, 1, ControllerParams(), order=1))
+    for name in OUTPUTS:
+        np.testing.assert_array_equal(getattr(pair[1].rig, name), getattr(pair[0].rig, name))
+    for crowd in pair:
+        crowd.step(measure=False)
+    np.testing.assert_array_equal(pair[1].rig.error_deg, pair[0].rig.error_deg)
+    assert pair[1].rig.error_deg[started, 1] == 180.0  # not measured yet
+    pair[1].rig.close()
+
+
+def test_key_values_of_a_worker_row_carry_its_time_hint() -> None:
+    pair = _pair()
+    _until_sharded(pair)
+    row = _worker_rows()[0]
+    _both(pair, lambda c: c.rig.update(row, 0, ControllerParams(time_hint=0.5)))
+    for crowd in pair:
+        crowd.step()
+    hinted = pair[1].rig.key_values(row, 0)
+    assert hinted == pair[0].rig.key_values(row, 0)
+    assert hinted != pair[1].rig.mirror.key_values(row, 0)  # the mirror never ticks it
+    pair[1].rig.close()
+
+
+def test_moving_rows_of_a_sharded_rig_brings_them_home_first() -> None:
+    pair = _pair()
+    _until_sharded(pair)
+    for _ in range(5):
+        _assert_same(pair, *(c.step() for c in pair))
+    rows = _worker_rows()[:2]
+    state, expected = pair[1].rig.export_rows(rows), pair[0].rig.export_rows(rows)
+    assert not pair[1].rig.sharded
+    for name, values in expected.arrays.items():
+        np.testing.assert_array_equal(state.arrays[name], values, err_msg=name)
+    _both(pair, lambda c: c.rig.reserve(2 * c.rig.capacity))
+    _both(pair, lambda c: c._fit())
+    for _ in range(20):  # it shards again and ticks on alike
+        _assert_same(pair, *(c.step() for c in pair))
+        time.sleep(0.01)
+    pair[1].rig.close()
+
+
+def test_a_worker_dying_beside_a_removed_row_with_a_non_finite_root() -> None:
+    """A removed row's inputs are not checked (they are anything); resuming the lost rows
+    must not trip over them."""
+    pair = _pair()
+    _until_sharded(pair)
+    gone = _worker_rows()[0]
+    pair[1].rig.remove_character(gone)
+    pair[1].root_pos[gone] = np.nan
+    pair[1].step()
+    pair[1].rig._workers[0]._process.kill()
+    pair[1].rig._workers[0]._process.wait()
+    pose = pair[1].step()
+    assert np.isfinite(np.delete(pose, gone, axis=0)).all() and not pair[1].rig.sharded
+    pair[1].step()
