@@ -341,3 +341,54 @@ def test_a_worker_dying_beside_a_removed_row_with_a_non_finite_root() -> None:
     pose = pair[1].step()
     assert np.isfinite(np.delete(pose, gone, axis=0)).all() and not pair[1].rig.sharded
     pair[1].step()
+
+
+def _busy_world(sharded: bool) -> Any:
+    """A world of 30 characters gazing at a pawn, at each other and at joints, nodding and
+    shifting their rest gaze; sharded (from 10 active slots, in rounds of 8) or not."""
+    from realizer.world import World
+
+    world = World(rate=60)
+    world.set_pawn("box", (0.5, 1.4, 2.0))
+    for k in range(30):
+        world.add_character(f"c{k}", "smartbody", position=(0.7 * k, 0.0, 0.0))
+    for k in range(30):
+        target = ("box", f"c{(k + 7) % 30}", f"c{(k + 3) % 30}:skullbase")[k % 3]
+        bml = (
+            f'<bml id="b{k}"><gaze id="g" target="{target}" influence="NECK" start="0" '
+            f'end="{1.0 + 0.1 * k}"/>'
+            + ('<head id="h" lexeme="NOD" start="0.2" end="1.2"/>' if k % 4 == 0 else "")
+            + (
+                '<gazeShift id="s" target="box" influence="HEAD" start="0.5" end="1"/>'
+                if k % 5 == 0
+                else ""
+            )
+            + "</bml>"
+        )
+        world.submit_bml(bml, f"c{k}")
+    if sharded:
+        world._groups[0].rig.shard_slots = 10
+    return world
+
+
+def test_a_world_moves_the_same_with_its_crowd_sharded(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(shards, "default_shards", lambda: 2)
+    one, two = _busy_world(False), _busy_world(True)
+    one._groups[0].rig.shards = 1  # this world keeps one process
+    sharded_ticks = 0
+    for tick in range(150):
+        if tick == 60:
+            for world in (one, two):
+                world.move_character("c4", (1.0, 0.0, 1.0), None)
+                world.remove_character("c9")
+        feedback = [[f.xml for f in world.tick()] for world in (one, two)]
+        assert feedback[1] == feedback[0]
+        a, b = one.snapshot(), two.snapshot()
+        np.testing.assert_array_equal(b.stacked, a.stacked)
+        np.testing.assert_array_equal(b.rotations, a.rotations)
+        sharded_ticks += two._groups[0].rig.sharded
+        if not two._groups[0].rig.sharded:
+            time.sleep(0.01)  # while its worker comes up
+    assert sharded_ticks > 50
+    two.close()
+    assert not two._groups[0].rig.sharded
