@@ -374,6 +374,7 @@ class RealizerServer:
             "overruns": self._schedule.overruns if self._schedule else 0,
             "skipped_ticks": self._schedule.skipped if self._schedule else 0,
             "dropped_clients": self.dropped_clients,
+            "gaze_processes": self.world.gaze_processes(),
             "tick_ms": _percentiles(self._tick_ms),
             "world_ms": _percentiles(self._world_ms),
             "stream_ms": _percentiles(self._stream_ms),

@@ -387,6 +387,8 @@ def test_a_world_moves_the_same_with_its_crowd_sharded(monkeypatch: pytest.Monke
         np.testing.assert_array_equal(b.stacked, a.stacked)
         np.testing.assert_array_equal(b.rotations, a.rotations)
         sharded_ticks += two._groups[0].rig.sharded
+        assert two.gaze_processes() == (2 if two._groups[0].rig.sharded else 1)
+        assert one.gaze_processes() == 1
         if not two._groups[0].rig.sharded:
             time.sleep(0.01)  # while its worker comes up
     assert sharded_ticks > 50
