@@ -282,3 +282,46 @@ async def test_a_subscriber_is_told_when_a_character_it_names_is_removed_and_com
         assert not any(m.get("type") in changes for m in peer.messages)
     for peer in (driver, named, quiet, everyone):
         await peer.close()
+
+
+async def test_a_crowd_ticking_over_two_processes_streams_true_eye_rays(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The service with its crowd sharded (from 10 gazes, in rounds of 8 rows: the rows of
+    every other run of 4 tick in a worker process) streams eye rays on the pawn for every
+    character, says so in /healthz, and leaves no worker behind when it stops."""
+    from realizer import shards
+
+    monkeypatch.setattr(shards, "SHARD_SLOTS", 10)
+    monkeypatch.setattr(shards, "ROUND", 8)
+    monkeypatch.setattr(shards, "default_shards", lambda: 2)
+    names = [f"crowd{k}" for k in range(24)]
+    async with running_server(time_scale=FAST) as srv:
+        peer = await Peer.connect(url_of(srv))
+        await peer.ok(type="pawn.set", name="target", position=list(PAWN))
+        for k, name in enumerate(names):
+            await peer.ok(type="character.create", name=name, position=[0.4 * k - 4.8, 0, 0])
+        for name in names:
+            bml = '<bml id="look"><gazeShift id="g" target="target" influence="NECK"/></bml>'
+            await peer.ok(type="bml", character=name, bml=bml)
+        for name in names:
+            await peer.block_ended(name, "look")
+        for _ in range(200):
+            if srv.health()["gaze_processes"] == 2:
+                break
+            await asyncio.sleep(0.02)
+        assert srv.health()["gaze_processes"] == 2
+        rig = srv.world._groups[0].rig
+        workers = [w._process for w in rig._workers]
+        skeleton = await peer.ok(type="skeleton", character=names[0])
+        await peer.ok(type="subscribe", characters=names, frames="json")
+        frame = await peer.wait_frame(lambda f: set(names) <= set(f["characters"]))
+        for name in names:  # both shards' rows: every 4 in a row change process
+            state = frame["characters"][name]
+            rays = eye_rays(
+                skeleton, state["position"], state["rotation"], state["joints"], (0, 0, 1)
+            )
+            for origin, direction in rays:
+                assert angle_to_deg(origin, direction, np.asarray(PAWN)) < 1.0, name
+        await peer.close()
+    assert workers and all(p.poll() is not None for p in workers)
