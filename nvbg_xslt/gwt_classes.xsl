@@ -18,11 +18,13 @@
   <xsl:variable name="gwt-classes" select="exsl:node-set($gwt-classes-rtf)/gwt:class"/>
 
   <xsl:variable name="gwt-keys-rtf">
-    <gwt:key name="BACK" index="0" element="back"/>
-    <gwt:key name="CHEST" index="1" element="chest"/>
-    <gwt:key name="NECK" index="2" element="neck"/>
-    <gwt:key name="HEAD" index="3" element="head"/>
-    <gwt:key name="EYES" index="4" element="eyes"/>
+    <!-- pitch-limit: the key's default pitch limit up and down, degrees (gaze/defaults.py,
+         SmartBody me_ct_gaze.cpp; a test holds the two equal). -->
+    <gwt:key name="BACK" index="0" element="back" pitch-limit="15"/>
+    <gwt:key name="CHEST" index="1" element="chest" pitch-limit="6"/>
+    <gwt:key name="NECK" index="2" element="neck" pitch-limit="25"/>
+    <gwt:key name="HEAD" index="3" element="head" pitch-limit="20"/>
+    <gwt:key name="EYES" index="4" element="eyes" pitch-limit="35"/>
   </xsl:variable>
   <xsl:variable name="gwt-keys" select="exsl:node-set($gwt-keys-rtf)/gwt:key"/>
 
@@ -32,9 +34,8 @@
        procedural, the GWT changes head and torso only). -->
   <xsl:variable name="gwt-head-speed" select="120"/>
   <xsl:variable name="gwt-eye-speed" select="1000"/>
-  <!-- The eyes' default vertical limit (SmartBody OPTICAL 35 deg). A bowed or raised head
-       with the eyes on target needs the eyes to counter the head's bias: the limit is raised
-       to the bias plus this margin when the default would not reach. -->
-  <xsl:variable name="gwt-eye-pitch-limit" select="35"/>
+  <!-- A bowed or raised head with the eyes on target needs the eyes to counter the head's
+       bias: their pitch limit is raised to the bias plus this margin when their default
+       (35 deg) would not reach. -->
   <xsl:variable name="gwt-eye-margin" select="10"/>
 </xsl:stylesheet>

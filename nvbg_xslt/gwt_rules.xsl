@@ -214,11 +214,14 @@
   </xsl:template>
 
   <!-- Per-key children <sbm:head pitch="45" pitch-min="45"/> for the biased keys in
-       [low, high]; the pitch limit (a limit of the key's own, parent-relative rotation)
-       opens to the bias, as in the paper's example, plus the biases of the keys below it,
-       which it may have to counter (a raised head over a bowed torso). When the
-       range holds the eyes and the head is biased beyond what the eyes can counter, the
-       eyes' limit opens so they stay on target. -->
+       [low, high]. A key's pitch limit bounds its own, parent-relative rotation: with the
+       keys below it biased by B (signed, positive down) and its own bias b, looking at the
+       target takes about b - B. So the limit on b's side opens to |b| (as in the paper's
+       example), or to |b - B| where that is on the same side and more (a raised head over a
+       bowed torso); where b - B is on the other side (a head bowed less than the torso under
+       it) that side opens to |b - B|. A limit is written only where it opens beyond the key's
+       default, never to narrow it. When the range holds the eyes and the head is biased
+       beyond what the eyes can counter, the eyes' limit opens so they stay on target. -->
   <xsl:template name="gwt-key-settings">
     <xsl:param name="low"/>
     <xsl:param name="high"/>
@@ -237,36 +240,60 @@
         </xsl:choose>
       </xsl:variable>
       <xsl:if test="$bias != 0">
+        <xsl:variable name="below">
+          <xsl:choose>
+            <xsl:when test="@name = 'HEAD'"><xsl:value-of select="$chest + $back"/></xsl:when>
+            <xsl:when test="@name = 'CHEST'"><xsl:value-of select="$back"/></xsl:when>
+            <xsl:otherwise>0</xsl:otherwise>
+          </xsl:choose>
+        </xsl:variable>
+        <xsl:variable name="needed" select="$bias - $below"/>
+        <xsl:variable name="same-side" select="($needed &gt; 0) = ($bias &gt; 0)"/>
+        <xsl:variable name="own">
+          <xsl:call-template name="gwt-max">
+            <xsl:with-param name="a" select="$bias * (1 - 2 * ($bias &lt; 0))"/>
+            <xsl:with-param name="b" select="$needed * (1 - 2 * ($needed &lt; 0)) * $same-side"/>
+          </xsl:call-template>
+        </xsl:variable>
+        <xsl:variable name="other" select="$needed * (1 - 2 * ($needed &lt; 0)) * not($same-side)"/>
+        <!-- pitch-min is the down limit: the side of a positive bias -->
+        <xsl:variable name="own-side" select="substring('minmax', 1 + 3 * ($bias &lt; 0), 3)"/>
+        <xsl:variable name="other-side" select="substring('maxmin', 1 + 3 * ($bias &lt; 0), 3)"/>
         <xsl:element name="sbm:{@element}">
           <xsl:attribute name="pitch">
             <xsl:value-of select="format-number($bias, '0.##')"/>
           </xsl:attribute>
-          <xsl:variable name="below">
-            <xsl:choose>
-              <xsl:when test="@name = 'HEAD'">
-                <xsl:value-of select="translate($chest, '-', '') + translate($back, '-', '')"/>
-              </xsl:when>
-              <xsl:when test="@name = 'CHEST'">
-                <xsl:value-of select="translate($back, '-', '')"/>
-              </xsl:when>
-              <xsl:otherwise>0</xsl:otherwise>
-            </xsl:choose>
-          </xsl:variable>
-          <xsl:attribute name="{concat('pitch-', substring('minmax', 1 + 3 * ($bias &lt; 0), 3))}">
-            <xsl:value-of select="format-number(translate($bias, '-', '') + $below, '0.##')"/>
-          </xsl:attribute>
+          <xsl:if test="$own &gt; @pitch-limit">
+            <xsl:attribute name="{concat('pitch-', $own-side)}">
+              <xsl:value-of select="format-number($own, '0.##')"/>
+            </xsl:attribute>
+          </xsl:if>
+          <xsl:if test="$other &gt; @pitch-limit">
+            <xsl:attribute name="{concat('pitch-', $other-side)}">
+              <xsl:value-of select="format-number($other, '0.##')"/>
+            </xsl:attribute>
+          </xsl:if>
         </xsl:element>
       </xsl:if>
-      <xsl:variable name="needed" select="translate($head, '-', '') + $gwt-eye-margin"/>
-      <xsl:if test="@name = 'EYES' and $needed &gt; $gwt-eye-pitch-limit">
+      <xsl:variable name="eyes-need" select="translate($head, '-', '') + $gwt-eye-margin"/>
+      <xsl:if test="@name = 'EYES' and $eyes-need &gt; @pitch-limit">
         <!-- a bowed head (positive pitch) has the eyes looking up: open the up-limit -->
         <xsl:element name="sbm:eyes">
           <xsl:attribute name="{concat('pitch-', substring('maxmin', 1 + 3 * ($head &lt; 0), 3))}">
-            <xsl:value-of select="format-number($needed, '0.##')"/>
+            <xsl:value-of select="format-number($eyes-need, '0.##')"/>
           </xsl:attribute>
         </xsl:element>
       </xsl:if>
     </xsl:for-each>
+  </xsl:template>
+
+  <xsl:template name="gwt-max">
+    <xsl:param name="a"/>
+    <xsl:param name="b"/>
+    <xsl:choose>
+      <xsl:when test="$a &gt;= $b"><xsl:value-of select="$a"/></xsl:when>
+      <xsl:otherwise><xsl:value-of select="$b"/></xsl:otherwise>
+    </xsl:choose>
   </xsl:template>
 
   <xsl:template name="gwt-product">

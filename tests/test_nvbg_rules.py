@@ -11,6 +11,8 @@ from lxml import etree
 from bml.nvbg import NVBG, NVBGError
 from bml.parser import parse_block
 from gaze import gwt
+from gaze.defaults import LIMITS
+from gaze.keys import Key
 from server import gwt_cli
 
 SBM = "{http://ict.usc.edu}"
@@ -396,3 +398,87 @@ def test_a_blank_fml_target_is_the_addressee(nvbg: NVBG) -> None:
     line = VREXPRESS.replace("<gaze target='addressee'>", "<gaze target=''>").format(reason="")
     (g,) = gazes(nvbg.vrexpress(line)[2])
     assert g.get("target") == "Brad"
+
+
+def _key_settings(low: str, high: str, head: float, chest: float, back: float) -> dict:
+    """The per-key settings the rules write for these biases: {element: {attribute: value}}."""
+    main = (Path(__file__).parent.parent / "nvbg_xslt" / "nvbg.xsl").resolve().as_uri()
+    wrapper = f"""<xsl:stylesheet version="1.0" xmlns:xsl="http://www.w3.org/1999/XSL/Transform"
+        xmlns:sbm="http://ict.usc.edu">
+      <xsl:import href="{main}"/>
+      <xsl:template match="/"><out><xsl:call-template name="gwt-key-settings">
+        <xsl:with-param name="low" select="'{low}'"/>
+        <xsl:with-param name="high" select="'{high}'"/>
+        <xsl:with-param name="head" select="{head}"/>
+        <xsl:with-param name="chest" select="{chest}"/>
+        <xsl:with-param name="back" select="{back}"/>
+      </xsl:call-template></out></xsl:template>
+    </xsl:stylesheet>"""
+    out = etree.XSLT(etree.XML(wrapper.encode()))(etree.XML(b"<in/>")).getroot()
+    return {etree.QName(e).localname: {k: float(v) for k, v in e.attrib.items()} for e in out}
+
+
+def test_the_rules_know_the_engines_default_pitch_limits() -> None:
+    classes = etree.parse(str(Path(__file__).parent.parent / "nvbg_xslt" / "gwt_classes.xsl"))
+    ns = {"gwt": "urn:gaze-realizer:gwt"}
+    for key in classes.iterfind(".//gwt:key", ns):
+        up, down = LIMITS[Key[key.get("name")]][:2]
+        assert float(key.get("pitch-limit")) == up == down
+
+
+@pytest.mark.parametrize(
+    ("biases", "expected"),
+    [
+        # the paper's example: a bowed head opens its down limit to the bow
+        ((45, 0, 0), {"head": {"pitch": 45, "pitch-min": 45}}),
+        # a raised head over a bowed torso counters the torso's bow too
+        (
+            (-21, 14, 10),
+            {
+                "head": {"pitch": -21, "pitch-max": 45},
+                "chest": {"pitch": 14, "pitch-min": 14},
+                "back": {"pitch": 10},
+            },
+        ),
+        # bowed over bowed: the head turns only 45 - 24 = 21 down of its chest (its own bow
+        # suffices); the back's 10 is within its default 15 and is left alone
+        (
+            (45, 14, 10),
+            {
+                "head": {"pitch": 45, "pitch-min": 45},
+                "chest": {"pitch": 14, "pitch-min": 14},
+                "back": {"pitch": 10},
+            },
+        ),
+        # a head bowed less than the torso under it turns up of its chest: that side opens
+        (
+            (5, 30, 10),
+            {
+                "head": {"pitch": 5, "pitch-max": 35},
+                "chest": {"pitch": 30, "pitch-min": 30},
+                "back": {"pitch": 10},
+            },
+        ),
+        # small biases never narrow a default limit
+        ((3, -2, 1), {"head": {"pitch": 3}, "chest": {"pitch": -2}, "back": {"pitch": 1}}),
+    ],
+)
+def test_biased_keys_open_the_limit_on_the_side_they_turn(
+    biases: tuple[float, float, float], expected: dict
+) -> None:
+    head, chest, back = biases
+    settings = _key_settings("BACK", "HEAD", head, chest, back)
+    assert settings == expected
+
+
+def test_no_style_narrows_a_default_pitch_limit(nvbg: NVBG) -> None:
+    for c, h, t, v in styles():
+        style = f"GWT_{c}_head_{h}_torso_{t}_velocity_{v}"
+        for g in gazes(nvbg.expand(f'<gaze target="T" style="{style}"/>', "B")):
+            for el in g:
+                if etree.QName(el).namespace != SBM[1:-1]:
+                    continue
+                default = LIMITS[Key[etree.QName(el).localname.upper()]][0]
+                for side in ("pitch-min", "pitch-max"):
+                    if el.get(side) is not None:
+                        assert float(el.get(side)) > default, (style, side)
