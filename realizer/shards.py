@@ -372,7 +372,9 @@ class ShardedRig:
 
     def _advance(self, inputs: StepInputs, measure: bool) -> np.ndarray:
         deal, m = self._deal, self.mirror
-        self._settle()
+        # Outputs left unread from the last tick need no gathering: this tick supersedes them,
+        # and those it does not write (errors, on a tick without the measure) stay in the
+        # same rigs and views (capacity changes, which re-map a worker's views, settle first).
         self._sources = []  # the workers' views change now
         lost: set[int] = set()
         for k, worker in enumerate(self._workers, start=1):

@@ -394,3 +394,21 @@ def test_a_world_moves_the_same_with_its_crowd_sharded(monkeypatch: pytest.Monke
     assert sharded_ticks > 50
     two.close()
     assert not two._groups[0].rig.sharded
+
+
+def test_outputs_read_after_unread_ticks_are_the_latest() -> None:
+    """Nothing reads the outputs for ticks on end, some without the measure, one growing the
+    rig: what is read then is what one rig holds."""
+    pair = _pair()
+    _until_sharded(pair)
+    for measure in (True, False, False, True, False):
+        for crowd in pair:
+            crowd.step(measure=measure)
+    _both(pair, lambda c: c.add(30))  # re-maps the worker's shared memory
+    for measure in (False, False):
+        for crowd in pair:
+            crowd.step(measure=measure)
+    for name in OUTPUTS:
+        np.testing.assert_array_equal(getattr(pair[1].rig, name), getattr(pair[0].rig, name))
+    assert pair[1].rig.sharded
+    pair[1].rig.close()
