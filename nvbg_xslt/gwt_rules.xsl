@@ -263,19 +263,19 @@
           <xsl:attribute name="pitch">
             <xsl:value-of select="format-number($bias, '0.##')"/>
           </xsl:attribute>
-          <xsl:if test="$own &gt; @pitch-limit">
+          <xsl:if test="round($own * 100) div 100 &gt; @pitch-limit">
             <xsl:attribute name="{concat('pitch-', $own-side)}">
               <xsl:value-of select="format-number($own, '0.##')"/>
             </xsl:attribute>
           </xsl:if>
-          <xsl:if test="$other &gt; @pitch-limit">
+          <xsl:if test="round($other * 100) div 100 &gt; @pitch-limit">
             <xsl:attribute name="{concat('pitch-', $other-side)}">
               <xsl:value-of select="format-number($other, '0.##')"/>
             </xsl:attribute>
           </xsl:if>
         </xsl:element>
       </xsl:if>
-      <xsl:variable name="eyes-need" select="translate($head, '-', '') + $gwt-eye-margin"/>
+      <xsl:variable name="eyes-need" select="$head * (1 - 2 * ($head &lt; 0)) + $gwt-eye-margin"/>
       <xsl:if test="@name = 'EYES' and $eyes-need &gt; @pitch-limit">
         <!-- a bowed head (positive pitch) has the eyes looking up: open the up-limit -->
         <xsl:element name="sbm:eyes">

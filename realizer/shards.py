@@ -328,6 +328,7 @@ class ShardedRig:
         of the workers numbered in `lost`, and of any that fails to hand its rows back, resume
         from what was last seen of them; after such a failure the rig stays in one process."""
         lost = set(lost)
+        self._settle()  # the lost workers' views are still mapped: what they last said counts
         try:
             assert self._local is not None
             self._take_back(0, self._local.export_rows(np.arange(self._count(0))))
@@ -372,9 +373,12 @@ class ShardedRig:
 
     def _advance(self, inputs: StepInputs, measure: bool) -> np.ndarray:
         deal, m = self._deal, self.mirror
-        # Outputs left unread from the last tick need no gathering: this tick supersedes them,
-        # and those it does not write (errors, on a tick without the measure) stay in the
-        # same rigs and views (capacity changes, which re-map a worker's views, settle first).
+        # World poses left unread from the last tick need no gathering: this tick supersedes
+        # them. The measure's outputs (small) are gathered now: a tick without the measure
+        # leaves them, and a worker lost in it could not hand them over any more.
+        for name in ("error_deg", "acquired", "settled"):
+            if name in self._stale:
+                self._gather_output(name)
         self._sources = []  # the workers' views change now
         lost: set[int] = set()
         for k, worker in enumerate(self._workers, start=1):

@@ -412,3 +412,24 @@ def test_outputs_read_after_unread_ticks_are_the_latest() -> None:
         np.testing.assert_array_equal(getattr(pair[1].rig, name), getattr(pair[0].rig, name))
     assert pair[1].rig.sharded
     pair[1].rig.close()
+
+
+def test_a_worker_lost_after_an_unread_measured_tick_keeps_what_it_measured() -> None:
+    """A tick's measure goes unread, the next tick (without the measure) loses the worker:
+    its rows still report what that measure found, as one rig does."""
+    pair = _pair()
+    _until_sharded(pair)
+    rows = _worker_rows()[:3]
+    for row in rows:
+        _both(pair, lambda c, r=row: c.rig.start(r, 1, ControllerParams(), order=1))
+    for crowd in pair:
+        crowd.step(measure=True)
+    worker = pair[1].rig._workers[0]
+    worker._process.kill()
+    worker._process.wait()
+    for crowd in pair:
+        crowd.step(measure=False)
+    assert not pair[1].rig.sharded
+    for name in ("error_deg", "acquired", "settled"):
+        np.testing.assert_array_equal(getattr(pair[1].rig, name), getattr(pair[0].rig, name))
+    assert np.all(pair[1].rig.error_deg[rows, 1] < 180.0)  # measured, not the start's 180
