@@ -585,7 +585,8 @@ class GazeRig:
         inputs = self.checked(
             dt, root_pos, root_rot, base_pose, targets, target_is_direction, additive, additive_rows
         )
-        return self.advance(inputs, measure=measure).astype(np.float64)
+        # Row-major, as callers index and reshape it (`(C, J, 4)` -> `(C J, 4)` is a view).
+        return self.advance(inputs, measure=measure).astype(np.float64, order="C")
 
     def checked(
         self,

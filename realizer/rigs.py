@@ -149,7 +149,8 @@ class RigGroup:
             # Only a gaze awaiting its `ready` needs to know whether it is on target.
             measure=bool(self.awaiting.any()),
         )
-        self.world_pos = np.array(self.rig.world_pos, copy=True)
+        # Row-major float64: the joint table reshapes it to (C J, 3) every tick, as a view.
+        self.world_pos = np.array(self.rig.world_pos, dtype=np.float64, order="C")
 
 
 # "Straight ahead" is a point this far in front of the eyes: far enough that the two eyes'

@@ -259,7 +259,7 @@ class ShardedRig:
         inputs = self.mirror.checked(
             dt, root_pos, root_rot, base_pose, targets, target_is_direction, additive, additive_rows
         )
-        return self.advance(inputs, measure=measure).astype(np.float64)
+        return self.advance(inputs, measure=measure).astype(np.float64, order="C")
 
     def advance(self, inputs: StepInputs, *, measure: bool = True) -> np.ndarray:
         """GazeRig.advance: the final local pose `(C, J, 4)`, float32."""

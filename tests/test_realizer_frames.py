@@ -218,3 +218,16 @@ def test_numbers_the_bulk_writer_does_not_cover_give_the_same_text(value: object
         5, 0.1, ("a",), positions, np.ones((1, 4), dtype), (np.ones((2, 4), dtype),), (("j", "k"),)
     )
     assert frame_json(snapshot) == json.dumps(reference_frame(snapshot), separators=(",", ":"))
+
+
+def test_poses_come_back_row_major_so_that_flattening_them_copies_nothing() -> None:
+    """The realizer flattens every tick's pose and joint positions to (C J, ...) for frames and
+    targets: the rig hands them over row-major float64, where that is a view."""
+    world = World(rate=60)
+    world.add_character("A", "smartbody", position=(0.0, 0.0, 0.0))
+    world.submit_bml('<bml id="b"><gaze id="g" target="A:skullbase" start="0" end="1"/></bml>', "A")
+    world.tick()
+    group = world._groups[0]
+    for array in (group.pose, group.world_pos):
+        assert array.dtype == np.float64 and array.flags.c_contiguous
+        assert np.shares_memory(array.reshape(-1, array.shape[-1]), array)
