@@ -306,7 +306,7 @@ async def test_a_crowd_ticking_over_two_processes_streams_true_eye_rays(
             await peer.ok(type="bml", character=name, bml=bml)
         for name in names:
             await peer.block_ended(name, "look")
-        for _ in range(200):
+        for _ in range(1500):  # a new Python for the worker: 30 s at most, on a loaded machine
             if srv.health()["gaze_processes"] == 2:
                 break
             await asyncio.sleep(0.02)

@@ -104,9 +104,14 @@ def _both(pair: tuple[Crowd, Crowd], change: Callable[[Crowd], Any]) -> None:
         change(crowd)
 
 
-def _until_sharded(pair: tuple[Crowd, Crowd], ticks: int = 600) -> None:
+# A new Python with numpy takes a few hundred milliseconds to come up; a loaded machine more.
+WORKER_START_S = 30.0
+
+
+def _until_sharded(pair: tuple[Crowd, Crowd]) -> None:
     """Tick both until the sharded rig's worker is up and it shards (in step, as it comes)."""
-    for _ in range(ticks):
+    since = time.monotonic()
+    while time.monotonic() - since < WORKER_START_S:
         _assert_same(pair, *(c.step() for c in pair))
         if pair[1].rig.sharded:
             return
@@ -248,7 +253,8 @@ def test_a_worker_that_cannot_start_leaves_the_rig_in_one_process(
     monkeypatch.setattr(sys, "executable", "/bin/false")
     pair = _pair()
     with caplog.at_level(logging.ERROR, logger="realizer.shards"):
-        for _ in range(100):
+        since = time.monotonic()
+        while time.monotonic() - since < WORKER_START_S:
             _assert_same(pair, *(c.step() for c in pair))
             if "failed to start" in caplog.text:
                 break
@@ -377,6 +383,11 @@ def test_a_world_moves_the_same_with_its_crowd_sharded(monkeypatch: pytest.Monke
     one._groups[0].rig.shards = 1  # this world keeps one process
     sharded_ticks = 0
     for tick in range(150):
+        if tick == 1:  # the first tick started the worker: wait for it, not the simulation
+            since = time.monotonic()
+            while not all(w.ready() for w in two._groups[0].rig._workers):
+                assert time.monotonic() - since < WORKER_START_S, "the worker never came up"
+                time.sleep(0.01)
         if tick == 60:
             for world in (one, two):
                 world.move_character("c4", (1.0, 0.0, 1.0), None)
@@ -389,9 +400,7 @@ def test_a_world_moves_the_same_with_its_crowd_sharded(monkeypatch: pytest.Monke
         sharded_ticks += two._groups[0].rig.sharded
         assert two.gaze_processes() == (2 if two._groups[0].rig.sharded else 1)
         assert one.gaze_processes() == 1
-        if not two._groups[0].rig.sharded:
-            time.sleep(0.01)  # while its worker comes up
-    assert sharded_ticks > 50
+    assert sharded_ticks > 100
     two.close()
     assert not two._groups[0].rig.sharded
 
