@@ -145,35 +145,31 @@ class ShardedRig:
 
     def remove_character(self, row: int) -> None:
         """Free `row`; its controllers stop."""
-        self._settle()
-        self.mirror.remove_character(row)
-        self._replay(row, "remove_character")
+        self._call("remove_character", row)
 
     def start(
         self, row: int, layer: int, params: ControllerParams, *, order: int, fade_in: float = 0.0
     ) -> None:
         """GazeRig.start."""
-        self._settle()
-        self.mirror.start(row, layer, params, order=order, fade_in=fade_in)
-        self._replay(row, "start", layer, params, order=order, fade_in=fade_in)
+        self._call("start", row, layer, params, order=order, fade_in=fade_in)
 
     def update(self, row: int, layer: int, params: ControllerParams) -> None:
         """GazeRig.update."""
-        self._settle()
-        self.mirror.update(row, layer, params)
-        self._replay(row, "update", layer, params)
+        self._call("update", row, layer, params)
 
     def fade(self, row: int, layer: int, *, to: float, seconds: float) -> None:
         """GazeRig.fade."""
-        self._settle()
-        self.mirror.fade(row, layer, to=to, seconds=seconds)
-        self._replay(row, "fade", layer, to=to, seconds=seconds)
+        self._call("fade", row, layer, to=to, seconds=seconds)
 
     def stop(self, row: int, layer: int) -> None:
         """GazeRig.stop."""
+        self._call("stop", row, layer)
+
+    def _call(self, name: str, row: int, *args: Any, **kwargs: Any) -> None:
+        """A call on a row: checked and made by the mirror, then replayed on the row's shard."""
         self._settle()
-        self.mirror.stop(row, layer)
-        self._replay(row, "stop", layer)
+        getattr(self.mirror, name)(row, *args, **kwargs)
+        self._replay(row, name, *args, **kwargs)
 
     def key_values(self, row: int, layer: int) -> dict[Key, dict[str, Any]]:
         """GazeRig.key_values, from the shard that ticks the row (a time hint changes its
@@ -243,23 +239,9 @@ class ShardedRig:
 
     # -- the tick -----------------------------------------------------------------------
 
-    def step(
-        self,
-        dt: float,
-        root_pos: Any,
-        root_rot: Any,
-        base_pose: Any,
-        targets: Any,
-        target_is_direction: Any,
-        additive: Any = None,
-        additive_rows: Any = None,
-        measure: bool = True,
-    ) -> np.ndarray:
-        """GazeRig.step, over the shards at once when sharded."""
-        inputs = self.mirror.checked(
-            dt, root_pos, root_rot, base_pose, targets, target_is_direction, additive, additive_rows
-        )
-        return self.advance(inputs, measure=measure).astype(np.float64, order="C")
+    # GazeRig.step itself: the mirror checks the input (`checked`, through __getattr__), and
+    # `advance` below ticks it, over the shards when sharded.
+    step = GazeRig.step
 
     def advance(self, inputs: StepInputs, *, measure: bool = True) -> np.ndarray:
         """GazeRig.advance: the final local pose `(C, J, 4)`, float32."""
@@ -338,7 +320,7 @@ class ShardedRig:
                         self._take_back(k, worker.export(self._count(k)))
                         continue
                     except _WorkerFailed as failure:
-                        log.error("gaze worker %d failed (%s); its rows go on here", k, failure)
+                        _report(k, failure)
                         lost.add(k)
                         self._one_process = True
                 rows = self._rows(k)
@@ -352,7 +334,7 @@ class ShardedRig:
             self._sources, self._stale = [], set()
 
     def _lose(self, k: int, failure: _WorkerFailed) -> None:
-        log.error("gaze worker %d failed (%s); its rows go on here", k, failure)
+        _report(k, failure)
         self._unshard(frozenset({k}))
         self._one_process = True
 
@@ -363,7 +345,7 @@ class ShardedRig:
         """What lost rows go on from, over all rows: the last tick's pose and roots, the rest
         pose at the origin for rows added since (a new row stands so)."""
         m = self.mirror
-        pose = np.array(np.broadcast_to(m.skeleton.rest, (m.capacity, m._nj, 4)))
+        pose = np.array(np.broadcast_to(m.skeleton.rest, (m.capacity, *m.skeleton.rest.shape)))
         root_pos, root_rot = np.zeros((m.capacity, 3)), quat.identity(m.capacity)
         if self._last is not None:
             n = min(len(self._last[0]), m.capacity)
@@ -385,10 +367,10 @@ class ShardedRig:
             try:
                 worker.tick(inputs, deal, k, measure)
             except _WorkerFailed as failure:
-                log.error("gaze worker %d failed (%s); its rows go on here", k, failure)
+                _report(k, failure)
                 lost.add(k)
         assert self._local is not None
-        pose = np.empty((m.capacity, m._nj, 4), DTYPE, order="F")
+        pose = np.empty((m.capacity, *m.skeleton.rest.shape), DTYPE, order="F")
         own = self._local.advance(_part(inputs, deal), measure=measure)
         deal.view(pose, 0)[...] = deal.compact(own, 0)
         parts: list[tuple[int, Any]] = [(0, self._local)]
@@ -398,7 +380,7 @@ class ShardedRig:
             try:
                 parts.append((k, worker.result()))
             except _WorkerFailed as failure:
-                log.error("gaze worker %d failed (%s); its rows go on here", k, failure)
+                _report(k, failure)
                 lost.add(k)
         self._sources = parts
         for k, part in parts:
@@ -460,14 +442,11 @@ class _Deal:
     def compact(self, a: np.ndarray, k: int) -> np.ndarray:
         """Shard k's own `a` `(n, ...)` shaped as `view` shapes the mirror's rows (a view
         when it is contiguous, as every array written through it is)."""
-        if not (a.flags.c_contiguous or a.flags.f_contiguous):
-            a = np.asfortranarray(a)
-        return _rounds(a, int(self.widths[k]))
+        return _rounds(_contiguous(a), int(self.widths[k]))
 
     def gather(self, a: np.ndarray, k: int) -> np.ndarray:
         """A compact copy of shard k's rows of the mirror's `a`, in `a`'s memory order."""
-        if not (a.flags.c_contiguous or a.flags.f_contiguous):
-            a = np.ascontiguousarray(a)
+        a = _contiguous(a)
         order = "C" if a.flags.c_contiguous else "F"
         out = np.empty((self.count(k, len(a)), *a.shape[1:]), a.dtype, order=order)
         self.compact(out, k)[...] = self.view(a, k)
@@ -484,6 +463,12 @@ class _Deal:
         mine = (offset >= self.bounds[k]) & (offset < self.bounds[k + 1])
         local = q[mine] * int(self.widths[k]) + offset[mine] - self.bounds[k]
         return np.asfortranarray(additive[mine]), local
+
+
+def _contiguous(a: np.ndarray) -> np.ndarray:
+    """`a`, or a C-contiguous copy when it is neither C- nor Fortran-contiguous (a caller's
+    view): `_rounds` reshapes contiguous arrays only."""
+    return a if a.flags.c_contiguous or a.flags.f_contiguous else np.ascontiguousarray(a)
 
 
 def _rounds(a: np.ndarray, width: int) -> np.ndarray:
@@ -512,6 +497,10 @@ def _part(inputs: StepInputs, deal: _Deal) -> StepInputs:
     )
 
 
+def _report(k: int, failure: _WorkerFailed) -> None:
+    log.error("gaze worker %d failed (%s); its rows go on here", k, failure)
+
+
 class _WorkerFailed(Exception):
     def __init__(self, worker: _Worker, reason: str) -> None:
         super().__init__(reason)
@@ -519,7 +508,7 @@ class _WorkerFailed(Exception):
 
 
 class _Views:
-    """A worker's tick inputs and outputs for up to n rows, over one shared memory block.
+    """A worker's tick inputs and outputs for its n rows, over one shared memory block.
 
     Inputs: root_pos (n, 3), root_rot (n, 4), local (n, J, 4), additive (n, J, 4) and
     additive_rows (n,), targets (n, L, 3), is_dir (n, L). Outputs: pose (n, J, 4), world_pos
@@ -579,7 +568,7 @@ class _Worker:
         theirs.close()
         self._conn = Connection(ours.detach())
         self._conn.send((mirror.skeleton, mirror.layers))
-        self._j, self._nl = mirror._nj, mirror.layers
+        self._j, self._nl = len(mirror.skeleton.names), mirror.layers
         self._ready = False
         self._shm: SharedMemory | None = None
         self._views: _Views | None = None
@@ -603,9 +592,7 @@ class _Worker:
         v = self._views
         assert v is not None
         for name in ("root_pos", "root_rot", "local", "targets", "is_dir"):
-            source = getattr(inputs, name)
-            if not (source.flags.c_contiguous or source.flags.f_contiguous):
-                source = np.ascontiguousarray(source)
+            source = _contiguous(getattr(inputs, name))
             deal.compact(getattr(v, name), k)[...] = deal.view(source, k)
         additive, at = deal.additive(inputs, k)
         add = None if additive is None else -1 if at is None else len(at)
@@ -626,21 +613,20 @@ class _Worker:
 
     def export(self, n: int) -> RowState:
         """Rows 0..n-1 of the worker's rig, after replaying the pending calls."""
-        self._send(("export", self.calls, n))
-        self.calls = []
-        reply = self._receive()
-        if not (isinstance(reply, tuple) and reply[:1] == ("state",)):
-            raise _WorkerFailed(self, f"export answered {reply!r}")
-        return reply[1]
+        return self._request(("export", self.calls, n), "state")
 
     def ask(self, name: str, *args: Any) -> Any:
         """The answer of the worker's rig to a read (`name` in `_READS`), after it replays the
         pending calls."""
-        self._send(("ask", self.calls, name, args))
+        return self._request(("ask", self.calls, name, args), "answer")
+
+    def _request(self, message: tuple[Any, ...], answer: str) -> Any:
+        """Send `message` (it carries the pending calls) and wait for its `answer`."""
+        self._send(message)
         self.calls = []
         reply = self._receive()
-        if not (isinstance(reply, tuple) and reply[:1] == ("answer",)):
-            raise _WorkerFailed(self, f"{name} answered {reply!r}")
+        if not (isinstance(reply, tuple) and reply[:1] == (answer,)):
+            raise _WorkerFailed(self, f"{message[0]} answered {reply!r}")
         return reply[1]
 
     def close(self, *, kill: bool = False) -> None:
@@ -735,7 +721,7 @@ def _serve(fd: int) -> None:
                 # The parent owns the block: without this, this process's resource tracker
                 # would unlink it (with a warning) when this process ends.
                 resource_tracker.unregister(shm._name, "shared_memory")  # type: ignore[attr-defined]
-                views = _Views(shm.buf, rows, rig._nj, layers)
+                views = _Views(shm.buf, rows, len(skeleton.names), layers)
                 continue
             _replay(rig, message[1])
             if kind == "ask":
@@ -764,6 +750,9 @@ def _replay(rig: GazeRig, calls: list[tuple[str, tuple[Any, ...], dict[str, Any]
 
 
 def _inputs(v: _Views, dt: float, add: int | None) -> StepInputs:
+    """The tick's inputs over the shared views. The pose is copied, since the rig keeps it as
+    its own after the tick and the parent overwrites the views before the next, and the
+    additive into the engine's order; the tick only reads the rest where it lies."""
     additive = rows = None
     if add == -1:
         additive = np.array(v.additive, order="F")
@@ -771,11 +760,11 @@ def _inputs(v: _Views, dt: float, add: int | None) -> StepInputs:
         additive, rows = np.array(v.additive[:add], order="F"), v.additive_rows[:add].copy()
     return StepInputs(
         dt,
-        v.root_pos.copy(),
-        v.root_rot.copy(),
+        v.root_pos,
+        v.root_rot,
         np.array(v.local, order="F"),
-        v.targets.copy(),
-        v.is_dir.copy(),
+        v.targets,
+        v.is_dir,
         additive,
         rows,
     )
