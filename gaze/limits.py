@@ -45,45 +45,45 @@ def closest_on_ellipse(x: Array, y: Array, a: Array, b: Array) -> tuple[Array, A
     method from a lower bound of the root, where the decreasing convex constraint function
     makes the iterates rise monotonically onto the root; on flat ellipses, where they do not
     reach it in NEWTON_STEPS, the point is then brought onto the ellipse along its short axis.
+    The two coordinates go stacked `(2, ...)` through one call each; the few rows a clamp
+    checks make this loop a matter of calls, and operands that are arrays (no Python floats,
+    no writing in place) make each call cheapest.
     """
-    a = np.maximum(a, MIN_AXIS)
-    b = np.maximum(b, MIN_AXIS)
-    ax_, by_ = a * np.abs(x), b * np.abs(y)
-    a2, b2 = a * a, b * b
-    t = np.maximum(np.maximum(ax_ - a2, by_ - b2), 0.0)
+    ab = np.maximum(np.stack((a, b)), _MIN_AXIS)
+    xy = np.stack((x, y))
+    ab2 = ab * ab
+    axby = ab * np.abs(xy)
+    t = np.maximum(np.max(axby - ab2, axis=0), _ZERO)
     for _ in range(NEWTON_STEPS):
         # With p = 1 / (t + a^2), q = 1 / (t + b^2): u = a|x| p, v = b|y| q,
-        # f = u^2 + v^2 - 1, f' = -2 (u^2 p + v^2 q); each temporary reused in place.
-        p = t + a2
-        np.divide(1.0, p, out=p)
-        q = t + b2
-        np.divide(1.0, q, out=q)
-        uu = ax_ * p
-        uu *= uu
-        vv = by_ * q
-        vv *= vv
-        f = uu + vv
-        f -= 1.0
-        uu *= p
-        vv *= q
-        uu += vv
-        uu *= 2.0  # -f'
+        # f = u^2 + v^2 - 1, f' = -2 (u^2 p + v^2 q).
+        pq = np.reciprocal(t + ab2)
+        uv = axby * pq
+        uv = uv * uv
+        f = uv[0] + uv[1] - _ONE
+        slope = uv * pq
         # -f' is 0 only at the centre (inside, so never taken): the floor keeps it finite.
-        np.maximum(uu, EPS, out=uu)
-        f /= uu
-        t += f
-    px, py = a2 * x / (t + a2), b2 * y / (t + b2)
+        slope = np.maximum(slope[0] + slope[1], _EPS)
+        t = t + _HALF * f / slope
+    p = ab2 * xy / (t + ab2)
     # On ellipses flatter than about 10:1 the steps stop short of the root, leaving p just
     # outside (by up to about 1e-3 rad). From below, |px| <= a and |py| <= b, so its
     # coordinate along the short axis can be clipped onto the ellipse: the limit then holds
     # exactly, with p as near the nearest point as before (measured). Within the steps' reach
     # p is on the ellipse already and the clip changes nothing but rounding.
-    room_x = a * np.sqrt(np.maximum(1.0 - (py / b) ** 2, 0.0))
-    room_y = b * np.sqrt(np.maximum(1.0 - (px / a) ** 2, 0.0))
-    short_x = a <= b
-    px = np.where(short_x, np.clip(px, -room_x, room_x), px)
-    py = np.where(short_x, py, np.clip(py, -room_y, room_y))
-    return px, py
+    other = p[::-1] / ab[::-1]
+    room = ab * np.sqrt(np.maximum(_ONE - other * other, _ZERO))
+    short_x = ab[0] <= ab[1]
+    p = np.where(np.stack((short_x, ~short_x)), np.clip(p, -room, room), p)
+    return p[0], p[1]
+
+
+# Constants as 0-d float32 arrays: numpy takes them faster than Python floats, and float32
+# keeps float32 inputs float32 while float64 ones stay float64.
+_ZERO, _HALF, _ONE, _TWO = (np.array(v, dtype=np.float32) for v in (0.0, 0.5, 1.0, 2.0))
+_I, _MINUS_I = np.array(1j, dtype=np.complex64), np.array(-1j, dtype=np.complex64)
+_EPS = np.array(EPS, dtype=np.float32)
+_MIN_AXIS = np.array(MIN_AXIS, dtype=np.float32)
 
 
 def twist_bound(roll: Array) -> Array:
@@ -115,36 +115,49 @@ def _surely_inside(q: Array, limits: Array, bound: Array) -> Array:
 
 
 def _clamp_rows(q: Array, limits: Array, bound: Array) -> Array:
-    """`clamp` of rows `q` `(n, 4)` with w >= 0, `limits` `(n, 4)`, `bound` `(n, 2)`."""
-    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    n = np.sqrt(z * z + w * w)
-    inv = np.maximum(n, EPS)
-    np.divide(1.0, inv, out=inv)
-    tz, tw = z * inv, w * inv
-    flat = n <= EPS  # a half turn of pure swing: no twist axis, the identity twist
+    """`clamp` of rows `q` `(n, 4)` with w >= 0, `limits` `(n, 4)`, `bound` `(n, 2)`, all
+    C-ordered.
+
+    In complex numbers, with c0 = x + iy and c1 = z + iw (views of q's rows): the twist is
+    Tc = c1 / |c1| = tz + i tw, and the swing's axis turned out of the twist is
+    i c0 conj(c1) / |c1| (= ax + i ay), of length |c0|; the swing vector S scales it to the
+    swing angle phi = 2 atan2(|c0|, |c1|). Rebuilt, q = (S k (-i Tc), cos(phi / 2) Tc) with
+    k = sin(phi / 2) / phi. Complex products do a plane's two components in one call each.
+    """
+    cq = q.view(_COMPLEX[q.dtype.type])  # (n, 2): c0, c1
+    c0, c1 = cq[:, 0], cq[:, 1]
+    s, n = np.abs(c0), np.abs(c1)
+    phi = _TWO * np.arctan2(s, n)
+    swing = (c0 * np.conj(c1)) * (_I * (phi / np.maximum(s * n, _EPS)))
+    tc = c1 / np.maximum(n, _EPS)
+    flat = n <= _EPS  # a half turn of pure swing: no twist axis, the identity twist
     if flat.any():
-        tz[flat], tw[flat] = 0.0, 1.0
+        swing[flat] = c0[flat] * (phi[flat] / np.maximum(s[flat], _EPS))
+        tc[flat] = 1j
     # With tw >= 0 the twist's half angle grows with |tz|: compare sines, no angles needed.
-    sin_r, cos_r = bound[:, 0], bound[:, 1]
-    twist_over = np.abs(tz) > sin_r
-    ax = x * tw - y * tz
-    ay = x * tz + y * tw
-    s = np.sqrt(ax * ax + ay * ay)
-    scale = np.where(s > EPS, 2.0 * np.arctan2(s, n) / np.maximum(s, EPS), 2.0)
-    sx, sy = ax * scale, ay * scale
-    a = np.maximum(np.where(sx > 0.0, limits[:, PITCH_DOWN], limits[:, PITCH_UP]), MIN_AXIS)
-    b = np.maximum(limits[:, HEADING], MIN_AXIS)
-    swing_over = (sx / a) ** 2 + (sy / b) ** 2 > 1.0
+    bc = bound.astype(q.dtype, copy=False).view(cq.dtype)[:, 0]  # sin_r + i cos_r
+    twist_over = np.abs(tc.real) > bc.real
+    sx, sy = swing.real, swing.imag
+    a = np.maximum(np.where(sx > _ZERO, limits[:, PITCH_DOWN], limits[:, PITCH_UP]), _MIN_AXIS)
+    b = np.maximum(limits[:, HEADING], _MIN_AXIS)
+    u, v = sx / a, sy / b
+    swing_over = u * u + v * v > _ONE
     cx, cy = closest_on_ellipse(sx, sy, a, b)
-    sx, sy = np.where(swing_over, cx, sx), np.where(swing_over, cy, sy)
-    tz = np.where(twist_over, np.copysign(sin_r, tz), tz)
-    tw = np.where(twist_over, cos_r, tw)
-    phi = np.sqrt(sx * sx + sy * sy)
-    k = np.where(phi > EPS, np.sin(0.5 * phi) / np.maximum(phi, EPS), 0.5)
-    sa, sb, sc = sx * k, sy * k, np.cos(0.5 * phi)
-    out = np.stack((sa * tw + sb * tz, sb * tw - sa * tz, sc * tz, sc * tw), axis=-1)
-    inside = ~(swing_over | twist_over)
-    return np.where(inside[:, None], q, out)
+    np.copyto(sx, cx, where=swing_over)
+    np.copyto(sy, cy, where=swing_over)
+    np.copyto(tc, np.where(tc.real < _ZERO, -np.conj(bc), bc), where=twist_over)
+    phi = np.abs(swing)
+    half = _HALF * phi
+    k = np.where(phi > _EPS, np.sin(half) / np.maximum(phi, _EPS), _HALF)
+    out = np.empty_like(cq)
+    np.multiply(swing * tc, _MINUS_I * k, out=out[:, 0])
+    np.multiply(tc, np.cos(half), out=out[:, 1])
+    out = out.view(q.dtype)
+    np.copyto(out, q, where=~(swing_over | twist_over)[:, None])
+    return out
+
+
+_COMPLEX = {np.float32: np.complex64, np.float64: np.complex128}
 
 
 def clamp(q: Array, limits: Array, bound: Array | None = None) -> Array:
@@ -166,5 +179,5 @@ def clamp(q: Array, limits: Array, bound: Array | None = None) -> Array:
         limits = np.broadcast_to(limits, q.shape)
     if bound.shape[:-1] != q.shape[:-1]:
         bound = np.broadcast_to(bound, (*q.shape[:-1], 2))
-    rows = _clamp_rows(quat.rows(q, check), quat.rows(limits, check), quat.rows(bound, check))
+    rows = _clamp_rows(*(quat.rows_c(a, check) for a in (q, limits, bound)))
     return quat.set_rows(q, check, rows)

@@ -65,6 +65,11 @@ def rows(a: Array, idx: np.ndarray) -> Array:
     return a.reshape(-1, a.shape[-1], order="F").T[:, idx].T
 
 
+def rows_c(a: Array, idx: np.ndarray) -> Array:
+    """`rows(a, idx)` in C order: each row's components side by side (to view as complex)."""
+    return a.reshape(-1, a.shape[-1], order="F")[idx]
+
+
 def set_rows(a: Array, idx: np.ndarray, values: Array) -> Array:
     """`a` `(..., k)` with its Fortran-order rows `idx` set to `values` `(len(idx), k)`.
 
@@ -137,29 +142,27 @@ def _mul_written_out(a: Array, b: Array, out: Array) -> Array:
     """
     ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
     bx, by, bz, bw = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    # Each sum starts from +0 as the gathered one's does: -0 terms then add up to +0 there too.
+    # The gathered sums start from +0; a sum from its first term differs from that only by
+    # a -0 where +0 would be, which the closing `+= 0.0` turns round. Sums that begin with a
+    # negative term are reordered or negated where IEEE arithmetic keeps every bit
+    # (x + y = y + x, x - y = x + -y, -x + -y = -(x + y)), so no sign flip costs a call.
     o = np.multiply(aw, bx, out=out[..., 0])
-    o += 0.0
     o -= az * by
     o += ay * bz
     o += ax * bw
     o = np.multiply(az, bx, out=out[..., 1])
-    o += 0.0
     o += aw * by
     o -= ax * bz
     o += ay * bw
-    o = np.multiply(ay, bx, out=out[..., 2])
-    np.negative(o, out=o)
-    o += 0.0
-    o += ax * by
+    o = np.multiply(ax, by, out=out[..., 2])  # -ay bx + ax by, swapped
+    o -= ay * bx
     o += aw * bz
     o += az * bw
-    o = np.multiply(ax, bx, out=out[..., 3])
-    np.negative(o, out=o)
-    o += 0.0
-    o -= ay * by
-    o -= az * bz
-    o += aw * bw
+    o = np.multiply(ax, bx, out=out[..., 3])  # the negated sum of the first three terms
+    o += ay * by
+    o += az * bz
+    np.subtract(aw * bw, o, out=o)
+    out += 0.0
     return out
 
 
