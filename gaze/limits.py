@@ -49,8 +49,8 @@ def closest_on_ellipse(x: Array, y: Array, a: Array, b: Array) -> tuple[Array, A
     checks make this loop a matter of calls, and operands that are arrays (no Python floats,
     no writing in place) make each call cheapest.
     """
-    ab = np.maximum(np.stack((a, b)), _MIN_AXIS)
-    xy = np.stack((x, y))
+    ab = np.maximum(np.array((a, b)), _MIN_AXIS)  # (np.stack costs four times as much)
+    xy = np.array((x, y))
     ab2 = ab * ab
     axby = ab * np.abs(xy)
     t = np.maximum(np.max(axby - ab2, axis=0), _ZERO)
@@ -74,7 +74,7 @@ def closest_on_ellipse(x: Array, y: Array, a: Array, b: Array) -> tuple[Array, A
     other = p[::-1] / ab[::-1]
     room = ab * np.sqrt(np.maximum(_ONE - other * other, _ZERO))
     short_x = ab[0] <= ab[1]
-    p = np.where(np.stack((short_x, ~short_x)), np.clip(p, -room, room), p)
+    p = np.where(np.array((short_x, ~short_x)), np.minimum(np.maximum(p, -room), room), p)
     return p[0], p[1]
 
 

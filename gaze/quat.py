@@ -24,6 +24,9 @@ EPS = 1e-12
 
 # From this many quaternions on, `mul` writes its products out instead of gathering them.
 WRITTEN_OUT_MIN = 512
+# Below this many vectors, `rotate` computes all three components in each call (measured:
+# about 1.6x faster for 100, even at 1,000, 2x slower for 10,000).
+STACKED_ROTATE_MAX = 1000
 
 
 def _arr(x: ArrayLike) -> Array:
@@ -225,10 +228,13 @@ def rotate_inv(q: ArrayLike, v: ArrayLike) -> Array:
 def _rotate(q: ArrayLike, v: ArrayLike, *, inverse: bool) -> Array:
     q = _arr(q)
     v = _arr(v)
+    # t = 2 (u x v); v' = v + w t + u x t. The conjugate (-u, w) gives t' = -t and
+    # v' = v - w t + u x t.
+    if math.prod(np.broadcast_shapes(q.shape[:-1], v.shape[:-1])) < STACKED_ROTATE_MAX:
+        return _rotate_stacked(q, v, inverse=inverse)
     x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     vx, vy, vz = v[..., 0], v[..., 1], v[..., 2]
-    # t = 2 (u x v); v' = v + w t + u x t, each component accumulated in place. The conjugate
-    # (-u, w) gives t' = -t and v' = v - w t + u x t.
+    # Each component accumulated in place: big batches are memory-bound.
     tx = _cross_part(y, vz, z, vy)
     tx *= 2.0
     ty = _cross_part(z, vx, x, vz)
@@ -248,6 +254,20 @@ def _rotate(q: ArrayLike, v: ArrayLike, *, inverse: bool) -> Array:
             o += vc
         o += _cross_part(*cross_t)
     return out
+
+
+def _rotate_stacked(q: Array, v: Array, *, inverse: bool) -> Array:
+    """`_rotate` with the three components in each call (small batches are a matter of
+    calls): a vector set twice side by side, (x, y, z, x, y, z), holds both of a cross
+    product's cyclic shifts as views. The same products in the same order: the same bits."""
+    u, w = q[..., :3], q[..., 3:]
+    ud = np.concatenate((u, u), axis=-1)
+    vd = np.concatenate((v, v), axis=-1)
+    t = ud[..., 1:4] * vd[..., 2:5] - ud[..., 2:5] * vd[..., 1:4]
+    t = t + t
+    out = v - w * t if inverse else w * t + v
+    td = np.concatenate((t, t), axis=-1)
+    return out + (ud[..., 1:4] * td[..., 2:5] - ud[..., 2:5] * td[..., 1:4])
 
 
 def _cross_part(a: Array, b: Array, c: Array, d: Array) -> Array:

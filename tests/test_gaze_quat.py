@@ -64,6 +64,24 @@ def test_rotate_matches_scipy(q: np.ndarray, v: np.ndarray) -> None:
     np.testing.assert_allclose(quat.rotate(q, v), Rotation.from_quat(q).apply(v), atol=1e-9)
 
 
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("inverse", [False, True])
+def test_rotate_of_a_crowd_is_bit_equal_to_each_vector_alone(dtype: type, inverse: bool) -> None:
+    # Big batches take the written-out rotation, small ones the stacked one: a character's
+    # result must not depend on the size of the crowd it is in.
+    rng = np.random.default_rng(5)
+    n = 2 * quat.STACKED_ROTATE_MAX
+    q = quat.component_major(quat.normalize(rng.normal(size=(n, 4))), dtype)
+    v = quat.component_major(rng.normal(size=(n, 3)), dtype)
+    turn = quat.rotate_inv if inverse else quat.rotate
+    crowd = turn(q, v)
+    alone = np.stack([turn(q[k], v[k]) for k in range(0, n, 7)])
+    bits = np.uint32 if dtype == np.float32 else np.uint64
+    np.testing.assert_array_equal(crowd[::7].view(bits), alone.view(bits))
+    expected = Rotation.from_quat(q).apply(v, inverse=inverse)
+    np.testing.assert_allclose(crowd, expected, atol=1e-5 if dtype == np.float32 else 1e-12)
+
+
 @settings(max_examples=60, deadline=None)
 @given(st.floats(-89, 89), st.floats(-179, 179), st.floats(-179, 179))
 def test_euler_order_and_round_trip(p: float, h: float, r: float) -> None:
