@@ -30,6 +30,10 @@ class LayerPlan:
 
 def layer_plan(rows: np.ndarray, order: np.ndarray, layer: np.ndarray) -> LayerPlan:
     """The stacking of slots `(M,)` by row, then `order`, then layer index."""
+    if len(rows) and bool(np.all(rows[1:] > rows[:-1])):
+        # One slot per row, in row order (a crowd's usual batch): the plan without sorting.
+        positions = np.arange(len(rows))
+        return LayerPlan(rows, positions, positions, np.zeros(len(rows), dtype=np.int64), 1, True)
     sort = np.lexsort((layer, order, rows))
     ranked = rows[sort]
     # The runs of equal rows in sorted order (np.unique would sort them again).

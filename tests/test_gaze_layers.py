@@ -258,11 +258,18 @@ def test_update_keeps_the_motion_state() -> None:
 
 def test_the_layer_plan_stacks_each_rows_slots_by_order_then_layer() -> None:
     rng = np.random.default_rng(21)
-    for _ in range(200):
+    for trial in range(300):
         m = int(rng.integers(0, 25))
-        rows = np.sort(rng.integers(0, 8, m))
+        if trial % 3:
+            rows = np.sort(rng.integers(0, 8, m))
+        else:  # a row each, in row order: the plan's shortcut
+            rows = np.sort(rng.choice(40, m, replace=False))
         order, layer = rng.integers(0, 3, m), rng.permutation(m)
         plan = layer_plan(rows, order, layer)
+        unique = len(set(rows.tolist())) == m
+        assert plan.dense == (m > 0 and unique)
+        if plan.dense:
+            assert list(plan.sort) == list(range(m)) and plan.depth == 1
         assert list(plan.rows) == sorted(set(rows.tolist()))
         assert plan.depth == (max(np.bincount(rows)) if m else 0)
         for k in range(m):  # the slot sits in its row's stack below every slot above it
