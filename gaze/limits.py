@@ -160,21 +160,26 @@ def _clamp_rows(q: Array, limits: Array, bound: Array) -> Array:
 _COMPLEX = {np.float32: np.complex64, np.float64: np.complex128}
 
 
-def clamp(q: Array, limits: Array, bound: Array | None = None) -> Array:
+def clamp(q: Array, limits: Array, bound: Array | None = None, *, overwrite: bool = False) -> Array:
     """Rotations `(..., 4)` held inside `limits` `(..., 4)` = (pitch_up, pitch_down, heading,
     roll) in radians: the swing moved to the nearest point of its ellipse, the twist clipped.
 
     `bound` is `twist_bound(limits[..., ROLL])`, when the caller has it already. Rotations
     come back with w >= 0; only those a cheap test cannot clear go through the exact
-    swing-twist split, and only those that break a limit are rebuilt.
+    swing-twist split, and only those that break a limit are rebuilt. With `overwrite` the
+    result may be written into `q` itself (a temporary of the caller's).
     """
     if bound is None:
         bound = twist_bound(limits[..., ROLL])
-    q = q * np.copysign(1.0, q[..., 3:4])
+    flip = np.signbit(q[..., 3])
+    if flip.any():
+        q = q * np.where(flip, -1.0, 1.0).astype(q.dtype)[..., None]
+        overwrite = True  # q is this call's own array now
+    if not overwrite:
+        q = q.copy(order="K")
     check = np.flatnonzero(~_surely_inside(q, limits, bound).ravel(order="F"))
     if len(check) == 0:
         return q
-    # q is this call's own array: the checked rows go back into it.
     if limits.shape != q.shape:  # (np.broadcast_to costs as much as a dozen array passes)
         limits = np.broadcast_to(limits, q.shape)
     if bound.shape[:-1] != q.shape[:-1]:

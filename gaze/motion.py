@@ -41,7 +41,7 @@ def weighted_goal(
     q = quat.fast_power_poly(q, quat.slerp_poly(weight) if weight_poly is None else weight_poly)
     if bias is not None:
         q = quat.mul(q, bias)
-    return clamp(q, limits, bound)
+    return clamp(q, limits, bound, overwrite=True)
 
 
 def smoothing_step(keep: Array, dt: float) -> Array:
@@ -73,7 +73,9 @@ def _limit_step(a: Array, b: Array, bound: Array) -> Array:
     The gap e = 1 - |a.b| is taken from the chord, e = |b - a|^2 / 2 (b in a's hemisphere),
     which keeps its precision for the small steps of slow joints; 1 - (a.b)^2 = e (2 - e).
     """
-    b = b * np.copysign(1.0, quat.dot(a, b))[..., None]  # into a's hemisphere
+    behind = np.signbit(quat.dot(a, b))
+    if behind.any():  # into a's hemisphere (b * 1 is b: the rest keep every bit)
+        b = b * np.where(behind, -1.0, 1.0).astype(b.dtype)[..., None]
     chord = b - a
     e = quat.dot(chord, chord)
     e *= 0.5
@@ -123,5 +125,7 @@ def pursue(
         y_next = _limit_step(y, y_next, bound)
     # A joint without smoothing (s = 1) outputs m itself, bit for bit as in a batch with no
     # smoothing at all: a joint's motion must not depend on the others in its batch.
-    np.copyto(y_next, m, where=(s >= 1.0)[..., None])
+    whole = s >= 1.0
+    if whole.any():
+        np.copyto(y_next, m, where=whole[..., None])
     return m, y_next
