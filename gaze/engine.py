@@ -722,11 +722,11 @@ class GazeRig:
     def _follow_roots(self, root_pos: np.ndarray, root_rot: np.ndarray) -> None:
         """Carry last tick's pose along with characters whose root moved (or who are new), so
         the body solves against where the character is now."""
+        if np.array_equal(root_pos, self._root_pos) and np.array_equal(root_rot, self._root_rot):
+            return  # the usual tick: two whole-array tests instead of two per-row reductions
         moved = np.flatnonzero(
             (root_pos != self._root_pos).any(axis=1) | (root_rot != self._root_rot).any(axis=1)
         )
-        if len(moved) == 0:
-            return
         delta = quat.mul(root_rot[moved], quat.conj(self._root_rot[moved]))[:, None, :]
         rel = self.world_pos[moved] - self._root_pos[moved][:, None, :]
         self.world_pos[moved] = root_pos[moved][:, None, :] + quat.rotate(delta, rel)
@@ -776,6 +776,7 @@ class GazeRig:
                 y=_slots(self._y, sc, sl),
                 hint_pending=self._hint_pending[idx],
                 prio_flat=joint * self.capacity + sc,
+                slot_flat=sl * self.capacity + sc,
                 prio_vectors=_slots(self._pvec, sc, sl),
             )
         return self._batch
@@ -907,18 +908,19 @@ class GazeRig:
         along = np.einsum("...i,...i->...", turned[:, 0], to_target)
         err = np.degrees(np.arctan2(sine, along))
         err[_norm2(to_target) < 1e-12] = 0.0
-        self.error_deg[b.sc, b.sl] = err
+        at = b.slot_flat
+        _put(self.error_deg, at, err)
         acquired = err <= defaults.ACQUIRED_DEG
-        self.acquired[b.sc, b.sl] = acquired
+        _put(self.acquired, at, acquired)
         # Settled: the gaze direction has all but stopped turning (its chord this tick is the
         # angle turned) for a while, the slot fully faded in.
-        chord = turned[:, 0] - _slots(self._gaze_dir, b.sc, b.sl)
+        chord = turned[:, 0] - _take(self._gaze_dir, at)
         still = _norm2(chord) <= (math.radians(defaults.SETTLED_DEG_PER_S) * dt) ** 2
         still &= b.weight >= 1.0
-        still_for = np.where(still, self._still_for[b.sc, b.sl] + dt, 0.0)
-        self._still_for[b.sc, b.sl] = still_for
-        _set_slots(self._gaze_dir, b.sc, b.sl, turned[:, 0])
-        self.settled[b.sc, b.sl] = (still_for >= defaults.SETTLED_SECONDS - 1e-9) & ~acquired
+        still_for = np.where(still, _take(self._still_for, at) + dt, 0.0)
+        _put(self._still_for, at, still_for)
+        _put(self._gaze_dir, at, turned[:, 0])
+        _put(self.settled, at, (still_for >= defaults.SETTLED_SECONDS - 1e-9) & ~acquired)
 
 
 @dataclass
@@ -977,6 +979,7 @@ class _Batch:
     y: np.ndarray
     hint_pending: np.ndarray
     prio_flat: np.ndarray  # priority joint * capacity + row: the index into world arrays' .T
+    slot_flat: np.ndarray  # layer * capacity + row: the index into per-slot arrays (_take)
     prio_vectors: np.ndarray
     unsmoothed: dict[int, bool]  # by the first gaze joint of a phase: no smoothing anywhere
     has_off: bool
@@ -1008,8 +1011,21 @@ MAX_KEEP = 0.99
 def _slots(a: np.ndarray, rows: np.ndarray, layers: np.ndarray) -> np.ndarray:
     """`a[rows, layers]` `(M, ...)` for a per-slot array `a` `(C, L, ...)` in Fortran order,
     gathered straight into Fortran order (a plain gather comes back in C order)."""
+    return _take(a, layers * a.shape[0] + rows)
+
+
+def _take(a: np.ndarray, flat: np.ndarray) -> np.ndarray:
+    """`_slots` by the slots' index into `a`'s first two axes in Fortran order,
+    layer * C + row (a batch keeps it: `slot_flat`)."""
     t = a.T  # (..., L, C), C order
-    return t.reshape(*t.shape[:-2], -1).take(layers * a.shape[0] + rows, axis=-1).T
+    return t.reshape(*t.shape[:-2], -1).take(flat, axis=-1).T
+
+
+def _put(a: np.ndarray, flat: np.ndarray, values: np.ndarray) -> None:
+    """`a[rows, layers] = values` by the slots' `flat` index (`_take`'s inverse)."""
+    t = a.T.view()
+    t.shape = (*t.shape[:-2], -1)  # raises rather than copy: the write must reach `a`
+    t[..., flat] = values.T
 
 
 def _norm2(v: np.ndarray) -> np.ndarray:
@@ -1019,9 +1035,7 @@ def _norm2(v: np.ndarray) -> np.ndarray:
 
 def _set_slots(a: np.ndarray, rows: np.ndarray, layers: np.ndarray, values: np.ndarray) -> None:
     """`a[rows, layers] = values`, the inverse of `_slots`, written in Fortran order."""
-    flat = a.T.view()
-    flat.shape = (*flat.shape[:-2], -1)  # raises rather than copy: the write must reach `a`
-    flat[..., layers * a.shape[0] + rows] = values.T
+    _put(a, layers * a.shape[0] + rows, values)
 
 
 def _row_run(rows: np.ndarray) -> slice | None:

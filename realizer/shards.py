@@ -332,6 +332,9 @@ class ShardedRig:
                 worker.close(kill=k in lost)
             self._workers, self._local, self._sharded = [], None, False
             self._sources, self._stale = [], set()
+            m = self.mirror
+            for name in ("weight", "error_deg", "acquired", "settled"):  # the engine's order again
+                setattr(m, name, np.asfortranarray(getattr(m, name)))
 
     def _lose(self, k: int, failure: _WorkerFailed) -> None:
         _report(k, failure)
