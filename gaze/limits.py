@@ -171,9 +171,8 @@ def clamp(q: Array, limits: Array, bound: Array | None = None, *, overwrite: boo
     """
     if bound is None:
         bound = twist_bound(limits[..., ROLL])
-    flip = np.signbit(q[..., 3])
-    if flip.any():
-        q = q * np.where(flip, -1.0, 1.0).astype(q.dtype)[..., None]
+    if np.signbit(q[..., 3]).any():
+        q = q * np.copysign(1.0, q[..., 3:4])
         overwrite = True  # q is this call's own array now
     if not overwrite:
         q = q.copy(order="K")

@@ -73,9 +73,9 @@ def _limit_step(a: Array, b: Array, bound: Array) -> Array:
     The gap e = 1 - |a.b| is taken from the chord, e = |b - a|^2 / 2 (b in a's hemisphere),
     which keeps its precision for the small steps of slow joints; 1 - (a.b)^2 = e (2 - e).
     """
-    behind = np.signbit(quat.dot(a, b))
-    if behind.any():  # into a's hemisphere (b * 1 is b: the rest keep every bit)
-        b = b * np.where(behind, -1.0, 1.0).astype(b.dtype)[..., None]
+    d = quat.dot(a, b)
+    if np.signbit(d).any():  # into a's hemisphere (b * 1 is b: without it no bit changes)
+        b = b * np.copysign(1.0, d)[..., None]
     chord = b - a
     e = quat.dot(chord, chord)
     e *= 0.5

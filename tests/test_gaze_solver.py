@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from scipy.spatial.transform import Rotation
 
 from gaze import quat
@@ -48,6 +49,26 @@ def test_eye_aim_is_the_shortest_arc() -> None:
     expected = [Rotation.align_vectors([t], [Z])[0] for t in target]
     for got, rot in zip(q, expected, strict=True):
         assert abs(abs(np.dot(got, rot.as_quat())) - 1.0) < 1e-7
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_clamp_takes_either_sign_of_a_rotation_and_leaves_its_input_alone(dtype: type) -> None:
+    rng = np.random.default_rng(9)
+    q = quat.component_major(Rotation.from_rotvec(0.5 * rng.normal(size=(400, 3))).as_quat(), dtype)
+    limits = quat.component_major(
+        np.radians(rng.uniform([5, 5, 5, 0], [60, 60, 80, 40], (400, 4))), dtype
+    )
+    flipped = q.copy()
+    flipped[::2] *= -1.0  # the same rotations, half of them with w < 0
+    before = flipped.copy()
+    out = clamp(flipped, limits)
+    np.testing.assert_array_equal(flipped, before)  # without overwrite the input is kept
+    assert np.all(out[:, 3] >= 0.0)
+    kept = q.copy()
+    np.testing.assert_array_equal(out, clamp(q, limits))
+    np.testing.assert_array_equal(q, kept)
+    inside = np.all(out == q, axis=1)
+    assert 20 < inside.sum() < 380  # both kinds are in the sample
 
 
 def test_clamp_matches_a_brute_force_nearest_point() -> None:
