@@ -38,7 +38,7 @@ from realizer.errors import WorldError
 from realizer.feedback import Feedback
 from realizer.scene import DEMO_SCENE, populate
 from realizer.world import MAX_COORDINATE, World
-from server import coords, protocol, streams, vhmsg
+from server import coords, protocol, selector, streams, vhmsg
 from server.collector import IdleCollector
 from server.config import ServerConfig, add_arguments, config_from_args
 from server.latency import LatencyStats, percentiles
@@ -111,6 +111,7 @@ class RealizerServer:
         # The tick's two parts: World.tick (the gaze engine, mostly) and the streaming after it.
         self._world_ms: deque[float] = deque(maxlen=600)
         self._stream_ms: deque[float] = deque(maxlen=600)
+        self._late_ms: deque[float] = deque(maxlen=600)
         self._latency = LatencyStats() if config.latency_stats else None
         self._collector = IdleCollector() if config.idle_gc else None
         # When the message being handled arrived (handle_text never awaits, so it is that one's).
@@ -194,7 +195,11 @@ class RealizerServer:
         while True:
             # Sleeping even for 0 s lets clients' messages in when ticks run late.
             await asyncio.sleep(schedule.wait(loop.time()))
-            self.run_ticks(schedule.take(loop.time()))
+            now = loop.time()
+            late = now - schedule.due_time(schedule.next_index)
+            if late >= 0.0:  # how late the loop woke for the tick (server.selector)
+                self._late_ms.append(late * 1000.0)
+            self.run_ticks(schedule.take(now))
             if self._collector is not None:  # garbage is collected between ticks, not in them
                 self._collector.collect(schedule.wait(loop.time()))
 
@@ -387,6 +392,7 @@ class RealizerServer:
             "tick_ms": _percentiles(self._tick_ms),
             "world_ms": _percentiles(self._world_ms),
             "stream_ms": _percentiles(self._stream_ms),
+            "late_ms": _percentiles(self._late_ms),
         }
         if self._latency is not None:
             body["latency"] = self._latency.summary()
@@ -832,7 +838,7 @@ def run(args: argparse.Namespace) -> int:
         log.error("%s", exc)
         return 2
     try:
-        asyncio.run(serve_forever(config))
+        selector.run(serve_forever(config))
     except NVBGError as exc:
         log.error("cannot load --nvbg-rules: %s", exc)
         return 2

@@ -102,7 +102,8 @@ class LatencyResult:
             f"the way back and the client's decoding): {_pct(np.asarray(self.samples_ms))} "
             f"max={max(self.samples_ms):.2f} ms",
             f"  server tick {_p(self.health['tick_ms'])} ms (World.tick "
-            f"{_p(self.health['world_ms'])}, streaming {_p(self.health['stream_ms'])})",
+            f"{_p(self.health['world_ms'])}, streaming {_p(self.health['stream_ms'])}); "
+            f"the loop woke for it {_p(self.health['late_ms'])} ms after it was due",
         ]
 
 

@@ -29,6 +29,8 @@ async def test_latency_takes_one_sample_per_character() -> None:
     assert "n=3 " in lines[0] and "goal p99 <= 21.67 ms, judged on this figure" in lines[0]
     assert any(line.startswith("latency, client-observed") for line in lines)
     assert result.health["tick_ms"]["samples"] > 0 and result.health["tick_ms"]["p50"] > 0
+    assert result.health["late_ms"]["samples"] > 0
+    assert lines[-1].startswith("  server tick") and "ms after it was due" in lines[-1]
 
 
 async def test_latency_needs_a_server_that_stamps() -> None:
