@@ -49,6 +49,9 @@ def closest_on_ellipse(x: Array, y: Array, a: Array, b: Array) -> tuple[Array, A
     checks make this loop a matter of calls, and operands that are arrays (no Python floats,
     no writing in place) make each call cheapest.
     """
+    x, y, a, b = (np.asarray(v) for v in (x, y, a, b))
+    if not x.shape == y.shape == a.shape == b.shape:
+        x, y, a, b = np.broadcast_arrays(x, y, a, b)
     ab = np.maximum(np.array((a, b)), _MIN_AXIS)  # (np.stack costs four times as much)
     xy = np.array((x, y))
     ab2 = ab * ab
@@ -99,7 +102,9 @@ def _surely_inside(q: Array, limits: Array, bound: Array) -> Array:
 
     The swing's half angle h has tan h = s / n >= h (s, n the norms of the swing and twist
     parts), so its angle is at most 2 s / n; within the ellipse at that angle means within it.
-    The scaled swing axis (u, v) = n (ax, ay) avoids dividing by n. The twist test is exact.
+    The scaled swing axis (u, v) = n (ax, ay) avoids dividing by n, and vanishes with n for a
+    half turn of pure swing (z = w = 0): the comparison is strict so that one is never cleared.
+    The twist test is exact.
     """
     x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     n2 = z * z + w * w
@@ -109,7 +114,7 @@ def _surely_inside(q: Array, limits: Array, bound: Array) -> Array:
     a = np.maximum(np.minimum(limits[..., PITCH_DOWN], limits[..., PITCH_UP]), MIN_AXIS)
     b = np.maximum(limits[..., HEADING], MIN_AXIS)
     su, sv = u / a, v / b
-    swing_in = 4.0 * (su * su + sv * sv) <= n2 * n2
+    swing_in = 4.0 * (su * su + sv * sv) < n2 * n2
     sin_r = bound[..., 0]
     return swing_in & (z * z <= sin_r * sin_r * n2)
 
@@ -169,6 +174,10 @@ def clamp(q: Array, limits: Array, bound: Array | None = None, *, overwrite: boo
     swing-twist split, and only those that break a limit are rebuilt. With `overwrite` the
     result may be written into `q` itself (a temporary of the caller's).
     """
+    q = np.asarray(q)
+    if q.dtype not in (np.float32, np.float64):
+        q = q.astype(np.float64)
+        overwrite = True
     if bound is None:
         bound = twist_bound(limits[..., ROLL])
     if np.signbit(q[..., 3]).any():

@@ -6,9 +6,10 @@ collection of the young generations took about 1 ms and one of all about 20 ms, 
 the tick it fell in (and so to the latency of the frame that tick streams). The server instead
 freezes what exists when it starts (modules, the demo scene: `gc.freeze` keeps them out of
 every later collection), turns automatic collection off, and after each tick collects the
-generation CPython would have collected by then, when the idle time before the next tick
-allows; one that keeps not fitting is collected anyway once it is well overdue, so garbage
-cycles never pile up.
+generation CPython would have collected by then (its thresholds, and its rule that a full
+collection waits until the objects new to the oldest generation are a quarter of those it
+held after the last one), when the idle time before the next tick allows; one that keeps not
+fitting is collected anyway once it is well overdue, so garbage cycles never pile up.
 """
 
 from __future__ import annotations
@@ -40,6 +41,10 @@ class IdleCollector:
         # The last measured duration of each generation's collection (s): the estimate of the
         # next. Unknown (0) at first, so each generation is measured once when it comes due.
         self._cost = [0.0, 0.0, 0.0]
+        # The oldest generation's size after the last full collection, and the count of
+        # young collections at which a full one was last found not worth it yet.
+        self._long_lived = 0
+        self._full_refused_at: int | None = None
         self.collections = [0, 0, 0]
         self.deferred = 0
 
@@ -76,8 +81,20 @@ class IdleCollector:
         counts = gc.get_count()
         for generation in (2, 1, 0):
             if counts[generation] > self._thresholds[generation] > 0:
+                if generation == 2 and not self._full_worthwhile(counts[2]):
+                    continue
                 return generation
         return None
+
+    def _full_worthwhile(self, count: int) -> bool:
+        # Counting the oldest generation walks it, so it is done once per young collection.
+        if self._full_refused_at == count:
+            return False
+        pending = len(gc.get_objects(generation=2)) - self._long_lived
+        if full_collection_worthwhile(pending, self._long_lived):
+            return True
+        self._full_refused_at = count
+        return False
 
     def collect(self, idle: float) -> int | None:
         """Collect the due generation if its last duration fits in `idle` seconds (or it is
@@ -95,4 +112,14 @@ class IdleCollector:
         gc.collect(generation)
         self._cost[generation] = self._clock() - started
         self.collections[generation] += 1
+        if generation == 2:
+            self._long_lived = len(gc.get_objects(generation=2))
+            self._full_refused_at = None
         return generation
+
+
+def full_collection_worthwhile(pending: int, long_lived: int) -> bool:
+    """CPython's rule for a due full collection (Modules/gcmodule.c, collect_generations):
+    only once the objects that reached the oldest generation since the last full collection,
+    `pending`, are more than a quarter of the `long_lived` ones it left there."""
+    return pending > long_lived / 4

@@ -11,8 +11,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from test_gaze_engine import Scene
 
-from gaze import quat
+from gaze import defaults, quat
 from gaze.keys import Key
+from gaze.limits import swing_twist
 from gaze.params import Bias, ControllerParams, Limits, Offset
 
 
@@ -58,6 +59,22 @@ def test_exactly_behind_turns_round_by_the_vertical() -> None:
     pose = scene.run(2.0)[0]
     pitch, heading, _ = quat.to_euler(pose[scene.sk.index("skullbase")])
     assert abs(float(heading)) > 10.0 and abs(float(pitch)) < 5.0
+
+
+def test_a_target_exactly_behind_leaves_the_eyes_at_their_limits() -> None:
+    # The eyes' aim at a direction exactly behind them is an exact half turn (w = z = 0),
+    # which the clamp's cheap test must not clear as inside.
+    scene = Scene()
+    scene.rig.start(0, 0, ControllerParams(low=Key.EYES), order=0)
+    scene.targets[0, 0] = [0.0, 0.0, -1.0]
+    scene.is_dir[0, 0] = True
+    pose = scene.run(0.5)[0]
+    up, down, heading, _ = np.radians(defaults.LIMITS[Key.EYES])
+    for name in ("eyeball_left", "eyeball_right"):
+        sx, sy, _ = swing_twist(pose[scene.sk.index(name)])
+        pitch = down if sx > 0 else up
+        assert (sx / pitch) ** 2 + (sy / heading) ** 2 <= 1.0 + 1e-5
+        assert math.hypot(sx, sy) > math.radians(20.0)  # turned as far as they may
 
 
 def test_zero_offsets_and_zero_direction() -> None:

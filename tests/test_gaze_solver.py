@@ -71,6 +71,29 @@ def test_clamp_takes_either_sign_of_a_rotation_and_leaves_its_input_alone(dtype:
     assert 20 < inside.sum() < 380  # both kinds are in the sample
 
 
+def test_exact_half_turns_are_clamped_too() -> None:
+    # z = w = 0: no twist axis, the swing a half turn; the cheap test must not clear them.
+    q = np.array([[0.0, 1.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.6, 0.8, 0.0, 0.0]])
+    limits = np.radians(np.array([[30.0, 20.0, 40.0, 10.0]] * 3))
+    for dtype in (np.float32, np.float64):
+        sx, sy, tw = swing_twist(clamp(q.astype(dtype), limits.astype(dtype)))
+        a = np.where(sx > 0, limits[:, 1], limits[:, 0])
+        ellipse = (sx / a) ** 2 + (sy / limits[:, 2]) ** 2
+        np.testing.assert_allclose(ellipse, 1.0, atol=1e-5)  # on the limit, not past it
+        np.testing.assert_allclose(tw, 0.0, atol=1e-6)
+
+
+def test_clamp_takes_integers_and_the_ellipse_projection_broadcasts() -> None:
+    out = clamp(np.array([[0, 0, 0, 1]]), np.radians([[30.0, 30.0, 30.0, 30.0]]))
+    assert out.dtype == np.float64 and np.array_equal(out, [[0.0, 0.0, 0.0, 1.0]])
+    x, y = np.array([1.0, 2.0]), np.array([3.0, 0.5])
+    cx, cy = closest_on_ellipse(x, y, 0.5, 0.2)
+    ex, ey = closest_on_ellipse(x, y, np.full(2, 0.5), np.full(2, 0.2))
+    np.testing.assert_array_equal(cx, ex)
+    np.testing.assert_array_equal(cy, ey)
+    np.testing.assert_allclose((cx / 0.5) ** 2 + (cy / 0.2) ** 2, 1.0, atol=1e-9)
+
+
 def test_clamp_matches_a_brute_force_nearest_point() -> None:
     rng = np.random.default_rng(4)
     q = Rotation.from_rotvec(rng.normal(size=(3000, 3)) * 0.6).as_quat()

@@ -11,7 +11,7 @@ from collections.abc import Iterator
 import pytest
 
 from server.app import RealizerServer, ServerConfig
-from server.collector import OVERDUE_FACTOR, IdleCollector
+from server.collector import OVERDUE_FACTOR, IdleCollector, full_collection_worthwhile
 
 
 class _Node:
@@ -115,3 +115,27 @@ async def test_no_idle_gc_leaves_collection_to_python() -> None:
         assert server.health()["gc"] == {"between_ticks": False}
     finally:
         await server.stop()
+
+
+def test_full_collections_follow_cpythons_quarter_rule(monkeypatch: pytest.MonkeyPatch) -> None:
+    assert not full_collection_worthwhile(25, 100)
+    assert full_collection_worthwhile(26, 100)
+    assert full_collection_worthwhile(1, 0) and not full_collection_worthwhile(0, 0)
+    collector = IdleCollector()
+    collector._long_lived = 100
+    walks: list[int] = []
+    oldest = [object()] * 120  # 20 new to the oldest generation: not a quarter of 100
+
+    def get_objects(generation: int | None = None) -> list[object]:
+        walks.append(generation)
+        return oldest
+
+    counts = [(0, 11, 11)]
+    monkeypatch.setattr(gc, "get_count", lambda: counts[0])
+    monkeypatch.setattr(gc, "get_objects", get_objects)
+    assert collector.due() == 1  # the full collection waits; the due young one runs
+    assert collector.due() == 1
+    assert walks == [2]  # the oldest generation is walked once per young collection
+    oldest.extend([object()] * 10)  # 30 new now
+    counts[0] = (0, 0, 12)
+    assert collector.due() == 2
