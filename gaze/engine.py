@@ -736,8 +736,10 @@ class GazeRig:
 
     def _advance_fades(self, dt: float) -> None:
         w, to = self.weight, self._fade_to
+        moving = self.active & (self._fade_rate > 0.0) & (w != to)
+        if not moving.any():  # the usual tick: no fade under way (a finished one keeps its rate)
+            return
         step = self._fade_rate * dt
-        moving = self.active & (self._fade_rate > 0.0)
         new = np.where(w < to, np.minimum(w + step, to), np.maximum(w - step, to))
         self.weight = np.where(moving, new, w)
 
