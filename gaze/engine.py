@@ -748,16 +748,17 @@ class GazeRig:
         if self._batch is None:
             sc, sl = np.nonzero(self.active)
             idx = (sc, sl)
-            off, bias = _slots(self._off, sc, sl), _slots(self._bias, sc, sl)
+            flat = sl * self.capacity + sc
+            off, bias = _take(self._off, flat), _take(self._bias, flat)
             ident = quat.identity(dtype=DTYPE)
-            keep, lim, tw = (_slots(a, sc, sl) for a in (self._keep, self._lim, self._tw))
+            keep, lim, tw = (_take(a, flat) for a in (self._keep, self._lim, self._tw))
             joint = self._gj[self._prio[idx]]
             nb = self._nb
             self._batch = _Batch(
                 unsmoothed={0: not np.any(keep[:, :nb]), nb: not np.any(keep[:, nb:])},
                 has_off=not np.all(off == ident),
                 has_bias=not np.all(bias == ident),
-                twist=_slots(self._twist, sc, sl),
+                twist=_take(self._twist, flat),
                 sc=sc,
                 sl=sl,
                 row_run=_row_run(sc),
@@ -765,21 +766,21 @@ class GazeRig:
                 weight=np.zeros(len(sc), dtype=DTYPE),
                 order=self._order[idx],
                 plan=layer_plan(sc, self._order[idx], sl),
-                origin=_slots(self._origin, sc, sl),
+                origin=_take(self._origin, flat),
                 off=off,
                 bias=bias,
                 tw=tw,
-                tw_poly=_slots(self._tw_poly, sc, sl),
-                speed=_slots(self._speed, sc, sl),
+                tw_poly=_take(self._tw_poly, flat),
+                speed=_take(self._speed, flat),
                 keep=keep,
                 lim=lim,
-                blend=_slots(self._blend, sc, sl),
-                m=_slots(self._m, sc, sl),
-                y=_slots(self._y, sc, sl),
+                blend=_take(self._blend, flat),
+                m=_take(self._m, flat),
+                y=_take(self._y, flat),
                 hint_pending=self._hint_pending[idx],
                 prio_flat=joint * self.capacity + sc,
-                slot_flat=sl * self.capacity + sc,
-                prio_vectors=_slots(self._pvec, sc, sl),
+                slot_flat=flat,
+                prio_vectors=_take(self._pvec, flat),
             )
         return self._batch
 
@@ -789,7 +790,7 @@ class GazeRig:
         if b is None:
             return
         for name in ("_m", "_y", "_speed"):
-            _set_slots(getattr(self, name), b.sc, b.sl, getattr(b, name[1:]))
+            _put(getattr(self, name), b.slot_flat, getattr(b, name[1:]))
         self._hint_pending[b.sc, b.sl] = b.hint_pending
         self._batch = None
 
@@ -1010,15 +1011,10 @@ def _add(
 MAX_KEEP = 0.99
 
 
-def _slots(a: np.ndarray, rows: np.ndarray, layers: np.ndarray) -> np.ndarray:
-    """`a[rows, layers]` `(M, ...)` for a per-slot array `a` `(C, L, ...)` in Fortran order,
-    gathered straight into Fortran order (a plain gather comes back in C order)."""
-    return _take(a, layers * a.shape[0] + rows)
-
-
 def _take(a: np.ndarray, flat: np.ndarray) -> np.ndarray:
-    """`_slots` by the slots' index into `a`'s first two axes in Fortran order,
-    layer * C + row (a batch keeps it: `slot_flat`)."""
+    """`a[rows, layers]` `(M, ...)` for a per-slot array `a` `(C, L, ...)` in Fortran order,
+    by the slots' index into its first two axes, `flat` = layer * C + row (a batch keeps it:
+    `slot_flat`), gathered straight into Fortran order (a plain gather comes back in C order)."""
     t = a.T  # (..., L, C), C order
     return t.reshape(*t.shape[:-2], -1).take(flat, axis=-1).T
 
@@ -1033,11 +1029,6 @@ def _put(a: np.ndarray, flat: np.ndarray, values: np.ndarray) -> None:
 def _norm2(v: np.ndarray) -> np.ndarray:
     """Squared lengths `(...)` of vectors `(..., 3)`."""
     return np.einsum("...i,...i->...", v, v)
-
-
-def _set_slots(a: np.ndarray, rows: np.ndarray, layers: np.ndarray, values: np.ndarray) -> None:
-    """`a[rows, layers] = values`, the inverse of `_slots`, written in Fortran order."""
-    _put(a, layers * a.shape[0] + rows, values)
 
 
 def _row_run(rows: np.ndarray) -> slice | None:

@@ -299,10 +299,10 @@ class ShardedRig:
             n = self._count(k)
             worker.calls.append(("reserve", (n,), {}))
             worker.calls.append(("import_rows", (np.arange(n), state), {}))
-        # The shards' outputs are copied into these block by block: they must be contiguous.
-        m.world_pos, m.world_rot = np.asfortranarray(m.world_pos), np.asfortranarray(m.world_rot)
-        for name in ("weight", "error_deg", "acquired", "settled"):
-            setattr(m, name, np.ascontiguousarray(getattr(m, name)))
+        # The shards' outputs are copied into these block by block: they must be contiguous,
+        # and in the engine's order, which the mirror keeps ticking in when sharding ends.
+        for name in (*_LAZY, "weight"):
+            setattr(m, name, np.asfortranarray(getattr(m, name)))
         self._sharded = True
 
     def _unshard(self, lost: frozenset[int] = frozenset()) -> None:
@@ -332,9 +332,6 @@ class ShardedRig:
                 worker.close(kill=k in lost)
             self._workers, self._local, self._sharded = [], None, False
             self._sources, self._stale = [], set()
-            m = self.mirror
-            for name in ("weight", "error_deg", "acquired", "settled"):  # the engine's order again
-                setattr(m, name, np.asfortranarray(getattr(m, name)))
 
     def _lose(self, k: int, failure: _WorkerFailed) -> None:
         _report(k, failure)

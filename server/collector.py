@@ -77,7 +77,7 @@ class IdleCollector:
 
     def due(self) -> int | None:
         """The generation CPython would collect now (the oldest whose count passed its
-        threshold), or None."""
+        threshold, the oldest of all only by `full_collection_worthwhile`), or None."""
         counts = gc.get_count()
         for generation in (2, 1, 0):
             if counts[generation] > self._thresholds[generation] > 0:
