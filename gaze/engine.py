@@ -700,8 +700,8 @@ class GazeRig:
             _add(local, additive, at, self._eyes, self._eyes)
         if self._below_eyes:
             world_pos, world_rot = forward_kinematics(sk, root_pos, root_rot, local)
-        else:
-            eyes_rot = quat.mul(world_rot[:, self._eye_parent], local[:, self._eyes])
+        else:  # only the eyes moved since: their world rotations as forward kinematics rounds them
+            eyes_rot = quat.mul_pairs(world_rot[:, self._eye_parent], local[:, self._eyes])
             world_rot[:, self._eyes] = eyes_rot
         self.world_pos, self.world_rot = world_pos, world_rot
 

@@ -43,6 +43,8 @@ class Skeleton:
     level_steps: tuple[tuple[Any, Any], ...] = field(init=False, repr=False)
     # Parents shifted by one (0 = the root's frame), as the cheapest index (forward_kinematics).
     parent_step: Any = field(init=False, repr=False)
+    # level_steps shifted likewise: (joints, parents) as columns of forward_kinematics' frames.
+    frame_steps: tuple[tuple[Any, Any], ...] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         _validate(self.names, self.parents, self.offsets, self.rest, self.key_joints)
@@ -66,6 +68,11 @@ class Skeleton:
             self, "level_steps", tuple(self._step(d, lvl) for d, lvl in enumerate(levels))
         )
         object.__setattr__(self, "parent_step", cheap_index(self.parents + 1))
+        frame_steps = tuple(
+            (_shifted(idx), slice(0, 1) if par is None else _shifted(par))
+            for idx, par in self.level_steps
+        )
+        object.__setattr__(self, "frame_steps", frame_steps)
 
     def __getstate__(self) -> dict[str, Any]:
         # Pickled field for field (to worker processes), not rebuilt: normalizing the rest
@@ -185,6 +192,11 @@ def cheap_index(idx: np.ndarray) -> Any:
     if np.all(np.diff(idx) == 1):
         return slice(int(idx[0]), int(idx[-1]) + 1)
     return np.asarray(idx)
+
+
+def _shifted(idx: Any) -> Any:
+    """A `cheap_index` of joints as the same index of the columns one further on."""
+    return slice(idx.start + 1, idx.stop + 1) if isinstance(idx, slice) else idx + 1
 
 
 def _vector(value: Any, n: int, what: str) -> list[float]:
@@ -353,16 +365,27 @@ def forward_kinematics(
     root_pos = np.asarray(root_pos, dtype=dtype)
     root_rot = np.asarray(root_rot, dtype=dtype)
     world_pos = quat.empty((n, j), 3, dtype)
-    # World rotations with the root's in front: column p + 1 is the frame of joint p's children.
-    frames = quat.empty((n, j + 1), dtype=dtype)
-    frames[:, 0] = root_rot
-    world_rot = frames[:, 1:]
-    for idx, par in skeleton.level_steps:
-        pr = frames[:, :1] if par is None else world_rot[:, par]
-        if isinstance(idx, slice):  # a view: the product is written straight into it
-            quat.mul(pr, local[:, idx], out=world_rot[:, idx])
+    # World rotations level by level as complex pairs (quat.to_pairs: six calls a level where
+    # the real product is 29), the root's frame in front: column p + 1 is the frame of joint
+    # p's children. The conjugates are the local rotations' own, taken before the levels
+    # overwrite them with world rotations. No product is written into one of its operands:
+    # numpy then takes another loop, which rounds a lone element differently.
+    a = np.empty((n, j + 1), np.complex64 if dtype == np.float32 else np.complex128, order="F")
+    b = np.empty_like(a)
+    quat.to_pairs(root_rot, out=(a[:, 0], b[:, 0]))
+    quat.to_pairs(local, out=(a[:, 1:], b[:, 1:]))
+    conj_a, conj_b = np.conj(a), np.conj(b)
+    for idx, par in skeleton.frame_steps:
+        pa, pb = a[:, par], b[:, par]
+        t, u = pb * conj_b[:, idx], pb * conj_a[:, idx]
+        if isinstance(idx, slice):  # views: the sums are written straight into them
+            np.subtract(pa * a[:, idx], t, out=a[:, idx])
+            np.add(pa * b[:, idx], u, out=b[:, idx])
         else:
-            world_rot[:, idx] = quat.mul(pr, local[:, idx])
+            a[:, idx] = pa * a[:, idx] - t
+            b[:, idx] = pa * b[:, idx] + u
+    frames = quat.from_pairs(a, b)
+    world_rot = frames[:, 1:]
     # Each joint's offset turned by its parent's world rotation, many joints per call (the
     # rotations are known now), then summed down the levels: fewer calls than per level.
     parent_rot = frames[:, skeleton.parent_step]

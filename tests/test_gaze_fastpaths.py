@@ -4,6 +4,7 @@ the cheap tests that skip work must never change a result."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from scipy.spatial.transform import Rotation
 
 from gaze import quat
@@ -86,11 +87,12 @@ def test_results_agree_across_memory_layouts() -> None:
     )
 
 
-def test_forward_kinematics_of_a_big_crowd_equals_each_character_alone() -> None:
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_forward_kinematics_of_a_big_crowd_equals_each_character_alone(dtype: type) -> None:
     rng = np.random.default_rng(13)
     sk = preset("smartbody")
     n = 5000  # large enough that the offsets are turned a few joints at a time
-    local = quat.normalize(rng.normal(size=(n, len(sk.names), 4)))
+    local = quat.normalize(rng.normal(size=(n, len(sk.names), 4))).astype(dtype)
     root_pos = rng.normal(size=(n, 3))
     root_rot = quat.normalize(rng.normal(size=(n, 4)))
     pos, rot = forward_kinematics(sk, root_pos, root_rot, local)
@@ -102,10 +104,35 @@ def test_forward_kinematics_of_a_big_crowd_equals_each_character_alone() -> None
     # and the chain is composed as the definition says, joint by joint
     j = sk.index("skullbase")
     parent = int(sk.parents[j])
-    np.testing.assert_allclose(rot[:, j], quat.mul(rot[:, parent], local[:, j]), atol=1e-15)
+    tol = 1e-6 if dtype == np.float32 else 1e-15
+    np.testing.assert_allclose(rot[:, j], quat.mul(rot[:, parent], local[:, j]), atol=tol)
     np.testing.assert_allclose(
-        pos[:, j], pos[:, parent] + quat.rotate(rot[:, parent], sk.offsets[j]), atol=1e-12
+        pos[:, j], pos[:, parent] + quat.rotate(rot[:, parent], sk.offsets[j]), atol=tol * 1e3
     )
+
+
+def test_the_eyes_world_rotations_after_a_tick_are_forward_kinematics_bit_for_bit() -> None:
+    # Only the eyes move after the tick's forward kinematics, so the engine composes theirs
+    # alone (quat.mul_pairs): it must give what a whole pass gives.
+    from gaze.engine import GazeRig
+    from gaze.params import ControllerParams
+
+    sk = preset("smartbody")
+    rig = GazeRig(sk, layers=1, capacity=3)
+    for row in range(3):
+        rig.add_character()
+        rig.start(row, 0, ControllerParams(), order=0)
+    root_pos = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 2.0]])
+    root_rot = quat.from_euler([0.0, 0.0, 10.0], [0.0, 30.0, 180.0], [0.0, 0.0, 0.0])
+    targets = np.array([[[0.3, 1.7, 1.0]], [[-1.0, 1.2, 2.0]], [[0.0, 1.5, 0.5]]])
+    base = quat.identity((3, len(sk.names)))
+    for _ in range(5):
+        pose = rig.step(1 / 60, root_pos, root_rot, base, targets, np.zeros((3, 1), bool))
+    local = quat.component_major(pose, np.float32)  # the float32 pose the rig holds
+    pos, rot = forward_kinematics(sk, root_pos, root_rot, local)
+    np.testing.assert_array_equal(rig.world_rot, rot)
+    np.testing.assert_array_equal(rig.world_pos, pos)
+    assert quat.angle(pose[:, sk.eyes[0]]).max() > 0.05  # the eyes did turn
 
 
 def _run_rig(rows_used: int, capacity: int, free: tuple[int, ...], ticks: int = 40) -> np.ndarray:
