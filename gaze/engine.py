@@ -585,8 +585,14 @@ class GazeRig:
         inputs = self.checked(
             dt, root_pos, root_rot, base_pose, targets, target_is_direction, additive, additive_rows
         )
-        # Row-major, as callers index and reshape it (`(C, J, 4)` -> `(C J, 4)` is a view).
-        return self.advance(inputs, measure=measure).astype(np.float64, order="C")
+        pose = self.advance(inputs, measure=measure)
+        # Row-major, as callers index and reshape it (`(C, J, 4)` -> `(C J, 4)` is a view),
+        # cast a component at a time: one call a component, where a whole-array cast into
+        # the other order takes one inner loop per joint of every row.
+        out = np.empty(pose.shape)
+        for k in range(4):
+            np.copyto(out[..., k], pose[..., k])
+        return out
 
     def checked(
         self,
@@ -656,12 +662,13 @@ class GazeRig:
         dt, root_pos, root_rot, local = inputs.dt, inputs.root_pos, inputs.root_rot, inputs.local
         # The active slots' targets (compiling the batch changes no state), cast.
         batch = self._compiled()
-        sc, tdir = batch.sc, batch.tdir
+        tdir = batch.tdir
         self._advance_fades(dt)
         self._follow_roots(root_pos, root_rot)
-        tdir[:] = inputs.is_dir[sc, batch.sl]
-        batch.weight[:] = self.weight[sc, batch.sl]
-        world_t = np.asfortranarray(inputs.targets[sc, batch.sl], dtype=DTYPE)
+        at = batch.at
+        tdir[:] = inputs.is_dir[at]
+        batch.weight[:] = self.weight[at]
+        world_t = np.asfortranarray(inputs.targets[at], dtype=DTYPE)
         if tdir.any():
             norm = np.sqrt(_norm2(world_t))[:, None]
             far = world_t * (FAR / np.maximum(norm, quat.EPS))
@@ -749,6 +756,7 @@ class GazeRig:
             sc, sl = np.nonzero(self.active)
             idx = (sc, sl)
             flat = sl * self.capacity + sc
+            row_run = _row_run(sc)
             off, bias = _take(self._off, flat), _take(self._bias, flat)
             ident = quat.identity(dtype=DTYPE)
             keep, lim, tw = (_take(a, flat) for a in (self._keep, self._lim, self._tw))
@@ -761,7 +769,9 @@ class GazeRig:
                 twist=_take(self._twist, flat),
                 sc=sc,
                 sl=sl,
-                row_run=_row_run(sc),
+                row_run=row_run,
+                # One layer over a run of rows (a crowd's one gaze each): a view, no gather.
+                at=(row_run, int(sl[0])) if row_run is not None and np.all(sl == sl[0]) else idx,
                 tdir=np.zeros(len(sc), dtype=bool),
                 weight=np.zeros(len(sc), dtype=DTYPE),
                 order=self._order[idx],
@@ -965,6 +975,7 @@ class _Batch:
     sc: np.ndarray
     sl: np.ndarray
     row_run: slice | None  # sc is one run of consecutive rows: gathers become slices
+    at: tuple[Any, Any]  # (sc, sl), or (row_run, layer) when that is the same: `(C, L)` index
     tdir: np.ndarray
     weight: np.ndarray  # the slots' fade weights, refreshed in place every tick
     order: np.ndarray

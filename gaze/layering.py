@@ -68,8 +68,8 @@ def blend_layers(
         else:
             a, r = quat.take(alpha, plan.sort), quat.take(rot, plan.sort)
         b = base if plan.dense and n_u == len(base) else quat.take(base, plan.rows)
-        sign = a * np.copysign(1.0, quat.dot(r, b))
-        return plan.rows, quat.normalize((1.0 - a)[..., None] * b + sign[..., None] * r)
+        sign = a * np.copysign(quat.ONE, quat.dot(r, b))
+        return plan.rows, quat.normalize((quat.ONE - a)[..., None] * b + sign[..., None] * r)
     a = np.zeros((n_u, plan.depth, k), dtype=alpha.dtype, order="F")
     r = np.zeros((n_u, plan.depth, k, 4), dtype=rot.dtype, order="F")  # as the depth-1 path
     a[plan.seg, plan.rank] = alpha

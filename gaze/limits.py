@@ -83,7 +83,8 @@ def closest_on_ellipse(x: Array, y: Array, a: Array, b: Array) -> tuple[Array, A
 
 # Constants as 0-d float32 arrays: numpy takes them faster than Python floats, and float32
 # keeps float32 inputs float32 while float64 ones stay float64.
-_ZERO, _HALF, _ONE, _TWO = (np.array(v, dtype=np.float32) for v in (0.0, 0.5, 1.0, 2.0))
+_ZERO, _HALF, _ONE, _TWO = quat.ZERO, quat.HALF, quat.ONE, quat.TWO
+_FOUR = np.array(4.0, dtype=np.float32)
 _I, _MINUS_I = np.array(1j, dtype=np.complex64), np.array(-1j, dtype=np.complex64)
 _EPS = np.array(EPS, dtype=np.float32)
 _MIN_AXIS = np.array(MIN_AXIS, dtype=np.float32)
@@ -111,10 +112,10 @@ def _surely_inside(q: Array, limits: Array, bound: Array) -> Array:
     u = x * w - y * z
     v = x * z + y * w
     # The smaller pitch limit on both sides: still conservative, and no np.where.
-    a = np.maximum(np.minimum(limits[..., PITCH_DOWN], limits[..., PITCH_UP]), MIN_AXIS)
-    b = np.maximum(limits[..., HEADING], MIN_AXIS)
+    a = np.maximum(np.minimum(limits[..., PITCH_DOWN], limits[..., PITCH_UP]), _MIN_AXIS)
+    b = np.maximum(limits[..., HEADING], _MIN_AXIS)
     su, sv = u / a, v / b
-    swing_in = 4.0 * (su * su + sv * sv) < n2 * n2
+    swing_in = _FOUR * (su * su + sv * sv) < n2 * n2
     sin_r = bound[..., 0]
     return swing_in & (z * z <= sin_r * sin_r * n2)
 

@@ -78,20 +78,20 @@ def _limit_step(a: Array, b: Array, bound: Array) -> Array:
         b = b * np.copysign(1.0, d)[..., None]
     chord = b - a
     e = quat.dot(chord, chord)
-    e *= 0.5
+    e *= quat.HALF
     cos_h, sin_h, vers_h = bound[..., 0], bound[..., 1], bound[..., 2]
     over = e > vers_h
-    s2 = 2.0 - e
+    s2 = quat.TWO - e
     s2 *= e
     np.maximum(s2, quat.EPS, out=s2)
     k_b = sin_h / np.sqrt(s2)
-    d = 1.0 - e
+    d = quat.ONE - e
     d *= k_b
     k_a = cos_h - d
     k_a *= over
-    k_b -= 1.0
+    k_b -= quat.ONE
     k_b *= over
-    k_b += 1.0
+    k_b += quat.ONE
     out = k_b[..., None] * b
     out += k_a[..., None] * a
     return out
@@ -121,11 +121,11 @@ def pursue(
     # y_next lies in y's hemisphere, so the chord tells whether any joint would outrun its
     # step; usually none does, and `_limit_step` would return y_next bit for bit.
     chord = y_next - y
-    if (quat.dot(chord, chord) > 2.0 * bound[..., 2]).any():
+    if (quat.dot(chord, chord) > quat.TWO * bound[..., 2]).any():
         y_next = _limit_step(y, y_next, bound)
     # A joint without smoothing (s = 1) outputs m itself, bit for bit as in a batch with no
     # smoothing at all: a joint's motion must not depend on the others in its batch.
-    whole = s >= 1.0
+    whole = s >= quat.ONE
     if whole.any():
         np.copyto(y_next, m, where=whole[..., None])
     return m, y_next

@@ -22,6 +22,11 @@ Array = NDArray[np.float64]
 # Below this norm a vector or quaternion part is treated as zero (no defined axis).
 EPS = 1e-12
 
+# Exact constants as 0-d float32 arrays, for the tick's hot calls: numpy takes an array
+# operand faster than a Python float (about 0.3 us a call), and a float32 one keeps float32
+# arithmetic float32 while float64 stays float64.
+ZERO, HALF, ONE, TWO = (np.array(v, dtype=np.float32) for v in (0.0, 0.5, 1.0, 2.0))
+
 # From this many quaternions on, `mul` writes its products out instead of gathering them.
 WRITTEN_OUT_MIN = 512
 # Below this many vectors, `rotate` computes all three components in each call (measured:
@@ -274,11 +279,11 @@ def _rotate(q: ArrayLike, v: ArrayLike, *, inverse: bool) -> Array:
     vx, vy, vz = v[..., 0], v[..., 1], v[..., 2]
     # Each component accumulated in place: big batches are memory-bound.
     tx = _cross_part(y, vz, z, vy)
-    tx *= 2.0
+    tx *= TWO
     ty = _cross_part(z, vx, x, vz)
-    ty *= 2.0
+    ty *= TWO
     tz = _cross_part(x, vy, y, vx)
-    tz *= 2.0
+    tz *= TWO
     out = empty(np.broadcast_shapes(q.shape[:-1], v.shape[:-1]), 3, _dtype(q, v))
     for o, t, vc, cross_t in (
         (out[..., 0], tx, vx, (y, tz, z, ty)),
@@ -445,12 +450,12 @@ def fast_slerp(a: Array, b: Array, t: Array) -> Array:
 def fast_slerp_poly(a: Array, b: Array, c: Array) -> Array:
     """`fast_slerp` `(..., 4)` with its parameter given as `slerp_poly` coefficients `c`."""
     d = dot(a, b)
-    sign = np.copysign(1.0, d)
+    sign = np.copysign(ONE, d)
     d *= sign
     t = _poly_t(d, c)
     # (1 - t) a + t b, b brought into a's hemisphere; its norm is at least 1/sqrt(2).
     out = b * (t * sign)[..., None]
-    t -= 1.0
+    t -= ONE
     out -= a * t[..., None]
     out /= np.sqrt(dot(out, out))[..., None]
     return out
@@ -465,7 +470,7 @@ def fast_power_poly(q: Array, c: Array) -> Array:
     """`fast_power` `(..., 4)` with its parameter given as `slerp_poly` coefficients `c`."""
     t = _poly_t(q[..., 3], c)
     out = q * t[..., None]
-    out[..., 3] += 1.0
+    out[..., 3] += ONE
     out[..., 3] -= t
     out /= np.sqrt(dot(out, out))[..., None]
     return out
@@ -527,7 +532,7 @@ def between_unit(ux: Array, uy: Array, uz: Array, vx: Array, vy: Array, vz: Arra
     q = empty(np.shape(n2), dtype=n2.dtype)
     k = np.maximum(n2, EPS)
     np.sqrt(k, out=k)
-    np.divide(1.0, k, out=k)
+    np.divide(ONE, k, out=k)
     for c, (a, b, e, f) in enumerate(((uy, vz, uz, vy), (uz, vx, ux, vz), (ux, vy, uy, vx))):
         part = q[..., c]
         np.multiply(a, b, out=part)
@@ -535,7 +540,7 @@ def between_unit(ux: Array, uy: Array, uz: Array, vx: Array, vy: Array, vz: Arra
         part *= k
     w = q[..., 3]
     np.multiply(n2, k, out=w)
-    w *= 0.5
+    w *= HALF
     opposite = n2 < 2e-9
     if opposite.any():
         u = np.stack((ux, uy, uz), axis=-1)

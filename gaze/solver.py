@@ -36,10 +36,10 @@ def aim(target: Array, origin: Array) -> Array:
     d2 += tz * tz
     d = np.sqrt(d2)
     inv_d = np.maximum(d, EPS)
-    np.divide(1.0, inv_d, out=inv_d)
+    np.divide(quat.ONE, inv_d, out=inv_d)
     # The ray's point at the target's distance, as a unit vector u; |(ox, oy, s)| = d.
     s = d2 - r2
-    np.maximum(s, 0.0, out=s)
+    np.maximum(s, quat.ZERO, out=s)
     np.sqrt(s, out=s)
     ux, uy, uz = ox * inv_d, oy * inv_d, s * inv_d
     near = np.flatnonzero((d * d < BUFFER * BUFFER * r2).ravel(order="F"))
@@ -81,23 +81,23 @@ def aim_from_centre(target: Array) -> Array:
     inv_d = np.sqrt(d2)
     close = inv_d <= MIN_DISTANCE
     np.maximum(inv_d, EPS, out=inv_d)
-    np.divide(1.0, inv_d, out=inv_d)
+    np.divide(quat.ONE, inv_d, out=inv_d)
     vx, vy = tx * inv_d, ty * inv_d
     up = tz * inv_d
-    up += 1.0  # 1 + v_z, the sum's z
+    up += quat.ONE  # 1 + v_z, the sum's z
     n2 = vx * vx
     n2 += vy * vy
     n2 += up * up
     q = quat.empty(np.shape(n2), dtype=n2.dtype)
     k = np.maximum(n2, EPS)
     np.sqrt(k, out=k)
-    np.divide(1.0, k, out=k)
+    np.divide(quat.ONE, k, out=k)
     np.multiply(vy, k, out=q[..., 0])
     np.negative(q[..., 0], out=q[..., 0])
     np.multiply(vx, k, out=q[..., 1])
     q[..., 2] = 0.0
     np.multiply(n2, k, out=q[..., 3])
-    q[..., 3] *= 0.5
+    q[..., 3] *= quat.HALF
     if close.any():  # no direction: aim ahead
         q[close] = (0.0, 0.0, 0.0, 1.0)
     behind = n2 < 2e-9
