@@ -20,6 +20,12 @@ PITCH_UP, PITCH_DOWN, HEADING, ROLL = range(4)
 MIN_AXIS = 1e-6
 
 NEWTON_STEPS = 6
+# In float32, the engine's precision, ellipses up to ROUND_RATIO:1 (the default limits are at
+# most 2.5:1) need fewer: from the start below, ROUND_STEPS leave the point as near the
+# converged one as NEWTON_STEPS did from the older start (measured: p99 under 1e-6 rad, float32
+# rounding near the axes; test_gaze_solver); flatter ones get all NEWTON_STEPS.
+ROUND_STEPS = 4
+ROUND_RATIO = 2.5
 
 
 def swing_twist(q: Array) -> tuple[Array, Array, Array]:
@@ -43,8 +49,10 @@ def closest_on_ellipse(x: Array, y: Array, a: Array, b: Array) -> tuple[Array, A
 
     Solves for the Lagrange parameter t of p = (a^2 x/(t+a^2), b^2 y/(t+b^2)) by Newton's
     method from a lower bound of the root, where the decreasing convex constraint function
-    makes the iterates rise monotonically onto the root; on flat ellipses, where they do not
-    reach it in NEWTON_STEPS, the point is then brought onto the ellipse along its short axis.
+    makes the iterates rise monotonically onto the root (NEWTON_STEPS of them; ROUND_STEPS for
+    float32 on ellipses up to ROUND_RATIO:1); on flat ellipses, where they do not reach it,
+    the point is then brought onto the ellipse along its short axis. Every row's steps depend
+    on its own ellipse alone, so no row's result depends on the others.
     The two coordinates go stacked `(2, ...)` through one call each; the few rows a clamp
     checks make this loop a matter of calls, and operands that are arrays (no Python floats,
     no writing in place) make each call cheapest.
@@ -56,18 +64,22 @@ def closest_on_ellipse(x: Array, y: Array, a: Array, b: Array) -> tuple[Array, A
     xy = np.array((x, y))
     ab2 = ab * ab
     axby = ab * np.abs(xy)
-    t = np.maximum(np.max(axby - ab2, axis=0), _ZERO)
-    for _ in range(NEWTON_STEPS):
-        # With p = 1 / (t + a^2), q = 1 / (t + b^2): u = a|x| p, v = b|y| q,
-        # f = u^2 + v^2 - 1, f' = -2 (u^2 p + v^2 q).
-        pq = np.reciprocal(t + ab2)
-        uv = axby * pq
-        uv = uv * uv
-        f = uv[0] + uv[1] - _ONE
-        slope = uv * pq
-        # -f' is 0 only at the centre (inside, so never taken): the floor keeps it finite.
-        slope = np.maximum(slope[0] + slope[1], _EPS)
-        t = t + _HALF * f / slope
+    # Two lower bounds of the root: either term of f + 1 alone is 1 at t = a|x| - a^2; and
+    # while t <= a d - a^2 and t <= b d - b^2 (d = |(x, y)|) the terms are at least x^2/d^2
+    # and y^2/d^2, which sum to 1. The second is the closer off the axes.
+    alone = axby - ab2
+    square = xy * xy
+    shares = ab * np.sqrt(square[0] + square[1]) - ab2
+    t = np.maximum(np.maximum(alone[0], alone[1]), np.minimum(shares[0], shares[1]))
+    t = np.maximum(t, _ZERO)
+    if xy.dtype == np.float32:
+        t = _newton(t, ab2, axby, ROUND_STEPS)
+        long, short = np.maximum(ab[0], ab[1]), np.minimum(ab[0], ab[1])
+        flat = np.flatnonzero(long > _ROUND_RATIO * short)
+        if len(flat):
+            t[flat] = _newton(t[flat], ab2[:, flat], axby[:, flat], NEWTON_STEPS - ROUND_STEPS)
+    else:
+        t = _newton(t, ab2, axby, NEWTON_STEPS)
     p = ab2 * xy / (t + ab2)
     # On ellipses flatter than about 10:1 the steps stop short of the root, leaving p just
     # outside (by up to about 1e-3 rad). From below, |px| <= a and |py| <= b, so its
@@ -81,6 +93,23 @@ def closest_on_ellipse(x: Array, y: Array, a: Array, b: Array) -> tuple[Array, A
     return p[0], p[1]
 
 
+def _newton(t: Array, ab2: Array, axby: Array, steps: int) -> Array:
+    """`steps` Newton steps `(n,)` on f(t) = u^2 + v^2 - 1 from `t`, with `ab2` = (a^2, b^2)
+    and `axby` = (a|x|, b|y|) stacked `(2, n)`."""
+    for _ in range(steps):
+        # With p = 1 / (t + a^2), q = 1 / (t + b^2): u = a|x| p, v = b|y| q,
+        # f = u^2 + v^2 - 1, f' = -2 (u^2 p + v^2 q).
+        pq = np.reciprocal(t + ab2)
+        uv = axby * pq
+        uv = uv * uv
+        f = uv[0] + uv[1] - _ONE
+        slope = uv * pq
+        # -f' is 0 only at the centre (inside, so never taken): the floor keeps it finite.
+        slope = np.maximum(slope[0] + slope[1], _EPS)
+        t = t + _HALF * f / slope
+    return t
+
+
 # Constants as 0-d float32 arrays: numpy takes them faster than Python floats, and float32
 # keeps float32 inputs float32 while float64 ones stay float64.
 _ZERO, _HALF, _ONE, _TWO = quat.ZERO, quat.HALF, quat.ONE, quat.TWO
@@ -88,6 +117,7 @@ _FOUR = np.array(4.0, dtype=np.float32)
 _I, _MINUS_I = np.array(1j, dtype=np.complex64), np.array(-1j, dtype=np.complex64)
 _EPS = np.array(EPS, dtype=np.float32)
 _MIN_AXIS = np.array(MIN_AXIS, dtype=np.float32)
+_ROUND_RATIO = np.array(ROUND_RATIO, dtype=np.float32)
 
 
 def twist_bound(roll: Array) -> Array:

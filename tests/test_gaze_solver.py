@@ -171,3 +171,32 @@ def test_clamp_holds_flat_ellipses_too() -> None:
         t += (u * u + v * v - 1.0) / (2.0 * (u * u / (t + a2) + v * v / (t + b2)))
     near_x, near_y = a2 * x / (t + a2), b2 * y / (t + b2)
     assert np.max(np.hypot(cx - near_x, cy - near_y)) < 1e-3
+
+
+def test_float32_projections_are_as_near_the_converged_point_as_float32_allows() -> None:
+    # Float32 takes fewer Newton steps on round ellipses (limits.ROUND_STEPS up to
+    # ROUND_RATIO:1), six on flatter ones: either way the point must be as near the exact
+    # nearest point as float32 rounding lets it be (with one step fewer, p99 is 1.4e-5 rad).
+    rng = np.random.default_rng(9)
+    n = 60000
+    ratio = np.exp(rng.uniform(0.0, np.log(20.0), n))  # 1:1 to 20:1
+    long = np.radians(rng.uniform(5.0, 80.0, n))
+    swap = rng.random(n) < 0.5
+    ea, eb = np.where(swap, long, long / ratio), np.where(swap, long / ratio, long)
+    angle, radius = rng.uniform(0, 2 * np.pi, n), rng.uniform(0.0, np.pi, n)
+    x, y = radius * np.cos(angle), radius * np.sin(angle)
+    outside = (x / ea) ** 2 + (y / eb) ** 2 > 1.0001
+    x, y, ea, eb = (v[outside].astype(np.float32) for v in (x, y, ea, eb))
+    cx, cy = closest_on_ellipse(x, y, ea, eb)
+    assert cx.dtype == np.float32
+    x, y, ea, eb = (v.astype(np.float64) for v in (x, y, ea, eb))
+    a2, b2 = ea * ea, eb * eb
+    t = np.maximum(np.maximum(ea * np.abs(x) - a2, eb * np.abs(y) - b2), 0.0)
+    for _ in range(200):
+        u, v = ea * np.abs(x) / (t + a2), eb * np.abs(y) / (t + b2)
+        t += (u * u + v * v - 1.0) / (2.0 * (u * u / (t + a2) + v * v / (t + b2)))
+    error = np.hypot(cx - a2 * x / (t + a2), cy - b2 * y / (t + b2))
+    for flat in (False, True):
+        part = error[(np.maximum(ea, eb) > 2.5 * np.minimum(ea, eb)) == flat]
+        assert np.quantile(part, 0.99) < 1.5e-6
+        assert np.quantile(part, 0.999) < 1.5e-5
