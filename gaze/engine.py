@@ -54,7 +54,7 @@ MAX_SPEED = 1e12
 
 
 def _check_finite(name: str, value: np.ndarray) -> None:
-    if not np.isfinite(value).all():
+    if not quat.every(np.isfinite(value)):
         raise ValueError(f"{name} contains non-finite values (NaN or infinity); expected finite")
 
 
@@ -69,7 +69,7 @@ def _unit(name: str, q: np.ndarray, live: Any) -> np.ndarray:
     """
     n2 = quat.dot(q, q)
     off = ~(np.abs(n2 - 1.0) < UNIT_TOLERANCE)  # NaN compares False: it is off too
-    if not off.any():
+    if not quat.some(off):
         return q
     _check_finite(name, q[live])
     idx = np.flatnonzero(off.ravel(order="F"))
@@ -624,17 +624,17 @@ class GazeRig:
         if is_dir.shape != (c, nl):
             raise ValueError(f"target_is_direction must have shape {(c, nl)}, got {is_dir.shape}")
         # Every row alive (the usual crowd) needs no gather before the finiteness checks.
-        live = slice(None) if alive.all() else alive
+        live = slice(None) if quat.every(alive) else alive
         # Whole arrays first: the usual input is finite everywhere, and one reduction over a
         # whole array is much cheaper than gathering the rows or slots that count.
-        if not np.isfinite(root_pos).all():
+        if not quat.every(np.isfinite(root_pos)):
             _check_finite("root_pos", root_pos[live])
         root_rot = _unit("root_rot", root_rot, live)
         # The output starts as the base pose, in the engine's storage order. Each layer reads
         # its joints' base rotations from it before it writes them, and nothing writes a gaze
         # joint before its own layer, so it serves as the base pose too.
         local = _unit("base_pose", quat.component_major(base_pose, DTYPE), live)
-        if not np.isfinite(targets).all():
+        if not quat.every(np.isfinite(targets)):
             _check_finite("targets", targets[self.active])
         add_rows = None
         if additive is not None:
@@ -669,11 +669,11 @@ class GazeRig:
         tdir[:] = inputs.is_dir[at]
         batch.weight[:] = self.weight[at]
         world_t = np.asfortranarray(inputs.targets[at], dtype=DTYPE)
-        if tdir.any():
+        if quat.some(tdir):
             norm = np.sqrt(_norm2(world_t))[:, None]
             far = world_t * (FAR / np.maximum(norm, quat.EPS))
             world_t = np.where(tdir[:, None], far, world_t)
-        if batch.hint_pending.any():
+        if quat.some(batch.hint_pending):
             self._apply_time_hints(batch, world_t)
 
         if batch.dt != dt:
@@ -744,7 +744,8 @@ class GazeRig:
     def _advance_fades(self, dt: float) -> None:
         w, to = self.weight, self._fade_to
         moving = self.active & (self._fade_rate > 0.0) & (w != to)
-        if not moving.any():  # the usual tick: no fade under way (a finished one keeps its rate)
+        # The usual tick: no fade under way (a finished one keeps its rate).
+        if not quat.some(moving):
             return
         step = self._fade_rate * dt
         new = np.where(w < to, np.minimum(w + step, to), np.maximum(w - step, to))
@@ -829,7 +830,7 @@ class GazeRig:
         if not self._aligned_rest:
             parent_rot = quat.mul(parent_rot, quat.conj(self._zp[g]))
         rel = world_t[:, None, :] - centre
-        if b.tdir.any():
+        if quat.some(b.tdir):
             rel = np.where(b.tdir[:, None, None], world_t[:, None, :], rel)
         local_t = quat.rotate_inv(parent_rot, rel)
         # The eyes' rays start at their centres (their origin offset is always zero).
@@ -914,7 +915,7 @@ class GazeRig:
         turned = quat.rotate(rot[:, None, :], b.prio_vectors)
         to_target = world_t - pos
         to_target -= turned[:, 1]
-        if b.tdir.any():
+        if quat.some(b.tdir):
             to_target = np.where(b.tdir[:, None], world_t, to_target)
         # atan2(|d x t|, d.t) keeps small errors exact in float32, where arccos would not.
         sine = np.sqrt(_norm2(quat.cross(turned[:, 0], to_target)))

@@ -167,7 +167,7 @@ def _clamp_rows(q: Array, limits: Array, bound: Array) -> Array:
     swing = (c0 * np.conj(c1)) * (_I * (phi / np.maximum(s * n, _EPS)))
     tc = c1 / np.maximum(n, _EPS)
     flat = n <= _EPS  # a half turn of pure swing: no twist axis, the identity twist
-    if flat.any():
+    if quat.some(flat):
         swing[flat] = c0[flat] * (phi[flat] / np.maximum(s[flat], _EPS))
         tc[flat] = 1j
     # With tw >= 0 the twist's half angle grows with |tz|: compare sines, no angles needed.
@@ -211,7 +211,7 @@ def clamp(q: Array, limits: Array, bound: Array | None = None, *, overwrite: boo
         overwrite = True
     if bound is None:
         bound = twist_bound(limits[..., ROLL])
-    if np.signbit(q[..., 3]).any():
+    if quat.some(np.signbit(q[..., 3])):
         q = q * np.copysign(1.0, q[..., 3:4])
         overwrite = True  # q is this call's own array now
     if not overwrite:

@@ -74,7 +74,7 @@ def _limit_step(a: Array, b: Array, bound: Array) -> Array:
     which keeps its precision for the small steps of slow joints; 1 - (a.b)^2 = e (2 - e).
     """
     d = quat.dot(a, b)
-    if np.signbit(d).any():  # into a's hemisphere (b * 1 is b: without it no bit changes)
+    if quat.some(np.signbit(d)):  # into a's hemisphere (b * 1 is b: without it no bit changes)
         b = b * np.copysign(1.0, d)[..., None]
     chord = b - a
     e = quat.dot(chord, chord)
@@ -121,11 +121,11 @@ def pursue(
     # y_next lies in y's hemisphere, so the chord tells whether any joint would outrun its
     # step; usually none does, and `_limit_step` would return y_next bit for bit.
     chord = y_next - y
-    if (quat.dot(chord, chord) > quat.TWO * bound[..., 2]).any():
+    if quat.some(quat.dot(chord, chord) > quat.TWO * bound[..., 2]):
         y_next = _limit_step(y, y_next, bound)
     # A joint without smoothing (s = 1) outputs m itself, bit for bit as in a batch with no
     # smoothing at all: a joint's motion must not depend on the others in its batch.
     whole = s >= quat.ONE
-    if whole.any():
+    if quat.some(whole):
         np.copyto(y_next, m, where=whole[..., None])
     return m, y_next

@@ -27,6 +27,18 @@ EPS = 1e-12
 # arithmetic float32 while float64 stays float64.
 ZERO, HALF, ONE, TWO = (np.array(v, dtype=np.float32) for v in (0.0, 0.5, 1.0, 2.0))
 
+
+def some(mask: np.ndarray) -> bool:
+    """Whether any element of the boolean array `mask` is set: `mask.any()` in about half
+    its time for the small arrays of a tick (count_nonzero has no reduction machinery)."""
+    return np.count_nonzero(mask) > 0
+
+
+def every(mask: np.ndarray) -> bool:
+    """Whether every element of the boolean array `mask` is set (as `some`)."""
+    return np.count_nonzero(mask) == mask.size
+
+
 # From this many quaternions on, `mul` writes its products out instead of gathering them.
 WRITTEN_OUT_MIN = 512
 # Below this many vectors, `rotate` computes all three components in each call (measured:
@@ -103,7 +115,7 @@ def normalize(q: ArrayLike) -> Array:
     n = np.sqrt(dot(q, q))[..., None]
     out = q / np.maximum(n, EPS)
     zero = n[..., 0] <= EPS
-    if zero.any():
+    if some(zero):
         out[zero] = (0.0, 0.0, 0.0, 1.0)
     return out
 
@@ -542,7 +554,7 @@ def between_unit(ux: Array, uy: Array, uz: Array, vx: Array, vy: Array, vz: Arra
     np.multiply(n2, k, out=w)
     w *= HALF
     opposite = n2 < 2e-9
-    if opposite.any():
+    if some(opposite):
         u = np.stack((ux, uy, uz), axis=-1)
         v = np.stack((vx, vy, vz), axis=-1)
         q[opposite] = between(u[opposite], v[opposite])

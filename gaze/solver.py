@@ -98,9 +98,9 @@ def aim_from_centre(target: Array) -> Array:
     q[..., 2] = 0.0
     np.multiply(n2, k, out=q[..., 3])
     q[..., 3] *= quat.HALF
-    if close.any():  # no direction: aim ahead
+    if quat.some(close):  # no direction: aim ahead
         q[close] = (0.0, 0.0, 0.0, 1.0)
     behind = n2 < 2e-9
-    if behind.any():
+    if quat.some(behind):
         q[behind & ~close] = (0.0, 1.0, 0.0, 0.0)
     return q

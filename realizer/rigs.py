@@ -147,7 +147,7 @@ class RigGroup:
             additive,
             additive_rows=rows,
             # Only a gaze awaiting its `ready` needs to know whether it is on target.
-            measure=bool(self.awaiting.any()),
+            measure=quat.some(self.awaiting),
         )
         # Row-major float64: the joint table reshapes it to (C J, 3) every tick, as a view.
         self.world_pos = np.array(self.rig.world_pos, dtype=np.float64, order="C")

@@ -506,7 +506,7 @@ class World:
         """`ready` for the gazes whose shift is complete: on target, or stopped short of it by
         their joint limits (GazeRig.settled)."""
         for group in self._groups:
-            if not group.awaiting.any():
+            if not quat.some(group.awaiting):
                 continue
             done = np.asarray(group.rig.acquired | group.rig.settled, dtype=bool)
             for row, layer in np.argwhere(group.awaiting & done):
