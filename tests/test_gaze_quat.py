@@ -203,3 +203,16 @@ def test_degenerate_inputs_are_finite() -> None:
     assert np.all(np.isfinite(quat.power(quat.identity(), 0.3)))
     assert np.all(np.isfinite(quat.slerp(quat.identity(), quat.identity(), 0.5)))
     assert np.all(np.isfinite(quat.to_euler(quat.from_euler(90, 10, 5))))
+
+
+def test_some_and_every_answer_as_any_and_all() -> None:
+    rng = np.random.default_rng(8)
+    for mask in (
+        np.zeros(0, bool),
+        np.zeros(5, bool),
+        np.ones(5, bool),
+        rng.random((40, 3)) < 0.02,
+        np.asfortranarray(rng.random((30, 2, 4)) < 0.5)[:, 1],
+    ):
+        assert quat.some(mask) is bool(mask.any())
+        assert quat.every(mask) is bool(mask.all())
