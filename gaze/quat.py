@@ -31,12 +31,12 @@ ZERO, HALF, ONE, TWO = (np.array(v, dtype=np.float32) for v in (0.0, 0.5, 1.0, 2
 def some(mask: np.ndarray) -> bool:
     """Whether any element of the boolean array `mask` is set: `mask.any()` in about half
     its time for the small arrays of a tick (count_nonzero has no reduction machinery)."""
-    return np.count_nonzero(mask) > 0
+    return bool(np.count_nonzero(mask))
 
 
 def every(mask: np.ndarray) -> bool:
     """Whether every element of the boolean array `mask` is set (as `some`)."""
-    return np.count_nonzero(mask) == mask.size
+    return bool(np.count_nonzero(mask) == mask.size)
 
 
 # From this many quaternions on, `mul` writes its products out instead of gathering them.
