@@ -388,9 +388,10 @@ def forward_kinematics(
     world_rot = frames[:, 1:]
     # Each joint's offset turned by its parent's world rotation, many joints per call (the
     # rotations are known now), then summed down the levels: fewer calls than per level.
-    parent_rot = frames[:, skeleton.parent_step]
-    if not isinstance(skeleton.parent_step, slice):  # a gather: back to the storage order
-        parent_rot = quat.component_major(parent_rot, dtype)
+    if isinstance(skeleton.parent_step, slice):
+        parent_rot = frames[:, skeleton.parent_step]
+    else:  # a gather along the transposed storage keeps its order (each component one block)
+        parent_rot = np.take(frames.T, skeleton.parent_step, axis=1).T
     offsets = skeleton.offsets.astype(dtype)
     step = quat.empty((n, j), 3, dtype)
     # Groups of joints of about FK_BLOCK values per component: big crowds stay in cache.
