@@ -20,6 +20,13 @@ BUFFER = 1.2
 # Targets closer than this to a joint centre (meters) give no direction: the joint aims ahead.
 MIN_DISTANCE = 1e-6
 
+# BUFFER, BUFFER^2 and BUFFER - 1 as 0-d arrays of each precision (cheaper operands than
+# Python floats, as quat.ZERO; not exact in binary, so one set per dtype).
+_BUFFER_TERMS = {
+    np.dtype(t): tuple(np.array(v, dtype=t) for v in (BUFFER, BUFFER * BUFFER, BUFFER - 1.0))
+    for t in (np.float32, np.float64)
+}
+
 
 def aim(target: Array, origin: Array) -> Array:
     """Rotations `(..., 4)` making the ray (`origin` `(..., 3)`, +Z) meet `target` `(..., 3)`.
@@ -42,16 +49,20 @@ def aim(target: Array, origin: Array) -> Array:
     np.maximum(s, quat.ZERO, out=s)
     np.sqrt(s, out=s)
     ux, uy, uz = ox * inv_d, oy * inv_d, s * inv_d
-    near = np.flatnonzero((d * d < BUFFER * BUFFER * r2).ravel(order="F"))
+    buffer, buffer2, buffer_1 = _BUFFER_TERMS.get(d2.dtype, (BUFFER, BUFFER * BUFFER, BUFFER - 1.0))
+    near = np.flatnonzero((d2 < buffer2 * r2).ravel(order="F"))
     if len(near):
         r = np.sqrt(r2.ravel(order="F")[near])
         dn = d.ravel(order="F")[near]
-        lam = np.clip((BUFFER * r - dn) / np.maximum((BUFFER - 1.0) * r, EPS), 0.0, 1.0)
+        lam = (buffer * r - dn) / np.maximum(buffer_1 * r, EPS)
+        lam = np.minimum(np.maximum(lam, quat.ZERO), quat.ONE)  # (np.clip costs 3 calls more)
         inside = dn < r
-        bx = np.where(inside, 0.0, ox.ravel(order="F")[near] / np.maximum(dn, EPS))
-        by = np.where(inside, 0.0, oy.ravel(order="F")[near] / np.maximum(dn, EPS))
-        bz = np.where(inside, 1.0, uz.ravel(order="F")[near])
-        vx, vy, vz = (1.0 - lam) * bx, (1.0 - lam) * by, (1.0 - lam) * bz + lam
+        inv_dn = quat.ONE / np.maximum(dn, EPS)
+        bx = np.where(inside, quat.ZERO, ox.ravel(order="F")[near] * inv_dn)
+        by = np.where(inside, quat.ZERO, oy.ravel(order="F")[near] * inv_dn)
+        bz = np.where(inside, quat.ONE, uz.ravel(order="F")[near])
+        keep = quat.ONE - lam
+        vx, vy, vz = keep * bx, keep * by, keep * bz + lam
         n = np.sqrt(vx * vx + vy * vy + vz * vz)
         # Fortran-ordered copies, so that their Fortran ravel is a view to write through.
         ux, uy, uz = (np.array(u, order="F") for u in (ux, uy, uz))
