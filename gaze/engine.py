@@ -44,6 +44,7 @@ DTYPE = np.float32
 
 # A quaternion whose squared norm is this close to 1 counts as unit (float32 rounding).
 UNIT_TOLERANCE = 1e-6
+_UNIT_TOLERANCE = np.array(UNIT_TOLERANCE, dtype=DTYPE)  # the checks' operand (as quat.ONE)
 
 Z_AXIS = np.array([0.0, 0.0, 1.0])
 
@@ -68,7 +69,7 @@ def _unit(name: str, q: np.ndarray, live: Any) -> np.ndarray:
     result never depends on the others in the batch.
     """
     n2 = quat.dot(q, q)
-    off = ~(np.abs(n2 - 1.0) < UNIT_TOLERANCE)  # NaN compares False: it is off too
+    off = ~(np.abs(n2 - quat.ONE) < _UNIT_TOLERANCE)  # NaN compares False: it is off too
     if not quat.some(off):
         return q
     _check_finite(name, q[live])
@@ -729,7 +730,7 @@ class GazeRig:
     def _follow_roots(self, root_pos: np.ndarray, root_rot: np.ndarray) -> None:
         """Carry last tick's pose along with characters whose root moved (or who are new), so
         the body solves against where the character is now."""
-        if np.array_equal(root_pos, self._root_pos) and np.array_equal(root_rot, self._root_rot):
+        if not (quat.some(root_pos != self._root_pos) or quat.some(root_rot != self._root_rot)):
             return  # the usual tick: two whole-array tests instead of two per-row reductions
         moved = np.flatnonzero(
             (root_pos != self._root_pos).any(axis=1) | (root_rot != self._root_rot).any(axis=1)
