@@ -50,9 +50,9 @@ def closest_on_ellipse(x: Array, y: Array, a: Array, b: Array) -> tuple[Array, A
     Solves for the Lagrange parameter t of p = (a^2 x/(t+a^2), b^2 y/(t+b^2)) by Newton's
     method from a lower bound of the root, where the decreasing convex constraint function
     makes the iterates rise monotonically onto the root (NEWTON_STEPS of them; ROUND_STEPS for
-    float32 on ellipses up to ROUND_RATIO:1); on flat ellipses, where they do not reach it,
-    the point is then brought onto the ellipse along its short axis. Every row's steps depend
-    on its own ellipse alone, so no row's result depends on the others.
+    float32 on ellipses up to ROUND_RATIO:1); on flatter ellipses, where they may stop short
+    of it, the point is then brought onto the ellipse along its short axis. Every row's steps
+    depend on its own ellipse alone, so no row's result depends on the others.
     The two coordinates go stacked `(2, ...)` through one call each; the few rows a clamp
     checks make this loop a matter of calls, and operands that are arrays (no Python floats,
     no writing in place) make each call cheapest.
@@ -72,25 +72,33 @@ def closest_on_ellipse(x: Array, y: Array, a: Array, b: Array) -> tuple[Array, A
     shares = ab * np.sqrt(square[0] + square[1]) - ab2
     t = np.maximum(np.maximum(alone[0], alone[1]), np.minimum(shares[0], shares[1]))
     t = np.maximum(t, _ZERO)
+    flat = np.flatnonzero(np.maximum(ab[0], ab[1]) > _ROUND_RATIO * np.minimum(ab[0], ab[1]))
     if xy.dtype == np.float32:
         t = _newton(t, ab2, axby, ROUND_STEPS)
-        long, short = np.maximum(ab[0], ab[1]), np.minimum(ab[0], ab[1])
-        flat = np.flatnonzero(long > _ROUND_RATIO * short)
         if len(flat):
             t[flat] = _newton(t[flat], ab2[:, flat], axby[:, flat], NEWTON_STEPS - ROUND_STEPS)
     else:
         t = _newton(t, ab2, axby, NEWTON_STEPS)
     p = ab2 * xy / (t + ab2)
-    # On ellipses flatter than about 10:1 the steps stop short of the root, leaving p just
-    # outside (by up to about 1e-3 rad). From below, |px| <= a and |py| <= b, so its
-    # coordinate along the short axis can be clipped onto the ellipse: the limit then holds
-    # exactly, with p as near the nearest point as before (measured). Within the steps' reach
-    # p is on the ellipse already and the clip changes nothing but rounding.
+    if len(flat):
+        p[:, flat] = _onto_short_axis(p[:, flat], ab[:, flat])
+    return p[0], p[1]
+
+
+def _onto_short_axis(p: Array, ab: Array) -> Array:
+    """Points `p` `(2, n)` just outside their ellipses `ab` `(2, n)` moved onto them along
+    the short axis.
+
+    On ellipses flatter than about 10:1 the steps stop short of the root, leaving p just
+    outside (by up to about 1e-3 rad). From below, |px| <= a and |py| <= b, so its coordinate
+    along the short axis can be clipped onto the ellipse: the limit then holds exactly, with p
+    as near the nearest point as before (measured). On rounder ellipses the steps reach the
+    root, p is on the ellipse to rounding, and nothing is clipped.
+    """
     other = p[::-1] / ab[::-1]
     room = ab * np.sqrt(np.maximum(_ONE - other * other, _ZERO))
     short_x = ab[0] <= ab[1]
-    p = np.where(np.array((short_x, ~short_x)), np.minimum(np.maximum(p, -room), room), p)
-    return p[0], p[1]
+    return np.where(np.array((short_x, ~short_x)), np.minimum(np.maximum(p, -room), room), p)
 
 
 def _newton(t: Array, ab2: Array, axby: Array, steps: int) -> Array:
@@ -181,10 +189,13 @@ def _clamp_rows(q: Array, limits: Array, bound: Array) -> Array:
     cx, cy = closest_on_ellipse(sx, sy, a, b)
     np.copyto(sx, cx, where=swing_over)
     np.copyto(sy, cy, where=swing_over)
-    np.copyto(tc, np.where(tc.real < _ZERO, -np.conj(bc), bc), where=twist_over)
+    np.copyto(tc.real, np.copysign(bc.real, tc.real), where=twist_over)  # the nearer bound
+    np.copyto(tc.imag, bc.imag, where=twist_over)
     phi = np.abs(swing)
     half = _HALF * phi
-    k = np.where(phi > _EPS, np.sin(half) / np.maximum(phi, _EPS), _HALF)
+    # sin(phi / 2) / phi, which tends to 1/2; below EPS the swing's part is under EPS / 2
+    # either way, so the floor needs no branch.
+    k = np.sin(half) / np.maximum(phi, _EPS)
     out = np.empty_like(cq)
     np.multiply(swing * tc, _MINUS_I * k, out=out[:, 0])
     np.multiply(tc, np.cos(half), out=out[:, 1])
