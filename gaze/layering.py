@@ -68,7 +68,7 @@ def blend_layers(
         else:
             a, r = quat.take(alpha, plan.sort), quat.take(rot, plan.sort)
         b = base if plan.dense and n_u == len(base) else quat.take(base, plan.rows)
-        sign = a * np.copysign(quat.ONE, quat.dot(r, b))
+        sign = np.copysign(a, quat.dot(r, b))  # a >= 0 takes the dot's sign
         return plan.rows, quat.normalize((quat.ONE - a)[..., None] * b + sign[..., None] * r)
     a = np.zeros((n_u, plan.depth, k), dtype=alpha.dtype, order="F")
     r = np.zeros((n_u, plan.depth, k, 4), dtype=rot.dtype, order="F")  # as the depth-1 path
@@ -78,6 +78,6 @@ def blend_layers(
     keep_from = np.cumprod((1.0 - a)[:, ::-1], axis=1)[:, ::-1]
     above = np.concatenate((keep_from[:, 1:], np.ones((n_u, 1, k), dtype=a.dtype)), axis=1)
     weights = a * above
-    sign = weights * np.copysign(1.0, quat.dot(r, b[:, None]))
+    sign = np.copysign(weights, quat.dot(r, b[:, None]))
     total = keep_from[:, 0, :, None] * b + np.sum(sign[..., None] * r, axis=1)
     return plan.rows, quat.normalize(total)

@@ -462,11 +462,10 @@ def fast_slerp(a: Array, b: Array, t: Array) -> Array:
 def fast_slerp_poly(a: Array, b: Array, c: Array) -> Array:
     """`fast_slerp` `(..., 4)` with its parameter given as `slerp_poly` coefficients `c`."""
     d = dot(a, b)
-    sign = np.copysign(ONE, d)
-    d *= sign
-    t = _poly_t(d, c)
-    # (1 - t) a + t b, b brought into a's hemisphere; its norm is at least 1/sqrt(2).
-    out = b * (t * sign)[..., None]
+    t = _poly_t(np.abs(d), c)
+    # (1 - t) a + t b, b brought into a's hemisphere (t >= 0 takes d's sign); its norm is at
+    # least 1/sqrt(2).
+    out = b * np.copysign(t, d)[..., None]
     t -= ONE
     out -= a * t[..., None]
     out /= np.sqrt(dot(out, out))[..., None]
