@@ -759,21 +759,22 @@ class GazeRig:
             idx = (sc, sl)
             flat = sl * self.capacity + sc
             row_run = _row_run(sc)
+            one_layer = row_run is not None and quat.every(sl == sl[0])
             off, bias = _take(self._off, flat), _take(self._bias, flat)
             ident = quat.identity(dtype=DTYPE)
             keep, lim, tw = (_take(a, flat) for a in (self._keep, self._lim, self._tw))
             joint = self._gj[self._prio[idx]]
             nb = self._nb
             self._batch = _Batch(
-                unsmoothed={0: not np.any(keep[:, :nb]), nb: not np.any(keep[:, nb:])},
-                has_off=not np.all(off == ident),
-                has_bias=not np.all(bias == ident),
+                unsmoothed={0: not quat.some(keep[:, :nb]), nb: not quat.some(keep[:, nb:])},
+                has_off=not quat.every(off == ident),
+                has_bias=not quat.every(bias == ident),
                 twist=_take(self._twist, flat),
                 sc=sc,
                 sl=sl,
                 row_run=row_run,
                 # One layer over a run of rows (a crowd's one gaze each): a view, no gather.
-                at=(row_run, int(sl[0])) if row_run is not None and np.all(sl == sl[0]) else idx,
+                at=(row_run, int(sl[0])) if one_layer else idx,
                 tdir=np.zeros(len(sc), dtype=bool),
                 weight=np.zeros(len(sc), dtype=DTYPE),
                 order=self._order[idx],
@@ -1045,10 +1046,15 @@ def _norm2(v: np.ndarray) -> np.ndarray:
 
 
 def _row_run(rows: np.ndarray) -> slice | None:
-    """`rows` `(M,)` as a slice when they are consecutive rows, each once."""
-    if len(rows) == 0 or rows[-1] - rows[0] != len(rows) - 1 or np.any(np.diff(rows) != 1):
+    """Sorted `rows` `(M,)` (np.nonzero's order) as a slice when they are consecutive rows,
+    each once."""
+    if len(rows) == 0:
         return None
-    return slice(int(rows[0]), int(rows[-1]) + 1)
+    first, last = int(rows[0]), int(rows[-1])
+    # Sorted rows (np.nonzero's) spanning len(rows) values are consecutive unless one repeats.
+    if last - first != len(rows) - 1 or not quat.every(rows[1:] != rows[:-1]):
+        return None
+    return slice(first, last + 1)
 
 
 def _active(blend: np.ndarray) -> np.ndarray:

@@ -30,7 +30,7 @@ class LayerPlan:
 
 def layer_plan(rows: np.ndarray, order: np.ndarray, layer: np.ndarray) -> LayerPlan:
     """The stacking of slots `(M,)` by row, then `order`, then layer index."""
-    if len(rows) and bool(np.all(rows[1:] > rows[:-1])):
+    if len(rows) and quat.every(rows[1:] > rows[:-1]):
         # One slot per row, in row order (a crowd's usual batch): the plan without sorting.
         positions = np.arange(len(rows))
         return LayerPlan(rows, positions, positions, np.zeros(len(rows), dtype=np.int64), 1, True)
