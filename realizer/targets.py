@@ -74,7 +74,7 @@ class JointTable:
         base = self.offsets[source] + row * self.widths[source]
         a = self.positions[base + joint_a]
         out = a + 0.5 * (self.positions[base + joint_b] - a)
-        moved = np.flatnonzero(np.any(local != 0.0, axis=1))
+        moved = np.flatnonzero(local.any(axis=1))  # an offset other than (0, 0, 0)
         if moved.size:
             turn = self.rotations()[base[moved] + frame[moved]]
             out[moved] += quat.rotate(turn, local[moved])
