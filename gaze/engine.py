@@ -586,14 +586,8 @@ class GazeRig:
         inputs = self.checked(
             dt, root_pos, root_rot, base_pose, targets, target_is_direction, additive, additive_rows
         )
-        pose = self.advance(inputs, measure=measure)
-        # Row-major, as callers index and reshape it (`(C, J, 4)` -> `(C J, 4)` is a view),
-        # cast a component at a time: one call a component, where a whole-array cast into
-        # the other order takes one inner loop per joint of every row.
-        out = np.empty(pose.shape)
-        for k in range(4):
-            np.copyto(out[..., k], pose[..., k])
-        return out
+        # Row-major, as callers index and reshape it (`(C, J, 4)` -> `(C J, 4)` is a view).
+        return quat.row_major(self.advance(inputs, measure=measure))
 
     def checked(
         self,

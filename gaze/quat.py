@@ -73,6 +73,15 @@ def component_major(a: ArrayLike, dtype: np.dtype | type = np.float64) -> Array:
     return np.array(a, dtype=dtype, order="F")
 
 
+def row_major(a: Array, dtype: np.dtype | type = np.float64) -> Array:
+    """A C-ordered copy `(..., k)` of `a` as `dtype`, made a component at a time: one call a
+    component, where a whole-array cast into the other order runs one inner loop per row."""
+    out = np.empty(a.shape, dtype)
+    for c in range(a.shape[-1]):
+        np.copyto(out[..., c], a[..., c])
+    return out
+
+
 def take(a: Array, idx: np.ndarray) -> Array:
     """`a[idx]` `(len(idx), ...)` gathered along the first axis into Fortran order (a plain
     `a[idx]` comes back in C order, interleaving the components again)."""

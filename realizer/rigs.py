@@ -150,7 +150,7 @@ class RigGroup:
             measure=quat.some(self.awaiting),
         )
         # Row-major float64: the joint table reshapes it to (C J, 3) every tick, as a view.
-        self.world_pos = np.array(self.rig.world_pos, dtype=np.float64, order="C")
+        self.world_pos = quat.row_major(self.rig.world_pos)
 
 
 # "Straight ahead" is a point this far in front of the eyes: far enough that the two eyes'

@@ -216,3 +216,16 @@ def test_some_and_every_answer_as_any_and_all() -> None:
     ):
         assert quat.some(mask) is bool(mask.any())
         assert quat.every(mask) is bool(mask.all())
+
+
+def test_row_major_is_a_c_ordered_cast_copy() -> None:
+    rng = np.random.default_rng(10)
+    for a in (
+        quat.component_major(rng.normal(size=(7, 3, 4)), np.float32),
+        rng.normal(size=(5, 3)).astype(np.float32),
+        rng.normal(size=4),
+    ):
+        out = quat.row_major(a)
+        assert out.dtype == np.float64 and out.flags.c_contiguous
+        np.testing.assert_array_equal(out, np.array(a, dtype=np.float64, order="C"))
+        assert not np.shares_memory(out, a)
