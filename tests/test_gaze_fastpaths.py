@@ -240,3 +240,14 @@ def test_the_smoothed_output_skips_its_speed_step_only_where_it_would_change_not
         y_next = quat.fast_slerp_poly(y, m, quat.slerp_poly(smooth))
         np.testing.assert_array_equal(got, _limit_step(y, y_next, bound))
         assert np.array_equal(got, y_next) is skipped  # slow joints are held to their step
+
+
+def test_a_run_of_rows_is_found_only_when_each_row_comes_once() -> None:
+    from gaze.engine import _row_run
+
+    assert _row_run(np.array([3, 4, 5, 6])) == slice(3, 7)
+    assert _row_run(np.array([7])) == slice(7, 8)
+    assert _row_run(np.array([], dtype=np.int64)) is None
+    assert _row_run(np.array([0, 1, 3])) is None  # a gap
+    assert _row_run(np.array([0, 1, 1, 2])) is None  # a row with two slots
+    assert _row_run(np.array([0, 1, 1, 3])) is None  # both: the span alone would pass
