@@ -782,8 +782,8 @@ class GazeRig:
                 keep=keep,
                 lim=lim,
                 blend=_take(self._blend, flat),
-                m=_take(self._m, flat),
-                y=_take(self._y, flat),
+                m=_phases(_take(self._m, flat), nb),
+                y=_phases(_take(self._y, flat), nb),
                 hint_pending=self._hint_pending[idx],
                 prio_flat=joint * self.capacity + sc,
                 slot_flat=flat,
@@ -796,8 +796,10 @@ class GazeRig:
         b = self._batch
         if b is None:
             return
-        for name in ("_m", "_y", "_speed"):
-            _put(getattr(self, name), b.slot_flat, getattr(b, name[1:]))
+        nb = self._nb
+        _put(self._m, b.slot_flat, np.concatenate((b.m[0], b.m[nb]), axis=1))
+        _put(self._y, b.slot_flat, np.concatenate((b.y[0], b.y[nb]), axis=1))
+        _put(self._speed, b.slot_flat, b.speed)
         self._hint_pending[b.sc, b.sl] = b.hint_pending
         self._batch = None
 
@@ -836,17 +838,13 @@ class GazeRig:
         goal = weighted_goal(
             ray, off, b.tw[:, g], bias, b.lim[:, g], b.twist[:, g], weight_poly=b.tw_poly[:, g]
         )
-        if b.unsmoothed[g.start]:  # no smoothing in this phase: the output is the speed state
-            b.m[:, g] = pursue(goal, b.m[:, g], None, b.step[:, g], None)[0]
-            b.y[:, g] = b.m[:, g]
+        k = g.start
+        # The new states replace the old ones (pursue returns fresh arrays): no copying back.
+        if b.unsmoothed[k]:  # no smoothing in this phase: the output is the speed state
+            b.m[k] = b.y[k] = pursue(goal, b.m[k], None, b.step[:, g], None)[0]
         else:
-            b.m[:, g], b.y[:, g] = pursue(
-                goal,
-                b.m[:, g],
-                b.y[:, g],
-                b.step[:, g],
-                b.smooth[:, g],
-                s_poly=b.smooth_poly[:, g],
+            b.m[k], b.y[k] = pursue(
+                goal, b.m[k], b.y[k], b.step[:, g], b.smooth[:, g], s_poly=b.smooth_poly[:, g]
             )
 
     def _layer(self, b: _Batch, g: slice, joints: np.ndarray, local: np.ndarray) -> None:
@@ -859,7 +857,7 @@ class GazeRig:
         # One slot per row over a run of rows (a crowd below capacity): slices, no gathers.
         run = b.row_run if b.plan.dense else None
         base = self._to_aligned_g(local[slice(None) if run is None else run, joint_sel], g)
-        rows, blended = blend_layers(b.plan, alpha, b.y[:, g], base)
+        rows, blended = blend_layers(b.plan, alpha, b.y[g.start], base)
         if run is not None:
             local[run, joint_sel] = self._from_aligned_g(blended, g)
         elif len(rows) == len(local):
@@ -986,8 +984,8 @@ class _Batch:
     keep: np.ndarray
     lim: np.ndarray
     blend: np.ndarray
-    m: np.ndarray
-    y: np.ndarray
+    m: dict[int, np.ndarray]  # by phase (its first gaze joint): `(M, G_phase, 4)`
+    y: dict[int, np.ndarray]
     hint_pending: np.ndarray
     prio_flat: np.ndarray  # priority joint * capacity + row: the index into world arrays' .T
     slot_flat: np.ndarray  # layer * capacity + row: the index into per-slot arrays (_take)
@@ -1017,6 +1015,12 @@ def _add(
 # Per-30 Hz-frame retention of the smoothing is capped so that a joint always moves on
 # (SmartBody's 0.01 per-frame floor, made independent of the frame rate).
 MAX_KEEP = 0.99
+
+
+def _phases(a: np.ndarray, nb: int) -> dict[int, np.ndarray]:
+    """A batch array `(M, G, ...)` split into the body's joints and the eyes', each an array of
+    its own, by the phase's first gaze joint."""
+    return {0: np.asfortranarray(a[:, :nb]), nb: np.asfortranarray(a[:, nb:])}
 
 
 def _take(a: np.ndarray, flat: np.ndarray) -> np.ndarray:
