@@ -157,7 +157,6 @@ class GazeRig:
         self._fo[:nb] = forward_point - zero_pos[body]
         # Joints whose world pose depends on an eye (their FK reruns after the eyes solve).
         self._below_eyes = bool(np.isin(sk.parents, eyes).any())
-        self._eye_parent = sk.parents[eyes]
         # Cheapest indices (slices where possible) of the (joints, parents) of each phase. The
         # lowest body joint may be the skeleton's root (parent -1): it stands in for its parent
         # there, and `_solve` puts the character's root rotation in its place.
@@ -703,8 +702,11 @@ class GazeRig:
         if self._below_eyes:
             world_pos, world_rot = forward_kinematics(sk, root_pos, root_rot, local)
         else:  # only the eyes moved since: their world rotations as forward kinematics rounds them
-            eyes_rot = quat.mul_pairs(world_rot[:, self._eye_parent], local[:, self._eyes])
-            world_rot[:, self._eyes] = eyes_rot
+            eyes, parents = self._sel["eyes"]
+            if isinstance(eyes, slice):  # (a view: written in place)
+                quat.mul_pairs(world_rot[:, parents], local[:, eyes], out=world_rot[:, eyes])
+            else:
+                world_rot[:, eyes] = quat.mul_pairs(world_rot[:, parents], local[:, eyes])
         self.world_pos, self.world_rot = world_pos, world_rot
 
     def _additive_rows(self, value: Any) -> np.ndarray:

@@ -216,12 +216,12 @@ def to_pairs(q: Array, out: tuple[Array, Array] | None = None) -> tuple[Array, A
     return a, b
 
 
-def mul_pairs(p: Array, q: Array) -> Array:
+def mul_pairs(p: Array, q: Array, out: Array | None = None) -> Array:
     """`mul(p, q)` `(..., 4)` through complex pairs, rounded as forward kinematics rounds it
-    (`skeleton.forward_kinematics`), in 20 calls instead of 29."""
+    (`skeleton.forward_kinematics`), in 20 calls instead of 29; into `out` when given."""
     a1, b1 = to_pairs(p)
     a2, b2 = to_pairs(q)
-    return from_pairs(a1 * a2 - b1 * np.conj(b2), a1 * b2 + b1 * np.conj(a2))
+    return from_pairs(a1 * a2 - b1 * np.conj(b2), a1 * b2 + b1 * np.conj(a2), out)
 
 
 def from_pairs(a: Array, b: Array, out: Array | None = None) -> Array:

@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 from gaze import quat
 from gaze.limits import clamp, twist_bound
 from gaze.motion import _limit_step, pursue, step_bound
-from gaze.skeleton import forward_kinematics, preset
+from gaze.skeleton import Skeleton, forward_kinematics, preset
 from gaze.solver import aim
 
 # A few float64 ulps of a unit quantity: what reordering a sum can change.
@@ -111,13 +111,35 @@ def test_forward_kinematics_of_a_big_crowd_equals_each_character_alone(dtype: ty
     )
 
 
-def test_the_eyes_world_rotations_after_a_tick_are_forward_kinematics_bit_for_bit() -> None:
+def _eyes_apart() -> Skeleton:
+    """The humanoid with a jaw listed between the eyes: they are no run of joints."""
+    sk = preset("humanoid")
+    left = sk.eyes[0]
+    order = [*range(left + 1), len(sk.names), *range(left + 1, len(sk.names))]
+    names = (*sk.names, "Jaw")
+    parents = np.append(sk.parents, sk.index("Head"))
+    keys = {k: tuple(order.index(j) for j in v) for k, v in sk.key_joints.items()}
+    return Skeleton(
+        names=tuple(names[i] for i in order),
+        parents=np.array([order.index(parents[i]) if parents[i] >= 0 else -1 for i in order]),
+        offsets=np.vstack((sk.offsets, [0.0, -0.05, 0.08]))[order],
+        rest=np.vstack((sk.rest, quat.identity()))[order],
+        key_joints=keys,
+    )
+
+
+@pytest.mark.parametrize("skeleton", ["smartbody", "eyes apart"])
+def test_the_eyes_world_rotations_after_a_tick_are_forward_kinematics_bit_for_bit(
+    skeleton: str,
+) -> None:
     # Only the eyes move after the tick's forward kinematics, so the engine composes theirs
-    # alone (quat.mul_pairs): it must give what a whole pass gives.
+    # alone (quat.mul_pairs, in place where the eyes are a run of joints): it must give what
+    # a whole pass gives.
     from gaze.engine import GazeRig
     from gaze.params import ControllerParams
 
-    sk = preset("smartbody")
+    sk = preset(skeleton) if skeleton == "smartbody" else _eyes_apart()
+    assert (sk.eyes[1] - sk.eyes[0] == 1) == (skeleton == "smartbody")
     rig = GazeRig(sk, layers=1, capacity=3)
     for row in range(3):
         rig.add_character()
