@@ -1051,7 +1051,7 @@ def _row_run(rows: np.ndarray) -> slice | None:
     if len(rows) == 0:
         return None
     first, last = int(rows[0]), int(rows[-1])
-    # Sorted rows (np.nonzero's) spanning len(rows) values are consecutive unless one repeats.
+    # Sorted rows spanning len(rows) values are consecutive unless one repeats.
     if last - first != len(rows) - 1 or not quat.every(rows[1:] != rows[:-1]):
         return None
     return slice(first, last + 1)

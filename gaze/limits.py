@@ -71,7 +71,7 @@ def closest_on_ellipse(x: Array, y: Array, a: Array, b: Array) -> tuple[Array, A
     square = xy * xy
     shares = ab * np.sqrt(square[0] + square[1]) - ab2
     t = np.maximum(np.maximum(alone[0], alone[1]), np.minimum(shares[0], shares[1]))
-    t = np.maximum(t, _ZERO)
+    t = np.maximum(t, quat.ZERO)
     flat = np.flatnonzero(np.maximum(ab[0], ab[1]) > _ROUND_RATIO * np.minimum(ab[0], ab[1]))
     if xy.dtype == np.float32:
         t = _newton(t, ab2, axby, ROUND_STEPS)
@@ -96,7 +96,7 @@ def _onto_short_axis(p: Array, ab: Array) -> Array:
     root, p is on the ellipse to rounding, and nothing is clipped.
     """
     other = p[::-1] / ab[::-1]
-    room = ab * np.sqrt(np.maximum(_ONE - other * other, _ZERO))
+    room = ab * np.sqrt(np.maximum(quat.ONE - other * other, quat.ZERO))
     short_x = ab[0] <= ab[1]
     return np.where(np.array((short_x, ~short_x)), np.minimum(np.maximum(p, -room), room), p)
 
@@ -110,17 +110,15 @@ def _newton(t: Array, ab2: Array, axby: Array, steps: int) -> Array:
         pq = np.reciprocal(t + ab2)
         uv = axby * pq
         uv = uv * uv
-        f = uv[0] + uv[1] - _ONE
+        f = uv[0] + uv[1] - quat.ONE
         slope = uv * pq
         # -f' is 0 only at the centre (inside, so never taken): the floor keeps it finite.
         slope = np.maximum(slope[0] + slope[1], _EPS)
-        t = t + _HALF * f / slope
+        t = t + quat.HALF * f / slope
     return t
 
 
-# Constants as 0-d float32 arrays: numpy takes them faster than Python floats, and float32
-# keeps float32 inputs float32 while float64 ones stay float64.
-_ZERO, _HALF, _ONE, _TWO = quat.ZERO, quat.HALF, quat.ONE, quat.TWO
+# More constants as 0-d float32 arrays, as quat.ZERO ... quat.TWO (cheaper operands).
 _FOUR = np.array(4.0, dtype=np.float32)
 _I, _MINUS_I = np.array(1j, dtype=np.complex64), np.array(-1j, dtype=np.complex64)
 _EPS = np.array(EPS, dtype=np.float32)
@@ -168,10 +166,10 @@ def _clamp_rows(q: Array, limits: Array, bound: Array) -> Array:
     swing angle phi = 2 atan2(|c0|, |c1|). Rebuilt, q = (S k (-i Tc), cos(phi / 2) Tc) with
     k = sin(phi / 2) / phi. Complex products do a plane's two components in one call each.
     """
-    cq = q.view(_COMPLEX[q.dtype.type])  # (n, 2): c0, c1
+    cq = q.view(quat.COMPLEX[q.dtype])  # (n, 2): c0, c1
     c0, c1 = cq[:, 0], cq[:, 1]
     s, n = np.abs(c0), np.abs(c1)
-    phi = _TWO * np.arctan2(s, n)
+    phi = quat.TWO * np.arctan2(s, n)
     swing = (c0 * np.conj(c1)) * (_I * (phi / np.maximum(s * n, _EPS)))
     tc = c1 / np.maximum(n, _EPS)
     flat = n <= _EPS  # a half turn of pure swing: no twist axis, the identity twist
@@ -182,17 +180,17 @@ def _clamp_rows(q: Array, limits: Array, bound: Array) -> Array:
     bc = bound.astype(q.dtype, copy=False).view(cq.dtype)[:, 0]  # sin_r + i cos_r
     twist_over = np.abs(tc.real) > bc.real
     sx, sy = swing.real, swing.imag
-    a = np.maximum(np.where(sx > _ZERO, limits[:, PITCH_DOWN], limits[:, PITCH_UP]), _MIN_AXIS)
+    a = np.maximum(np.where(sx > quat.ZERO, limits[:, PITCH_DOWN], limits[:, PITCH_UP]), _MIN_AXIS)
     b = np.maximum(limits[:, HEADING], _MIN_AXIS)
     u, v = sx / a, sy / b
-    swing_over = u * u + v * v > _ONE
+    swing_over = u * u + v * v > quat.ONE
     cx, cy = closest_on_ellipse(sx, sy, a, b)
     np.copyto(sx, cx, where=swing_over)
     np.copyto(sy, cy, where=swing_over)
     np.copyto(tc.real, np.copysign(bc.real, tc.real), where=twist_over)  # the nearer bound
     np.copyto(tc.imag, bc.imag, where=twist_over)
     phi = np.abs(swing)
-    half = _HALF * phi
+    half = quat.HALF * phi
     # sin(phi / 2) / phi, which tends to 1/2; below EPS the swing's part is under EPS / 2
     # either way, so the floor needs no branch.
     k = np.sin(half) / np.maximum(phi, _EPS)
@@ -202,9 +200,6 @@ def _clamp_rows(q: Array, limits: Array, bound: Array) -> Array:
     out = out.view(q.dtype)
     np.copyto(out, q, where=~(swing_over | twist_over)[:, None])
     return out
-
-
-_COMPLEX = {np.float32: np.complex64, np.float64: np.complex128}
 
 
 def clamp(q: Array, limits: Array, bound: Array | None = None, *, overwrite: bool = False) -> Array:

@@ -201,14 +201,15 @@ def _mul_written_out(a: Array, b: Array, out: Array) -> Array:
 # products and two sums, where the written-out real product is 29 calls. numpy's complex
 # product rounds each element alike wherever it lies in an array (test_gaze_quat), as long
 # as it is not written into one of its operands (then a lone element takes another loop).
-_COMPLEX = {np.dtype(np.float32): np.complex64, np.dtype(np.float64): np.complex128}
+# COMPLEX is the complex dtype of each real precision (also the clamp's and FK's).
+COMPLEX = {np.dtype(np.float32): np.complex64, np.dtype(np.float64): np.complex128}
 
 
 def to_pairs(q: Array, out: tuple[Array, Array] | None = None) -> tuple[Array, Array]:
     """The complex pairs (A, B) `(...)` of quaternions `q` `(..., 4)`, in Fortran order (or
     written into `out`, complex of q's precision)."""
     if out is None:
-        a = np.empty(q.shape[:-1], _COMPLEX[q.dtype], order="F")
+        a = np.empty(q.shape[:-1], COMPLEX[q.dtype], order="F")
         out = (a, np.empty_like(a))
     a, b = out
     a.real, a.imag = q[..., 3], q[..., 0]

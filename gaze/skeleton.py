@@ -370,7 +370,7 @@ def forward_kinematics(
     # p's children. The conjugates are the local rotations' own, taken before the levels
     # overwrite them with world rotations. No product is written into one of its operands:
     # numpy then takes another loop, which rounds a lone element differently.
-    a = np.empty((n, j + 1), np.complex64 if dtype == np.float32 else np.complex128, order="F")
+    a = np.empty((n, j + 1), quat.COMPLEX[np.dtype(dtype)], order="F")
     b = np.empty_like(a)
     quat.to_pairs(root_rot, out=(a[:, 0], b[:, 0]))
     quat.to_pairs(local, out=(a[:, 1:], b[:, 1:]))
