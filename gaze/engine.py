@@ -29,7 +29,7 @@ from gaze import defaults, quat
 from gaze.keys import Key
 from gaze.layering import LayerPlan, blend_layers, layer_plan
 from gaze.limits import ROLL, twist_bound
-from gaze.motion import pursue, smoothing_step, step_bound, weighted_goal
+from gaze.motion import pursue, smoothing_step, step_bound, weighted_goal, whole_weights
 from gaze.params import ControllerParams
 from gaze.skeleton import Skeleton, cheap_index, forward_kinematics
 from gaze.solver import aim, aim_from_centre
@@ -759,10 +759,12 @@ class GazeRig:
             off, bias = _take(self._off, flat), _take(self._bias, flat)
             ident = quat.identity(dtype=DTYPE)
             keep, lim, tw = (_take(a, flat) for a in (self._keep, self._lim, self._tw))
+            prio_vectors = _take(self._pvec, flat)
             joint = self._gj[self._prio[idx]]
             nb = self._nb
             self._batch = _Batch(
                 unsmoothed={0: not quat.some(keep[:, :nb]), nb: not quat.some(keep[:, nb:])},
+                whole={0: whole_weights(tw[:, :nb]), nb: whole_weights(tw[:, nb:])},
                 has_off=not quat.every(off == ident),
                 has_bias=not quat.every(bias == ident),
                 twist=_take(self._twist, flat),
@@ -789,7 +791,8 @@ class GazeRig:
                 hint_pending=self._hint_pending[idx],
                 prio_flat=joint * self.capacity + sc,
                 slot_flat=flat,
-                prio_vectors=_take(self._pvec, flat),
+                prio_vectors=prio_vectors,
+                prio_origin=quat.some(prio_vectors[:, 1]),
             )
         return self._batch
 
@@ -837,10 +840,17 @@ class GazeRig:
         ray = aim(local_t, b.origin[:, g]) if g.start == 0 else aim_from_centre(local_t)
         off = b.off[:, g] if b.has_off else None
         bias = b.bias[:, g] if b.has_bias else None
-        goal = weighted_goal(
-            ray, off, b.tw[:, g], bias, b.lim[:, g], b.twist[:, g], weight_poly=b.tw_poly[:, g]
-        )
         k = g.start
+        goal = weighted_goal(
+            ray,
+            off,
+            b.tw[:, g],
+            bias,
+            b.lim[:, g],
+            b.twist[:, g],
+            weight_poly=b.tw_poly[:, g],
+            whole=b.whole[k],
+        )
         # The new states replace the old ones (pursue returns fresh arrays): no copying back.
         if b.unsmoothed[k]:  # no smoothing in this phase: the output is the speed state
             b.m[k] = b.y[k] = pursue(goal, b.m[k], None, b.step[:, g], None)[0]
@@ -908,14 +918,18 @@ class GazeRig:
         flat = self.world_rot.T.reshape(4, -1)  # (4, J C), a view of the storage order
         rot = flat.take(b.prio_flat, axis=1).T
         pos = self.world_pos.T.reshape(3, -1).take(b.prio_flat, axis=1).T
-        turned = quat.rotate(rot[:, None, :], b.prio_vectors)
         to_target = world_t - pos
-        to_target -= turned[:, 1]
+        if b.prio_origin:
+            turned = quat.rotate(rot[:, None, :], b.prio_vectors)
+            to_target -= turned[:, 1]
+            gaze_dir = turned[:, 0]
+        else:  # the rays start at the joint centres (priority on the eyes): one vector each
+            gaze_dir = quat.rotate(rot, b.prio_vectors[:, 0])
         if quat.some(b.tdir):
             to_target = np.where(b.tdir[:, None], world_t, to_target)
         # atan2(|d x t|, d.t) keeps small errors exact in float32, where arccos would not.
-        sine = np.sqrt(_norm2(quat.cross(turned[:, 0], to_target)))
-        along = np.einsum("...i,...i->...", turned[:, 0], to_target)
+        sine = np.sqrt(_norm2(quat.cross(gaze_dir, to_target)))
+        along = np.einsum("...i,...i->...", gaze_dir, to_target)
         err = np.degrees(np.arctan2(sine, along))
         err[_norm2(to_target) < 1e-12] = 0.0
         at = b.slot_flat
@@ -924,12 +938,12 @@ class GazeRig:
         _put(self.acquired, at, acquired)
         # Settled: the gaze direction has all but stopped turning (its chord this tick is the
         # angle turned) for a while, the slot fully faded in.
-        chord = turned[:, 0] - _take(self._gaze_dir, at)
+        chord = gaze_dir - _take(self._gaze_dir, at)
         still = _norm2(chord) <= (math.radians(defaults.SETTLED_DEG_PER_S) * dt) ** 2
         still &= b.weight >= 1.0
         still_for = np.where(still, _take(self._still_for, at) + dt, 0.0)
         _put(self._still_for, at, still_for)
-        _put(self._gaze_dir, at, turned[:, 0])
+        _put(self._gaze_dir, at, gaze_dir)
         _put(self.settled, at, (still_for >= defaults.SETTLED_SECONDS - 1e-9) & ~acquired)
 
 
@@ -991,8 +1005,10 @@ class _Batch:
     hint_pending: np.ndarray
     prio_flat: np.ndarray  # priority joint * capacity + row: the index into world arrays' .T
     slot_flat: np.ndarray  # layer * capacity + row: the index into per-slot arrays (_take)
-    prio_vectors: np.ndarray
+    prio_vectors: np.ndarray  # (M, 2, 3): the priority joint's aim direction and ray origin
+    prio_origin: bool  # some priority joint's ray starts off its centre
     unsmoothed: dict[int, bool]  # by the first gaze joint of a phase: no smoothing anywhere
+    whole: dict[int, bool | None]  # by phase likewise: motion.whole_weights of its task weights
     has_off: bool
     has_bias: bool
     twist: np.ndarray

@@ -273,3 +273,58 @@ def test_a_run_of_rows_is_found_only_when_each_row_comes_once() -> None:
     assert _row_run(np.array([0, 1, 3])) is None  # a gap
     assert _row_run(np.array([0, 1, 1, 2])) is None  # a row with two slots
     assert _row_run(np.array([0, 1, 1, 3])) is None  # both: the span alone would pass
+
+
+def test_a_joint_of_weight_one_takes_the_aim_itself_in_any_batch() -> None:
+    from gaze.motion import weighted_goal, whole_weights
+
+    rng = np.random.default_rng(41)
+    ray = quat.component_major(_random_quats(rng, (300, 3), 0.6), np.float32)
+    ray *= np.copysign(1.0, ray[..., 3:4])  # aims are shortest arcs
+    limits = np.asfortranarray(np.broadcast_to(np.radians([20.0, 20.0, 45.0, 15.0]), (300, 3, 4)))
+    limits = limits.astype(np.float32)
+    kept = ray.copy()
+    whole = np.ones((300, 3), np.float32)
+    assert whole_weights(whole) is True
+    np.testing.assert_array_equal(weighted_goal(ray, None, whole, None, limits), clamp(ray, limits))
+    np.testing.assert_array_equal(ray, kept)  # the caller's aim is not written into
+    mixed = np.where(rng.random((300, 3)) < 0.5, np.float32(1.0), np.float32(0.4))
+    assert whole_weights(mixed) is None and whole_weights(mixed * 0.5) is False
+    got = weighted_goal(ray, None, mixed, None, limits)
+    full = mixed == 1.0
+    alone_whole = weighted_goal(ray, None, whole, None, limits, whole=True)
+    alone_part = weighted_goal(ray, None, np.full_like(mixed, 0.4), None, limits, whole=False)
+    np.testing.assert_array_equal(got[full], alone_whole[full])
+    np.testing.assert_array_equal(got[~full], alone_part[~full])
+
+
+def test_characters_of_other_priorities_and_weights_in_one_crowd_move_as_alone() -> None:
+    # A priority joint in the body has weight 1 (its phase mixes weights) and a ray that
+    # starts off its centre (the measure turns two vectors): neither may change a neighbour.
+    from gaze.engine import GazeRig
+    from gaze.keys import Key
+    from gaze.params import ControllerParams
+
+    sk = preset("smartbody")
+    kinds = [ControllerParams(), ControllerParams(priority=Key.HEAD), ControllerParams()]
+
+    def run(rows: list[int]) -> tuple[np.ndarray, np.ndarray]:
+        rig = GazeRig(sk, layers=1, capacity=len(rows))
+        for k, row in enumerate(rows):
+            rig.add_character()
+            rig.start(k, 0, kinds[row], order=0)
+        n = len(rows)
+        targets = np.array([[[0.8 - 0.5 * r, 1.4 + 0.1 * r, 1.5]] for r in rows])
+        base = quat.identity((n, len(sk.names)))
+        for _ in range(20):
+            pose = rig.step(
+                1 / 60, np.zeros((n, 3)), quat.identity(n), base, targets, np.zeros((n, 1), bool)
+            )
+        return pose, rig.error_deg[:, 0].copy()
+
+    pose, error = run([0, 1, 2])
+    for k in range(3):
+        alone_pose, alone_error = run([k])
+        np.testing.assert_array_equal(pose[k], alone_pose[0])
+        np.testing.assert_array_equal(error[k], alone_error[0])
+    assert error[1] < 5.0 and quat.angle(pose[1, sk.index("skullbase")]) > 0.02  # it moved
