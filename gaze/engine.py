@@ -929,7 +929,7 @@ class GazeRig:
             to_target = np.where(b.tdir[:, None], world_t, to_target)
         # atan2(|d x t|, d.t) keeps small errors exact in float32, where arccos would not.
         sine = np.sqrt(_norm2(quat.cross(gaze_dir, to_target)))
-        along = np.einsum("...i,...i->...", gaze_dir, to_target)
+        along = quat.einsum("...i,...i->...", gaze_dir, to_target)
         err = np.degrees(np.arctan2(sine, along))
         err[_norm2(to_target) < 1e-12] = 0.0
         at = b.slot_flat
@@ -1058,7 +1058,7 @@ def _put(a: np.ndarray, flat: np.ndarray, values: np.ndarray) -> None:
 
 def _norm2(v: np.ndarray) -> np.ndarray:
     """Squared lengths `(...)` of vectors `(..., 3)`."""
-    return np.einsum("...i,...i->...", v, v)
+    return quat.einsum("...i,...i->...", v, v)
 
 
 def _row_run(rows: np.ndarray) -> slice | None:

@@ -72,7 +72,7 @@ def closest_on_ellipse(x: Array, y: Array, a: Array, b: Array) -> tuple[Array, A
     shares = ab * np.sqrt(square[0] + square[1]) - ab2
     t = np.maximum(np.maximum(alone[0], alone[1]), np.minimum(shares[0], shares[1]))
     t = np.maximum(t, quat.ZERO)
-    flat = np.flatnonzero(np.maximum(ab[0], ab[1]) > _ROUND_RATIO * np.minimum(ab[0], ab[1]))
+    flat = (np.maximum(ab[0], ab[1]) > _ROUND_RATIO * np.minimum(ab[0], ab[1])).nonzero()[0]
     if xy.dtype == np.float32:
         t = _newton(t, ab2, axby, ROUND_STEPS)
         if len(flat):
@@ -222,7 +222,7 @@ def clamp(q: Array, limits: Array, bound: Array | None = None, *, overwrite: boo
         overwrite = True  # q is this call's own array now
     if not overwrite:
         q = q.copy(order="K")
-    check = np.flatnonzero(~_surely_inside(q, limits, bound).ravel(order="F"))
+    check = (~_surely_inside(q, limits, bound)).ravel(order="F").nonzero()[0]
     if len(check) == 0:
         return q
     if limits.shape != q.shape:  # (np.broadcast_to costs as much as a dozen array passes)

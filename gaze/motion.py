@@ -58,7 +58,7 @@ def weighted_goal(
 def whole_weights(weight: Array) -> bool | None:
     """`weighted_goal`'s `whole` for task weights `weight` `(...)`: True when every one is 1,
     False when none is, None when some are."""
-    full = np.count_nonzero(weight >= quat.ONE)
+    full = quat.count_nonzero(weight >= quat.ONE)
     return True if full == np.size(weight) else False if full == 0 else None
 
 

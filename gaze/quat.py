@@ -27,16 +27,25 @@ EPS = 1e-12
 # arithmetic float32 while float64 stays float64.
 ZERO, HALF, ONE, TWO = (np.array(v, dtype=np.float32) for v in (0.0, 0.5, 1.0, 2.0))
 
+# np.einsum's and np.count_nonzero's kernels without their Python layers (array-function
+# dispatch, argument branches): the same results for less, about 2 us an einsum (40 % of a
+# small dot product) and 0.3 us a count (70 %); a tick makes twenty and thirty (measured).
+try:
+    from numpy._core.multiarray import c_einsum as einsum
+    from numpy._core.multiarray import count_nonzero
+except ImportError:  # numpy moved them: the public functions, slower, the same results
+    einsum, count_nonzero = np.einsum, np.count_nonzero
+
 
 def some(mask: np.ndarray) -> bool:
-    """Whether any element of the boolean array `mask` is set: `mask.any()` in about half
+    """Whether any element of the boolean array `mask` is set: `mask.any()` in a fifth of
     its time for the small arrays of a tick (count_nonzero has no reduction machinery)."""
-    return bool(np.count_nonzero(mask))
+    return bool(count_nonzero(mask))
 
 
 def every(mask: np.ndarray) -> bool:
     """Whether every element of the boolean array `mask` is set (as `some`)."""
-    return bool(np.count_nonzero(mask) == mask.size)
+    return bool(count_nonzero(mask) == mask.size)
 
 
 # From this many quaternions on, `mul` writes its products out instead of gathering them.
@@ -257,7 +266,7 @@ def dot(a: ArrayLike, b: ArrayLike) -> Array:
         out += a[..., 2] * b[..., 2]
         out += a[..., 3] * b[..., 3]
         return out
-    return np.einsum("...i,...i->...", a, b)
+    return einsum("...i,...i->...", a, b)
 
 
 def conj(q: ArrayLike) -> Array:
@@ -295,7 +304,10 @@ def _rotate(q: ArrayLike, v: ArrayLike, *, inverse: bool) -> Array:
     v = _arr(v)
     # t = 2 (u x v); v' = v + w t + u x t. The conjugate (-u, w) gives t' = -t and
     # v' = v - w t + u x t.
-    if math.prod(np.broadcast_shapes(q.shape[:-1], v.shape[:-1])) < STACKED_ROTATE_MAX:
+    shape = q.shape[:-1]
+    if v.shape[:-1] != shape:  # (np.broadcast_shapes costs as much as a few array passes)
+        shape = np.broadcast_shapes(shape, v.shape[:-1])
+    if math.prod(shape) < STACKED_ROTATE_MAX:
         return _rotate_stacked(q, v, inverse=inverse)
     x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     vx, vy, vz = v[..., 0], v[..., 1], v[..., 2]
@@ -306,7 +318,7 @@ def _rotate(q: ArrayLike, v: ArrayLike, *, inverse: bool) -> Array:
     ty *= TWO
     tz = _cross_part(x, vy, y, vx)
     tz *= TWO
-    out = empty(np.broadcast_shapes(q.shape[:-1], v.shape[:-1]), 3, _dtype(q, v))
+    out = empty(shape, 3, _dtype(q, v))
     for o, t, vc, cross_t in (
         (out[..., 0], tx, vx, (y, tz, z, ty)),
         (out[..., 1], ty, vy, (z, tx, x, tz)),

@@ -50,7 +50,7 @@ def aim(target: Array, origin: Array) -> Array:
     np.sqrt(s, out=s)
     ux, uy, uz = ox * inv_d, oy * inv_d, s * inv_d
     buffer, buffer2, buffer_1 = _BUFFER_TERMS.get(d2.dtype, (BUFFER, BUFFER * BUFFER, BUFFER - 1.0))
-    near = np.flatnonzero((d2 < buffer2 * r2).ravel(order="F"))
+    near = (d2 < buffer2 * r2).ravel(order="F").nonzero()[0]
     if len(near):
         r = np.sqrt(r2.ravel(order="F")[near])
         dn = d.ravel(order="F")[near]
@@ -69,7 +69,7 @@ def aim(target: Array, origin: Array) -> Array:
         for u, v in ((ux, vx), (uy, vy), (uz, vz)):
             u.ravel(order="F")[near] = v / n
     vx, vy, vz = tx * inv_d, ty * inv_d, tz * inv_d
-    close = np.flatnonzero((d <= MIN_DISTANCE).ravel(order="F"))
+    close = (d <= MIN_DISTANCE).ravel(order="F").nonzero()[0]
     if len(close):  # rare: patch those in place rather than np.where over everything
         vx, vy, vz = (np.array(v, order="F") for v in (vx, vy, vz))
         for v, u in ((vx, ux), (vy, uy), (vz, uz)):

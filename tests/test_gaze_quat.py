@@ -229,3 +229,15 @@ def test_row_major_is_a_c_ordered_cast_copy() -> None:
         assert out.dtype == np.float64 and out.flags.c_contiguous
         np.testing.assert_array_equal(out, np.array(a, dtype=np.float64, order="C"))
         assert not np.shares_memory(out, a)
+
+
+def test_the_direct_einsum_kernel_equals_numpys_einsum_bit_for_bit() -> None:
+    rng = np.random.default_rng(23)
+    for shape in ((4,), (7, 4), (30, 6, 4), (3, 2, 3)):
+        a, b = rng.normal(size=shape), rng.normal(size=shape)
+        for x, y in ((a, b), (np.asfortranarray(a), np.asfortranarray(b))):
+            for dtype in (np.float32, np.float64):
+                x, y = x.astype(dtype), y.astype(dtype)
+                got = quat.einsum("...i,...i->...", x, y)
+                np.testing.assert_array_equal(got, np.einsum("...i,...i->...", x, y))
+                assert got.dtype == dtype
