@@ -201,6 +201,9 @@ class RealizerServer:
                 self._late_ms.append(late * 1000.0)
             self.run_ticks(schedule.take(now))
             if self._collector is not None:  # garbage is collected between ticks, not in them
+                # ... and after the tick's frames went out: one pass of the loop runs the
+                # senders the tick woke, before a collection could hold them back.
+                await asyncio.sleep(0)
                 self._collector.collect(schedule.wait(loop.time()))
 
     def run_ticks(self, count: int) -> None:

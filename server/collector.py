@@ -5,8 +5,9 @@ then: a tick, or a client message being parsed. During `gaze-realizer bench --se
 collection of the young generations took about 1 ms and one of all about 20 ms, each added to
 the tick it fell in (and so to the latency of the frame that tick streams). The server instead
 freezes what exists when it starts (modules, the demo scene: `gc.freeze` keeps them out of
-every later collection), turns automatic collection off, and after each tick collects the
-generation CPython would have collected by then (its thresholds, and its rule that a full
+every later collection), turns automatic collection off, and after each tick, once the
+frames it encoded have gone out (`app`), collects the generation CPython would have collected
+by then (its thresholds, and its rule that a full
 collection waits until the objects new to the oldest generation are a quarter of those it
 held after the last one), when the idle time before the next tick allows; one that keeps not
 fitting is collected anyway once it is well overdue, so garbage cycles never pile up.

@@ -264,6 +264,11 @@ class Outbox:
     def closed(self) -> bool:
         return self.dropped_reason is not None or self._task.done()
 
+    @property
+    def frame_waiting(self) -> bool:
+        """Whether a frame has been offered and not sent yet."""
+        return self._frame is not None
+
     def send(self, message: str | bytes) -> None:
         """Queues a reply or feedback message; none is ever skipped."""
         if self.closed:

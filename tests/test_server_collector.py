@@ -139,3 +139,32 @@ def test_full_collections_follow_cpythons_quarter_rule(monkeypatch: pytest.Monke
     oldest.extend([object()] * 10)  # 30 new now
     counts[0] = (0, 0, 12)
     assert collector.due() == 2
+
+
+async def test_garbage_is_collected_after_the_ticks_frames_went_out(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # A collection right after a tick would hold back the frame it encoded (and with it the
+    # latency of a BML block): the senders the tick woke go first.
+    from test_server_streams import register_client
+
+    server = RealizerServer(ServerConfig(port=0, rate=120.0))
+    await server.start()
+    try:
+        client = register_client(server, 1)
+        server.handle_text(client, '{"type":"subscribe","frames":"binary","feedback":false}')
+        collector = server._collector
+        assert collector is not None
+        waiting: list[bool] = []  # at each collection: a frame still waits to be sent
+        real = collector.collect
+
+        def collect(idle: float) -> int | None:
+            waiting.append(client.outbox.frame_waiting)
+            return real(idle)
+
+        monkeypatch.setattr(collector, "collect", collect)
+        await asyncio.sleep(0.2)
+        assert len(waiting) > 10 and not any(waiting)
+        assert sum(isinstance(m, bytes) for m in client.connection.sent) > 10
+    finally:
+        await server.stop()
