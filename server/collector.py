@@ -7,10 +7,10 @@ the tick it fell in (and so to the latency of the frame that tick streams). The 
 freezes what exists when it starts (modules, the demo scene: `gc.freeze` keeps them out of
 every later collection), turns automatic collection off, and after each tick, once the
 frames it encoded have gone out (`app`), collects the generation CPython would have collected
-by then (its thresholds, and its rule that a full
-collection waits until the objects new to the oldest generation are a quarter of those it
-held after the last one), when the idle time before the next tick allows; one that keeps not
-fitting is collected anyway once it is well overdue, so garbage cycles never pile up.
+by then (its thresholds, and its rule that a full collection waits until the objects new to
+the oldest generation are a quarter of those it held after the last one), when the idle time
+before the next tick allows; one that keeps not fitting is collected anyway once it is well
+overdue, so garbage cycles never pile up.
 """
 
 from __future__ import annotations
