@@ -33,15 +33,17 @@ def weighted_goal(
     or no bias. The share is taken by approximate slerp from the identity; a joint of weight 1
     (the eyes, the priority joint) takes the aim itself, exactly. `weight_poly`, when given, is
     `quat.slerp_poly(weight)` computed ahead, and `whole` (`whole_weights(weight)`) True when
-    every weight is 1, False when none is (the weights change only with the parameters).
+    every weight is 1, False when none is, None when some are or it is not known (the weights
+    change only with the parameters).
     """
     if offset is None:
         q = ray  # a shortest arc: w >= 0 already
     else:
         q = quat.mul(ray, offset)
         q = q * np.copysign(1.0, q[..., 3:4])
-    full = None if whole is not None else weight >= quat.ONE
-    if whole is None:
+    full = None
+    if whole is None:  # not given, or some weights are 1: which ones
+        full = weight >= quat.ONE
         whole = quat.every(full)
     if not whole:
         part = quat.fast_power_poly(
