@@ -48,3 +48,23 @@ ACQUIRED_DEG = 1.0
 # below any head or eye movement, and the hold outlasts the instant a chasing gaze reverses.
 SETTLED_DEG_PER_S = 1.0
 SETTLED_SECONDS = 0.1
+
+# The human profile's limits per key: (pitch_up, pitch_down, heading, roll), magnitudes.
+# Eyes: the oculomotor range measured from photographs (Eye (Lond) 2019, PMID 30837710:
+# elevation 28, depression 47, abduction 44 deg), kept a little inside it (gaze-physiology
+# E4: yaw <= 45, up <= 30-35, down <= 45). Neck and head: together yaw 80, flexion 50,
+# extension 60, lateral 40 (gaze-physiology §2.5, the default human envelope), shared 55/45
+# between the cervical spine and the skull (about half of the rotation is at C1-C2). The torso
+# keeps SmartBody's values.
+HUMAN_LIMITS: dict[Key, tuple[float, float, float, float]] = {
+    Key.BACK: (15.0, 15.0, 30.0, 10.0),
+    Key.CHEST: (6.0, 6.0, 15.0, 5.0),
+    Key.NECK: (33.0, 27.0, 44.0, 22.0),
+    Key.HEAD: (27.0, 23.0, 36.0, 18.0),
+    Key.EYES: (30.0, 40.0, 45.0, 0.0),
+}
+
+# In the human profile the laws set every velocity; the speed limit only stops a joint from
+# ever turning faster than this (deg/s): above any head or eye velocity the laws produce, so it
+# binds only when a parameter asks for it (sbm:joint-speed).
+HUMAN_MAX_SPEED = 5000.0

@@ -20,12 +20,12 @@ skeleton's rest rotations are.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from gaze import defaults, quat
+from gaze import defaults, human, profiles, quat
 from gaze.keys import Key
 from gaze.layering import LayerPlan, blend_layers, layer_plan
 from gaze.limits import ROLL, twist_bound
@@ -175,8 +175,9 @@ class GazeRig:
     def _grow(self, capacity: int) -> None:
         self._flush()
         old = self.capacity
-        nj, ng, nl = self._nj, len(self._gj), self.layers
+        nj, ng, nl, nb = self._nj, len(self._gj), self.layers, self._nb
         rest = self.skeleton.rest
+        hstate = _human_state_shapes(nb)
         zp = np.broadcast_to(self._zero_pos, (capacity, nj, 3))
         zr = np.broadcast_to(self._zero_rot, (capacity, nj, 4))
         # Per-slot scalars stay float64; poses and per-joint state are DTYPE.
@@ -213,6 +214,23 @@ class GazeRig:
             "_origin": np.zeros((capacity, nl, ng, 3), dtype=DTYPE),
             "_m": quat.identity((capacity, nl, ng), DTYPE),
             "_y": quat.identity((capacity, nl, ng), DTYPE),
+            # The human profile (gaze.human): its compiled parameters ...
+            "_human": np.zeros((capacity, nl), dtype=bool),
+            "_h_group": np.zeros((capacity, nl, nb), dtype=np.int8),
+            "_h_share_torso": np.zeros((capacity, nl, nb)),
+            "_h_share_head": np.zeros((capacity, nl, nb)),
+            "_h_top": np.zeros((capacity, nl), dtype=np.int64),
+            "_h_torso_top": np.zeros((capacity, nl), dtype=np.int64),
+            "_h_head_align": np.zeros((capacity, nl)),
+            "_h_torso_align": np.zeros((capacity, nl)),
+            "_h_head_speed": np.zeros((capacity, nl)),
+            "_h_eye_speed": np.zeros((capacity, nl)),
+            "_h_time_hint": np.zeros((capacity, nl)),
+            # ... whether a shift must be planned, and the shift under way (`human.plan`)
+            "_h_need": np.zeros((capacity, nl), dtype=bool),
+            **{f"_hs_{name}": np.zeros((capacity, nl, *shape)) for name, shape in hstate},
+            "shift_onset": np.zeros((capacity, nl), dtype=bool),
+            "shift_amplitude": np.zeros((capacity, nl)),
         }
         for name, arr in fresh.items():
             if arr.ndim > 1:  # batch axis innermost: each joint's components contiguous
@@ -256,6 +274,8 @@ class GazeRig:
         self.acquired[row] = False
         self.settled[row] = False
         self._hint_pending[row] = False
+        self._h_need[row] = False
+        self.shift_onset[row] = False
         self._local[row] = self.skeleton.rest
         self.world_pos[row] = self._zero_pos
         self.world_rot[row] = self._zero_rot
@@ -320,6 +340,7 @@ class GazeRig:
         self._m[rows] = current
         self._y[rows] = current
         self._still_for[rows] = 0.0
+        self._h_need[rows] = True
 
     @staticmethod
     def _row_indices(rows: Any, capacity: int | None) -> np.ndarray:
@@ -402,6 +423,7 @@ class GazeRig:
         self.settled[row, layer] = False
         self._still_for[row, layer] = 0.0
         self._gaze_dir[row, layer] = 0.0  # no direction yet: the first tick is never still
+        self._h_need[row, layer] = True
 
     def update(self, row: int, layer: int, params: ControllerParams) -> None:
         """Change the parameters of a running slot, keeping its motion state.
@@ -415,6 +437,7 @@ class GazeRig:
         old = self._params[(row, layer)]
         self._configure(row, layer, params)
         self._still_for[row, layer] = 0.0  # a new shift: it must stop again to settle
+        self._h_need[row, layer] = True
         added = (self._in_range(params)) & ~self._in_range(old)
         if np.any(added):
             current = self._aligned_current(row)
@@ -491,12 +514,18 @@ class GazeRig:
         else:
             prio = int(selected[-1]) if len(selected) else len(self._gj) - 2
         p = chain[prio]
-        weights = 1.0 / np.maximum(p + 1.0 - chain, 1.0)  # paper 3.2.1: 1, 1/2, 1/3 ... down
+        prof = profiles.profile(params.profile)
+        # paper 3.2.1: 1, 1/2, 1/3 ... down; in the human profile each joint aims where the
+        # laws say, wholly
+        weights = np.ones(len(keys)) if prof.human else 1.0 / np.maximum(p + 1.0 - chain, 1.0)
         if params.task_weights is not None:
             given = [params.task_weights.get(k) for k in keys]
             weights = np.array([w if o is None else o for w, o in zip(weights, given, strict=True)])
-        head_speed = defaults.HEAD_SPEED if params.head_speed is None else params.head_speed
-        eye_speed = defaults.EYE_SPEED if params.eye_speed is None else params.eye_speed
+        # The human profile's speeds are ceilings: a speed given shapes its laws instead.
+        head_speed, eye_speed = prof.head_speed, prof.eye_speed
+        if not prof.human:
+            head_speed = head_speed if params.head_speed is None else params.head_speed
+            eye_speed = eye_speed if params.eye_speed is None else params.eye_speed
         nb = self._nb
         blend = np.where(
             in_range, np.array([params.blend.get(k, defaults.BLEND[k]) for k in keys]), 0.0
@@ -504,7 +533,7 @@ class GazeRig:
         body_w = np.where(_active(blend[:nb]), weights[:nb], 0.0)
         speed = np.full(len(keys), min(math.radians(eye_speed), MAX_SPEED))
         speed[:nb] = _body_speeds(math.radians(head_speed), body_w)
-        smooth = np.array([params.smoothing.get(k, defaults.SMOOTHING[k]) for k in keys])
+        smooth = np.array([params.smoothing.get(k, prof.smoothing[k]) for k in keys])
         lim = np.empty((len(keys), 4))
         bias = np.empty((len(keys), 4))
         off = quat.identity(len(keys))
@@ -512,7 +541,7 @@ class GazeRig:
         offset_q = _offset_quat(o.direction, o.angle, o.roll)
         for g, k in enumerate(keys):
             given = params.limits.get(k)
-            base = defaults.LIMITS[k]
+            base = prof.limits[k]
             vals = (
                 base
                 if given is None
@@ -552,7 +581,51 @@ class GazeRig:
             "_origin": quat.rotate(quat.mul(off, bias), self._fo),
             "_prio": prio,
             "_hint": 0.0 if params.time_hint is None else params.time_hint,
-            "_hint_pending": params.time_hint is not None,
+            "_hint_pending": params.time_hint is not None and not prof.human,
+            **self._compile_human(params, prof.human, blend[:nb] > 0.0),
+        }
+
+    def _compile_human(
+        self, params: ControllerParams, on: bool, moving: np.ndarray
+    ) -> dict[str, Any]:
+        """The human profile's per-slot values (gaze.human.plan's parameters): which body
+        joints (`moving` `(B,)`) belong to the torso and which to the head, and what share of
+        the torso's and the head's turn each takes, rising along the chain."""
+        keys = self._gkey[: self._nb]
+        group = np.where(keys <= Key.CHEST, human.TORSO, human.HEAD)
+        group = np.where(moving, group, human.NONE).astype(np.int8)
+        share_torso = np.zeros(self._nb)
+        share_head = np.zeros(self._nb)
+        torso = np.flatnonzero(group == human.TORSO)
+        head = np.flatnonzero(group == human.HEAD)
+        share_torso[torso] = np.arange(1, len(torso) + 1) / max(len(torso), 1)
+        # The head's joints carry on from the torso's top, up to the head's own turn.
+        up = np.arange(1, len(head) + 1) / max(len(head), 1)
+        share_head[head] = up
+        if len(torso):
+            share_torso[head] = 1.0 - up
+        # A priority key in the body asks for that key to reach the target (the paper's
+        # priority joint): its group aligns fully.
+        prio = params.priority
+        head_align = params.head_align or 0.0
+        torso_align = params.torso_align or 0.0
+        if prio is not None and prio <= Key.HEAD:
+            head_align = 1.0
+        if prio is not None and prio <= Key.CHEST:
+            torso_align = 1.0
+        nan = math.nan
+        return {
+            "_human": on,
+            "_h_group": group,
+            "_h_share_torso": share_torso,
+            "_h_share_head": share_head,
+            "_h_top": int(head[-1]) if len(head) else -1,
+            "_h_torso_top": int(torso[-1]) if len(torso) else -1,
+            "_h_head_align": head_align,
+            "_h_torso_align": torso_align,
+            "_h_head_speed": nan if params.head_speed is None else params.head_speed,
+            "_h_eye_speed": nan if params.eye_speed is None else params.eye_speed,
+            "_h_time_hint": nan if params.time_hint is None else params.time_hint,
         }
 
     # -- the tick -----------------------------------------------------------------------
@@ -675,6 +748,8 @@ class GazeRig:
             batch.smooth = np.asfortranarray(smoothing_step(batch.keep, dt))
             batch.smooth_poly = quat.slerp_poly(batch.smooth)
             batch.dt = dt
+        if quat.some(self.shift_onset):
+            self.shift_onset[:] = False
         self._tick(batch, inputs, world_t)
         self._local = local
         if measure:
@@ -689,13 +764,16 @@ class GazeRig:
         nb, sk = self._nb, self.skeleton
         body, eyes = slice(0, nb), slice(nb, nb + 2)
         # The body solves against last tick's pose (SmartBody's frame-to-frame relaxation).
-        self._solve(b, body, world_t, self.world_pos, self.world_rot, root_rot)
+        # Human-profile slots aim each joint where its laws say (gaze.human).
+        body_t = world_t if b.hsel is None else self._human_body(b, world_t, inputs.dt)
+        self._solve(b, body, body_t, self.world_pos, self.world_rot, root_rot)
         self._layer(b, body, self._body, local)
         if additive is not None:
             _add(local, additive, at, self._not_eyes, self._not_eyes_idx)
         world_pos, world_rot = forward_kinematics(sk, root_pos, root_rot, local)
         # The eyes solve against this tick's head: they hold the target as it moves (VOR).
-        self._solve(b, eyes, world_t, world_pos, world_rot, root_rot)
+        eye_t = world_t if b.hsel is None else self._human_eyes(b, world_t, world_pos, inputs.dt)
+        self._solve(b, eyes, eye_t, world_pos, world_rot, root_rot)
         self._layer(b, eyes, self._eyes, local)
         if additive is not None:
             _add(local, additive, at, self._eyes, self._eyes)
@@ -794,6 +872,14 @@ class GazeRig:
                 prio_vectors=prio_vectors,
                 prio_origin=quat.some(prio_vectors[:, 1]),
             )
+            hsel = np.flatnonzero(self._human[idx])
+            if len(hsel):
+                at = (sc[hsel], sl[hsel])
+                b = self._batch
+                b.hsel = hsel
+                b.hparams = {name: getattr(self, f"_h_{name}")[at] for name in _HUMAN_PARAMS}
+                b.hstate = {name: getattr(self, f"_hs_{name}")[at] for name in _HUMAN_STATE}
+                b.hneed = self._h_need[at]
         return self._batch
 
     def _flush(self) -> None:
@@ -806,6 +892,11 @@ class GazeRig:
         _put(self._y, b.slot_flat, np.concatenate((b.y[0], b.y[nb]), axis=1))
         _put(self._speed, b.slot_flat, b.speed)
         self._hint_pending[b.sc, b.sl] = b.hint_pending
+        if b.hsel is not None:
+            at = (b.sc[b.hsel], b.sl[b.hsel])
+            for name, values in b.hstate.items():
+                getattr(self, f"_hs_{name}")[at] = values
+            self._h_need[at] = b.hneed
         self._batch = None
 
     def _solve(
@@ -832,9 +923,11 @@ class GazeRig:
             parent_rot[:, 0] = root_rot[b.row_run] if b.row_run is not None else root_rot[b.sc]
         if not self._aligned_rest:
             parent_rot = quat.mul(parent_rot, quat.conj(self._zp[g]))
-        rel = world_t[:, None, :] - centre
+        # One target per slot `(M, 3)`, or one per joint `(M, G, 3)` (the human profile's).
+        wt = world_t[:, None, :] if world_t.ndim == 2 else world_t
+        rel = wt - centre
         if quat.some(b.tdir):
-            rel = np.where(b.tdir[:, None, None], world_t[:, None, :], rel)
+            rel = np.where(b.tdir[:, None, None], wt, rel)
         local_t = quat.rotate_inv(parent_rot, rel)
         # The eyes' rays start at their centres (their origin offset is always zero).
         ray = aim(local_t, b.origin[:, g]) if g.start == 0 else aim_from_centre(local_t)
@@ -858,6 +951,92 @@ class GazeRig:
             b.m[k], b.y[k] = pursue(
                 goal, b.m[k], b.y[k], b.step[:, g], b.smooth[:, g], s_poly=b.smooth_poly[:, g]
             )
+
+    def _human_targets(
+        self, b: _Batch, world_t: np.ndarray, world_pos: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The human slots' mid-eye points `(H, 3)`, unit directions to their targets from
+        there `(H, 3)` and distances `(H,)`, from the pose `world_pos`."""
+        rows = b.sc[b.hsel]
+        mid = world_pos[rows][:, self._eyes].mean(axis=1, dtype=np.float64)
+        target = world_t[b.hsel].astype(np.float64)
+        rel = np.where(b.tdir[b.hsel][:, None], target, target - mid)
+        dist = np.sqrt(np.einsum("...i,...i->...", rel, rel))
+        return mid, human.unit(rel), dist
+
+    def _human_body(self, b: _Batch, world_t: np.ndarray, dt: float) -> np.ndarray:
+        """Per-joint targets `(M, B, 3)` for the body: the human slots' from their shifts
+        (planned first where one begins), the others' the slots' own targets."""
+        hs, nb = b.hsel, self._nb
+        rows = b.sc[hs]
+        _, to_target, _ = self._human_targets(b, world_t, self.world_pos)
+        # Each joint aims its ray along a direction (a point FAR away), from where the ray
+        # starts now toward the target: a share of a shift turns the ray by that share of
+        # the angle, and the whole of it meets the target.
+        rot = self.world_rot[rows][:, self._body]
+        if not self._aligned_rest:
+            rot = quat.mul(rot, quat.conj(self._zj[:nb]))
+        start = self.world_pos[rows][:, self._body] + quat.rotate(rot, b.origin[hs][:, :nb])
+        target = world_t[hs].astype(np.float64)[:, None, :]
+        is_dir = b.tdir[hs][:, None, None]
+        to_joint = human.unit(np.where(is_dir, target, target - start))
+        need = b.hneed | human.shifted(b.hstate, to_target, dt)
+        if quat.some(need):
+            self._human_plan(b, np.flatnonzero(need), to_target, to_joint)
+            b.hneed = np.zeros_like(need)
+        out = np.repeat(world_t[:, None, :], nb, axis=1)
+        out[hs] = FAR * human.body_directions(b.hstate, to_target, to_joint, dt)
+        return out
+
+    def _human_eyes(
+        self, b: _Batch, world_t: np.ndarray, world_pos: np.ndarray, dt: float
+    ) -> np.ndarray:
+        """Targets `(M, 3)` for the eyes: the human slots' along their saccades or pursuit,
+        from this tick's head (`world_pos`), the others' the slots' own."""
+        mid, to_target, dist = self._human_targets(b, world_t, world_pos)
+        dirs = human.eye_directions(b.hstate, to_target, dt)
+        out = np.array(world_t)
+        out[b.hsel] = human.aim_points(mid, dist, dirs, b.tdir[b.hsel], FAR)
+        return out
+
+    def _human_plan(
+        self, b: _Batch, k: np.ndarray, to_target: np.ndarray, to_joint: np.ndarray
+    ) -> None:
+        """Begin a shift for the human slots `k` (positions in `b.hsel`) from last tick's
+        pose: where each joint points now, its aim with offset and bias taken off; the
+        directions to the target from the mid-eye point `to_target` `(H, 3)` and from each
+        body joint's ray `to_joint` `(H, B, 3)`."""
+        at = b.hsel[k]
+        rows, nb = b.sc[at], self._nb
+        rot = self.world_rot[rows][:, self._gj]
+        if not self._aligned_rest:
+            rot = quat.mul(rot, quat.conj(self._zj))
+        ahead = quat.forward(quat.mul(rot, quat.conj(quat.mul(b.off[at], b.bias[at]))))
+        ahead = ahead.astype(np.float64)
+        up = quat.rotate(rot[:, nb - 1], np.array([0.0, 1.0, 0.0])).astype(np.float64)
+        p = {name: values[k] for name, values in b.hparams.items()}
+        new = human.plan(
+            human.unit(ahead[:, nb] + ahead[:, nb + 1]),
+            ahead[:, :nb],
+            to_target[k],
+            to_joint[k],
+            up,
+            p["group"],
+            p["share_torso"],
+            p["share_head"],
+            p["top"],
+            p["torso_top"],
+            p["head_align"],
+            p["torso_align"],
+            p["head_speed"],
+            p["eye_speed"],
+            p["time_hint"],
+        )
+        for name, values in new.items():
+            b.hstate[name][k] = values
+        slots = (rows, b.sl[at])
+        self.shift_onset[slots] = True
+        self.shift_amplitude[slots] = new["amplitude"]
 
     def _layer(self, b: _Batch, g: slice, joints: np.ndarray, local: np.ndarray) -> None:
         """Blend the slots' outputs for the gaze joints `g` over the base pose held in `local`
@@ -1016,6 +1195,53 @@ class _Batch:
     step: np.ndarray | None = None
     smooth: np.ndarray | None = None
     smooth_poly: np.ndarray | None = None
+    # The human profile's slots: their positions in the batch (None: there are none), their
+    # parameters and the shift under way (gaze.human), and whether each must plan one.
+    hsel: np.ndarray | None = None
+    hparams: dict[str, np.ndarray] = field(default_factory=dict)
+    hstate: dict[str, np.ndarray] = field(default_factory=dict)
+    hneed: np.ndarray | None = None
+    # This tick's directions to the targets from the mid-eye point, and their distances.
+    htarget: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+
+# gaze.human.plan's parameters as the rig stores them (`_h_<name>`, per slot) ...
+_HUMAN_PARAMS = (
+    "group",
+    "share_torso",
+    "share_head",
+    "top",
+    "torso_top",
+    "head_align",
+    "torso_align",
+    "head_speed",
+    "eye_speed",
+    "time_hint",
+)
+# ... and the state of its shifts (`_hs_<name>`), with each one's shape after (C, L).
+_HUMAN_STATE = (
+    "eye_start",
+    "eye_dir",
+    "eye_t",
+    "eye_dur",
+    "eye_peak",
+    "eye_k",
+    "body_start",
+    "share",
+    "lat",
+    "dur",
+    "t",
+    "plan_dir",
+    "prev_dir",
+    "amplitude",
+)
+
+
+def _human_state_shapes(nb: int) -> list[tuple[str, tuple[int, ...]]]:
+    """The shapes after (C, L) of the human shift state, for `nb` body joints."""
+    shapes = {"eye_start": (3,), "eye_dir": (3,), "plan_dir": (3,), "prev_dir": (3,)}
+    shapes |= {"body_start": (nb, 3), "share": (nb,), "lat": (nb,), "dur": (nb,)}
+    return [(name, shapes.get(name, ())) for name in _HUMAN_STATE]
 
 
 def _add(

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field, fields
 from types import MappingProxyType
 from typing import Any
 
+from gaze import profiles
 from gaze.keys import Key, parse_key
 
 
@@ -85,7 +86,12 @@ def _keyed(value: Any, what: str) -> Mapping[Key, Any]:
 
 @dataclass(frozen=True)
 class ControllerParams:
-    """Everything one gaze controller needs besides its target."""
+    """Everything one gaze controller needs besides its target.
+
+    `profile` names the motion laws and defaults (gaze.profiles); `head_align` and
+    `torso_align` (human profile, 0..1) turn the head and torso further toward the target than
+    the amplitude laws do, 1 fully onto it (None: as the laws say).
+    """
 
     low: Key = Key.BACK
     high: Key = Key.EYES
@@ -99,9 +105,17 @@ class ControllerParams:
     blend: Mapping[Key, float] = field(default_factory=dict)
     bias: Mapping[Key, Bias] = field(default_factory=dict)
     offset: Offset = field(default_factory=Offset)
+    profile: str = profiles.SMARTBODY_2009
+    head_align: float | None = None
+    torso_align: float | None = None
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
+        profiles.profile(self.profile)  # ValueError naming the profiles there are
+        for name in ("head_align", "torso_align"):
+            value = getattr(self, name)
+            if value is not None and not 0.0 <= _finite(value, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {value!r}")
         set_(self, "low", _key_field(self.low, "low"))
         set_(self, "high", _key_field(self.high, "high"))
         if self.low > self.high:

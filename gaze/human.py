@@ -1,0 +1,221 @@
+"""The human profile's gaze shifts over a batch of H controller slots (gaze.laws in motion).
+
+The engine's solve is unchanged; what changes is where each joint aims. When a shift begins
+(a slot starts or changes, or its target jumps or has drifted far from where the shift was
+planned) `plan` records, per slot, where the eyes and every body joint point and how far each
+is to turn: the head by `laws.head_amplitude`, the torso by `laws.torso_amplitude`, the
+joints between them in proportion, each after its latency and over its duration. Every tick
+`eye_directions` and `body_directions` then give each joint a world direction to aim at:
+the eyes along a main-sequence saccade from where they were to the target (then pursuit, and
+catch-up saccades), each body joint a share of the way from its own start toward the target.
+`aim_points` turns directions into the points the solve takes. A shift's share is a fraction
+of the angle to the *current* target, so a target that moves on is followed.
+
+Shapes: H slots, B body joints; directions `(H, 3)` or `(H, B, 3)` unit world vectors,
+float64 throughout (the batch is small beside the engine's).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gaze import laws
+
+# A target that turns faster than this (deg/s), or by more than JUMP_DEG in a tick, has
+# jumped: a new shift begins (a design choice: far above the pursuit speed, below a saccade's).
+JUMP_DEG = 2.0
+JUMP_DEG_PER_S = 300.0
+# A shift whose target has drifted this far (deg) from where it was planned, once its body has
+# finished moving, is planned again from where the body is (so the shares stay shares of a
+# shift, and a target going round the character is followed round).
+REPLAN_DEG = 30.0
+
+# Joint groups (`group` arrays): not moved by the laws, torso (BACK, CHEST), head (NECK, HEAD).
+NONE, TORSO, HEAD = 0, 1, 2
+
+_HEAD_K = float(laws.ratio_exponent(laws.HEAD_PEAK_RATIO))
+
+
+def _norm(v: np.ndarray) -> np.ndarray:
+    return np.sqrt(np.einsum("...i,...i->...", v, v))
+
+
+def unit(v: np.ndarray) -> np.ndarray:
+    """`v` `(..., 3)` scaled to unit length (zero vectors become +Z)."""
+    n = _norm(v)[..., None]
+    return np.where(n > 1e-12, v / np.maximum(n, 1e-300), np.array([0.0, 0.0, 1.0]))
+
+
+def angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angles (rad) between unit vectors `a` and `b` `(..., 3)`, exact for small ones."""
+    return np.arctan2(_norm(np.cross(a, b)), np.einsum("...i,...i->...", a, b))
+
+
+def slerp_dir(a: np.ndarray, b: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """Unit vectors the fraction `f` `(...)` of the way from `a` to `b` `(..., 3)` along the
+    great circle (a half turn goes round by any perpendicular, the same every time)."""
+    cos = np.einsum("...i,...i->...", a, b)
+    perp = b - cos[..., None] * a
+    sin = _norm(perp)
+    # Opposite directions have no great circle of their own: turn about the vertical, or
+    # about +X for a vertical `a` (as the engine turns exactly-behind targets)
+    spare = np.cross(np.array([0.0, 1.0, 0.0]), a)
+    level = (_norm(spare) > 1e-6)[..., None]
+    spare = np.where(level, spare, np.cross(np.array([1.0, 0.0, 0.0]), a))
+    n = np.where((sin > 1e-9)[..., None], perp, unit(spare))
+    n = unit(n)
+    theta = np.arctan2(sin, cos) * f
+    return unit(a * np.cos(theta)[..., None] + n * np.sin(theta)[..., None])
+
+
+def toward(a: np.ndarray, b: np.ndarray, max_rad: np.ndarray) -> np.ndarray:
+    """`a` turned toward `b` by at most `max_rad` (`(...)`), or `b` itself when nearer."""
+    gap = angle(a, b)
+    f = np.where(gap > max_rad, max_rad / np.maximum(gap, 1e-12), 1.0)
+    return slerp_dir(a, b, f)
+
+
+def vertical_share(a: np.ndarray, b: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """How vertical (sin^2 of the elevation, 0..1) the movement from `a` to `b` is, with `up`
+    the vertical of the frame it is judged in (`(..., 3)` each)."""
+    move = b - a
+    n2 = np.einsum("...i,...i->...", move, move)
+    along = np.einsum("...i,...i->...", move, up)
+    return np.where(n2 > 1e-18, along * along / np.maximum(n2, 1e-300), 0.0)
+
+
+def plan(
+    eye_dir: np.ndarray,
+    body_dir: np.ndarray,
+    target_dir: np.ndarray,
+    joint_dir: np.ndarray,
+    up: np.ndarray,
+    group: np.ndarray,
+    share_torso: np.ndarray,
+    share_head: np.ndarray,
+    top: np.ndarray,
+    torso_top: np.ndarray,
+    head_align: np.ndarray,
+    torso_align: np.ndarray,
+    head_speed: np.ndarray,
+    eye_speed: np.ndarray,
+    time_hint: np.ndarray,
+) -> dict[str, np.ndarray]:
+    """A new shift for H slots: the state `eye_directions` and `body_directions` carry on.
+
+    `eye_dir` `(H, 3)` where the eyes look, `body_dir` `(H, B, 3)` where each body joint points
+    (offset and bias taken off), `target_dir` `(H, 3)` toward the target from the eyes and
+    `joint_dir` `(H, B, 3)` from each joint's ray, `up` `(H, 3)` the head's vertical; per
+    joint `group` (NONE, TORSO, HEAD) and its share of the torso's and the head's turn
+    `share_torso`, `share_head` `(H, B)`; `top` and `torso_top` `(H,)` the
+    body index of the top joint of the head group and of the torso (-1: none moves);
+    `head_align`, `torso_align` in [0, 1]; `head_speed`, `eye_speed` (deg/s) and
+    `time_hint` (s) `(H,)` where a parameter gives them, NaN where not.
+    """
+    h, nb = body_dir.shape[:2]
+    rows = np.arange(h)
+    gaze_amp = np.degrees(angle(eye_dir, target_dir))
+    vertical = vertical_share(eye_dir, target_dir, up)
+    # The eyes: a main-sequence saccade, or one at the peak velocity a parameter asks for.
+    ratio = laws.saccade_peak_ratio(gaze_amp)
+    dur = laws.saccade_duration(gaze_amp, vertical)
+    given = np.isfinite(eye_speed)
+    dur = np.where(given, ratio * gaze_amp / np.where(given, eye_speed, 1.0), dur)
+    eye_dur = np.maximum(dur, 1e-3)
+    # The head and torso: each turns its own share of its own angle to the target.
+    head, torso = np.maximum(top, 0), np.maximum(torso_top, 0)
+    head_dir, head_to = body_dir[rows, head], joint_dir[rows, head]
+    torso_dir, torso_to = body_dir[rows, torso], joint_dir[rows, torso]
+    head_amp = np.degrees(angle(head_dir, head_to))
+    torso_amp = np.degrees(angle(torso_dir, torso_to))
+    head_turn = laws.head_amplitude(head_amp, vertical_share(head_dir, head_to, up), head_align)
+    torso_turn = np.minimum(laws.torso_amplitude(torso_amp, torso_align), head_turn)
+    f_head = np.where(top >= 0, head_turn / np.maximum(head_amp, 1e-9), 0.0)
+    f_torso = np.where(torso_top >= 0, torso_turn / np.maximum(torso_amp, 1e-9), 0.0)
+    share = share_torso * f_torso[:, None] + share_head * f_head[:, None]
+    # Timing: the head after its latency over the head main sequence (or the speed or time
+    # hint given), the torso after its own latency over the same span.
+    hint = np.isfinite(time_hint)
+    head_lat = laws.head_latency(gaze_amp)
+    fast = np.isfinite(head_speed)
+    peak = np.where(fast, head_speed, laws.head_peak_velocity(head_turn))
+    head_dur = laws.head_duration(head_turn, peak)
+    head_dur = np.where(hint, np.maximum(np.where(hint, time_hint, 0.0) - head_lat, 0.05), head_dur)
+    torso_lat = np.maximum(laws.torso_latency(gaze_amp), head_lat)
+    torso_lat = np.where(hint, head_lat, torso_lat)
+    lat = np.where(group == TORSO, torso_lat[:, None], head_lat[:, None])
+    lat = np.where(group == NONE, 0.0, lat)
+    span = np.broadcast_to(head_dur[:, None], (h, nb)).copy()
+    return {
+        "eye_start": eye_dir.copy(),
+        "eye_dir": eye_dir.copy(),
+        "eye_t": np.zeros(h),
+        "eye_dur": eye_dur,
+        "eye_peak": laws.saccade_peak_time(gaze_amp),
+        "eye_k": laws.ratio_exponent(ratio),
+        "body_start": body_dir.copy(),
+        "share": np.where(group == NONE, 0.0, share),
+        "lat": lat,
+        "dur": span,
+        "t": np.zeros(h),
+        "plan_dir": target_dir.copy(),
+        "prev_dir": target_dir.copy(),
+        "amplitude": gaze_amp,
+    }
+
+
+def shifted(state: dict[str, np.ndarray], target_dir: np.ndarray, dt: float) -> np.ndarray:
+    """Which of the slots' targets `target_dir` `(H, 3)` jumped this tick, or drifted far from
+    where their finished shift was planned: they begin a new shift `(H,)`."""
+    step = np.degrees(angle(state["prev_dir"], target_dir))
+    jump = step > JUMP_DEG + JUMP_DEG_PER_S * dt
+    done = state["t"] >= np.max(state["lat"] + state["dur"], axis=-1, initial=0.0)
+    drift = np.degrees(angle(state["plan_dir"], target_dir)) > REPLAN_DEG
+    return jump | (drift & done)
+
+
+def eye_directions(state: dict[str, np.ndarray], target_dir: np.ndarray, dt: float) -> np.ndarray:
+    """Where the eyes aim this tick `(H, 3)`: along the saccade, else pursuing the target, with
+    a catch-up saccade when pursuit falls behind. Advances the state by `dt`."""
+    state["eye_t"] = state["eye_t"] + dt
+    tau = state["eye_t"] / state["eye_dur"]
+    moving = tau < 1.0
+    p = laws.profile(tau, state["eye_peak"], state["eye_k"])
+    along = slerp_dir(state["eye_start"], target_dir, p)
+    pursuit = toward(state["eye_dir"], target_dir, np.radians(laws.PURSUIT_DEG_PER_S) * dt)
+    out = np.where(moving[:, None], along, pursuit)
+    behind = ~moving & (np.degrees(angle(out, target_dir)) > laws.CATCH_UP_DEG)
+    if np.any(behind):
+        amp = np.degrees(angle(out[behind], target_dir[behind]))
+        ratio = laws.saccade_peak_ratio(amp)
+        state["eye_start"][behind] = out[behind]
+        state["eye_t"][behind] = 0.0
+        state["eye_dur"][behind] = laws.saccade_duration(amp)
+        state["eye_peak"][behind] = laws.saccade_peak_time(amp)
+        state["eye_k"][behind] = laws.ratio_exponent(ratio)
+    state["eye_dir"] = out
+    return out
+
+
+def body_directions(
+    state: dict[str, np.ndarray], target_dir: np.ndarray, joint_dir: np.ndarray, dt: float
+) -> np.ndarray:
+    """Where each body joint aims this tick `(H, B, 3)`: its share of the way from its start
+    toward the target (`joint_dir` `(H, B, 3)`, from its ray), reached along the head's
+    movement profile. `target_dir` `(H, 3)` (from the eyes) is kept to tell jumps by.
+    Advances the state by `dt`."""
+    state["t"] = state["t"] + dt
+    tau = (state["t"][:, None] - state["lat"]) / state["dur"]
+    p = laws.profile(tau, laws.HEAD_PEAK_TIME, _HEAD_K)
+    state["prev_dir"] = target_dir
+    return slerp_dir(state["body_start"], joint_dir, state["share"] * p)
+
+
+def aim_points(
+    origin: np.ndarray, distance: np.ndarray, direction: np.ndarray, is_dir: np.ndarray, far: float
+) -> np.ndarray:
+    """The points the eyes aim at for `direction` `(H, 3)`: `distance` `(H,)` along it from
+    `origin` `(H, 3)` (so both eyes converge on it), or for direction targets (`is_dir`
+    `(H,)`) the direction itself `far` meters long, as the engine writes them."""
+    point = origin + distance[:, None] * direction
+    return np.where(is_dir[:, None], far * direction, point)
