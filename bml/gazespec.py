@@ -85,6 +85,8 @@ def read_gaze(
         fade_out=fade_out,
         handle=handle or None,
         permanent=permanent,
+        head_align=attrs.number("sbm:head-align", minimum=0.0, maximum=1.0),
+        torso_align=attrs.number("sbm:torso-align", minimum=0.0, maximum=1.0),
     )
 
 

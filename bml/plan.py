@@ -75,6 +75,10 @@ class GazeSpec(_Frozen):
     fade_out: float | None = None
     handle: str | None = None
     permanent: bool = False
+    # The human profile: how much further than its amplitude laws the head and the torso turn
+    # toward the target, 0..1 (sbm:head-align, sbm:torso-align; Andrist et al. 2012).
+    head_align: float | None = None
+    torso_align: float | None = None
 
 
 class HeadSpec(_Frozen):

@@ -172,7 +172,7 @@ class Behaviours:
         # so that it neither jumps nor keeps fading out.
         restart = slot is not None and slot.relaxing and not (spec.fade_in or spec.fade_out)
         try:
-            params = retarget_params(slot.params, spec) if slot else gaze_params(spec)
+            params = retarget_params(slot.params, spec) if slot else gaze_params(spec, char.profile)
             if restart:
                 group.rig.start(row, slot.layer, params, order=slot.order)
             elif slot is not None:

@@ -39,6 +39,7 @@ class Character:
     group: RigGroup
     row: int
     skeleton_name: str
+    profile: str  # gaze.profiles: the motion laws its gazes follow
     slots: dict[int, Slot] = field(default_factory=dict)
     handles: dict[str, Slot] = field(default_factory=dict)
     blocks: list[BlockRun] = field(default_factory=list)  # pending and running, in order

@@ -5,14 +5,16 @@ from __future__ import annotations
 import dataclasses
 
 from bml.plan import GazeSpec
+from gaze import profiles
 from gaze.keys import Key, parse_key
 from gaze.params import Bias, ControllerParams, Limits, Offset
 
 
-def gaze_params(spec: GazeSpec) -> ControllerParams:
-    """The ControllerParams of a gaze spec: joint range, priority, speeds, time hint, per-key
-    smoothing, blend, bias and pitch limits (pitch-min -> pitch_down, pitch-max -> pitch_up),
-    and the polar aversion offset. ValueError (from gaze.params) for values it rejects."""
+def gaze_params(spec: GazeSpec, profile: str = profiles.SMARTBODY_2009) -> ControllerParams:
+    """The ControllerParams of a gaze spec under a motion `profile`: joint range, priority,
+    speeds, time hint, per-key smoothing, blend, bias and pitch limits (pitch-min ->
+    pitch_down, pitch-max -> pitch_up), head and torso alignment, and the polar aversion
+    offset. ValueError (from gaze.params) for values it rejects."""
     keys = {parse_key(name): settings for name, settings in spec.keys.items()}
     bias = {
         key: Bias(s.pitch or 0.0, s.heading or 0.0, s.roll or 0.0)
@@ -36,6 +38,9 @@ def gaze_params(spec: GazeSpec) -> ControllerParams:
         blend={key: s.blend for key, s in keys.items() if s.blend is not None},
         bias=bias,
         offset=offset_of(spec),
+        profile=profile,
+        head_align=spec.head_align,
+        torso_align=spec.torso_align,
     )
 
 
@@ -57,7 +62,7 @@ def retarget_params(current: ControllerParams, spec: GazeSpec) -> ControllerPara
     smoothing and per-key settings change only where the spec gives them; the offset
     stays unless the spec gives one.
     """
-    new = gaze_params(spec)
+    new = gaze_params(spec, current.profile)
     return dataclasses.replace(
         current,
         head_speed=new.head_speed if spec.head_speed is not None else current.head_speed,
@@ -68,6 +73,8 @@ def retarget_params(current: ControllerParams, spec: GazeSpec) -> ControllerPara
         bias={**current.bias, **new.bias},
         limits={**current.limits, **new.limits},
         offset=new.offset if has_offset(spec) else current.offset,
+        head_align=new.head_align if spec.head_align is not None else current.head_align,
+        torso_align=new.torso_align if spec.torso_align is not None else current.torso_align,
     )
 
 

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from bml.nvbg import NVBG, NVBGError
-from gaze import quat
+from gaze import profiles, quat
 from gaze.keys import Key
 from gaze.skeleton import Skeleton, forward_kinematics
 
@@ -82,11 +82,13 @@ def realize(
     settle: float = 1.0,
     seconds: float = 3.0,
     nvbg: NVBG | None = None,
+    profile: str = profiles.DEFAULT_PROFILE,
 ) -> list[Shot]:
     """Realize each style as a shift from ``start`` to ``target`` (or ``targets[i]``), meters
-    relative to the character's root; all in one World. NVBGError / WorldError on bad input."""
+    relative to the character's root; all in one World, in motion `profile`. NVBGError /
+    WorldError on bad input."""
     rules = nvbg or NVBG()
-    world = World(rate=rate, max_characters=max(1, len(styles)))
+    world = World(rate=rate, max_characters=max(1, len(styles)), profile=profile)
     aims = [np.asarray(t, dtype=float) for t in (targets or [target] * len(styles))]
     if len(aims) != len(styles):
         raise ValueError(f"targets must give one target per style ({len(styles)}), got {len(aims)}")

@@ -27,6 +27,8 @@ import sys
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
+from gaze import profiles
+
 from .errors import WorldError
 from .feedback import Feedback
 from .frames import frame_dict
@@ -43,13 +45,14 @@ def render(
     seconds: float,
     rate: float | None = None,
     feedback: list[Feedback] | None = None,
+    profile: str = profiles.DEFAULT_PROFILE,
 ) -> list[dict]:
     """Frames of `seconds` s of simulation at `rate` Hz (None: the scene's rate, else 60):
     scene (scene.json object), bml (character or None, BML text) pairs submitted before the
     first tick, each to its character, else its characterId, else the scene's only character.
-    Feedback is appended to `feedback` when given. WorldError for a bad scene, character or
-    duration."""
-    return list(frames(scene, bml, seconds, rate, feedback))
+    Feedback is appended to `feedback` when given. Characters the scene gives no profile move
+    by `profile`. WorldError for a bad scene, character or duration."""
+    return list(frames(scene, bml, seconds, rate, feedback, profile))
 
 
 def frames(
@@ -58,6 +61,7 @@ def frames(
     seconds: float,
     rate: float | None = None,
     feedback: list[Feedback] | None = None,
+    profile: str = profiles.DEFAULT_PROFILE,
 ) -> Iterator[dict]:
     """`render`, one frame at a time. The scene is built and the BML submitted at the call, so
     bad input raises WorldError before the first frame."""
@@ -67,7 +71,7 @@ def frames(
         raise WorldError(
             "bad_value", f"seconds must be a duration in [0, {MAX_SECONDS:g}], got {seconds!r}"
         )
-    world = World(rate=_scene_rate(scene) if rate is None else rate)
+    world = World(rate=_scene_rate(scene) if rate is None else rate, profile=profile)
     populate(world, scene)
     sink: list[Feedback] = feedback if feedback is not None else []
     only = _only_character(scene)
@@ -108,6 +112,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--character", default=None, help="character of every block (default: its characterId)"
     )
+    parser.add_argument(
+        "--profile",
+        choices=tuple(profiles.PROFILES),
+        default=profiles.DEFAULT_PROFILE,
+        help=f"motion profile of characters the scene names none for ({profiles.DEFAULT_PROFILE})",
+    )
     parser.add_argument("--out", type=Path, required=True, help="output JSON lines file")
     parser.add_argument("--feedback", type=Path, default=None, help="also write feedback XML lines")
 
@@ -118,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
         scene = json.loads(args.scene.read_text(encoding="utf-8"))
         texts = [(args.character, path.read_text(encoding="utf-8")) for path in args.bml]
         feedback: list[Feedback] = []
-        stream = frames(scene, texts, args.seconds, args.rate, feedback)
+        stream = frames(scene, texts, args.seconds, args.rate, feedback, args.profile)
         count = 0
         with args.out.open("w", encoding="utf-8") as out:
             for frame in stream:

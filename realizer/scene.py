@@ -14,7 +14,9 @@
 
 `skeleton` is a preset name ("smartbody", "humanoid") or skeleton JSON (gaze.skeleton's
 format); it defaults to "smartbody". Positions are meters, rotations quaternions [x, y, z, w],
-both optional (origin, identity). `rate` is optional (the render command's --rate wins).
+both optional (origin, identity). `profile` (optional) names the motion profile, "human" or
+"smartbody-2009" (gaze.profiles; the world's default otherwise). `rate` is optional (the
+render command's --rate wins).
 """
 
 from __future__ import annotations
@@ -48,12 +50,13 @@ def populate(world: World, scene: dict) -> None:
             "bad_value", f"unknown scene fields {sorted(unknown)}; expected rate, characters, pawns"
         )
     for i, entry in enumerate(_entries(scene, "characters")):
-        _fields(entry, f"characters[{i}]", {"name", "skeleton", "position", "rotation"})
+        _fields(entry, f"characters[{i}]", {"name", "skeleton", "position", "rotation", "profile"})
         world.add_character(
             entry["name"],
             entry.get("skeleton", "smartbody"),
             entry.get("position", (0.0, 0.0, 0.0)),
             entry.get("rotation", (0.0, 0.0, 0.0, 1.0)),
+            entry.get("profile"),
         )
     for i, entry in enumerate(_entries(scene, "pawns")):
         _fields(entry, f"pawns[{i}]", {"name", "position", "rotation"})

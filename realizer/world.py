@@ -20,7 +20,7 @@ from bml.errors import BMLError
 from bml.parser import MAX_BML_BYTES, parse_block
 from bml.plan import Block, TargetSpec
 from bml.timing import SPEECH_RATE_WPM
-from gaze import quat
+from gaze import profiles, quat
 from gaze.skeleton import Skeleton, SkeletonError, preset
 
 from . import feedback as fb
@@ -55,6 +55,7 @@ class World:
         max_characters: int = 1000,
         max_controllers: int = 8,
         speech_rate_wpm: float = SPEECH_RATE_WPM,
+        profile: str = profiles.DEFAULT_PROFILE,
     ) -> None:
         if not (is_finite_number(rate) and rate > 0):
             raise WorldError("bad_value", f"rate must be a finite tick rate > 0 Hz, got {rate!r}")
@@ -66,6 +67,7 @@ class World:
             raise WorldError(
                 "bad_value", f"speech_rate_wpm must be > 0 words/minute, got {speech_rate_wpm!r}"
             )
+        self.profile = _profile(profile)
         self.rate = float(rate)
         self.max_characters = max_characters
         self.max_controllers = max_controllers
@@ -107,10 +109,12 @@ class World:
         skeleton: str | dict | Skeleton = "smartbody",
         position: Sequence[float] = (0.0, 0.0, 0.0),
         rotation: Sequence[float] = (0.0, 0.0, 0.0, 1.0),
+        profile: str | None = None,
     ) -> None:
         """Create character `name` with a skeleton (preset name, skeleton JSON or Skeleton) at a
-        root position (meters) and rotation [x, y, z, w]. WorldError: duplicate_character,
-        bad_skeleton, bad_value, limit."""
+        root position (meters) and rotation [x, y, z, w], moving by the motion `profile`
+        (gaze.profiles; None: the world's). WorldError: duplicate_character, bad_skeleton,
+        bad_value, limit."""
         _check_name(name, "character")
         if name in self._chars:
             raise WorldError("duplicate_character", f"a character named {name!r} already exists")
@@ -124,10 +128,11 @@ class World:
             )
         pos = _position(position, f"position of {name}")
         rot = _rotation(rotation, f"rotation of {name}")
+        motion = self.profile if profile is None else _profile(profile)
         skel, label = self._skeleton_of(skeleton)
         group = self._group_for(skel)
         row = group.add(pos, rot)
-        char = Character(name, group, row, label)
+        char = Character(name, group, row, label, motion)
         self._chars[name] = char
         self._by_row[(group.source, row)] = char
         self._order_cache = None
@@ -209,12 +214,18 @@ class World:
         """The skeleton of a character."""
         return self._character(name).group.skeleton
 
+    def profile_of(self, name: str) -> str:
+        """The motion profile of a character (gaze.profiles)."""
+        return self._character(name).profile
+
     def scene(self) -> dict:
-        """Characters (name, skeleton, position, rotation) and pawns (name, position, rotation)."""
+        """Characters (name, skeleton, profile, position, rotation) and pawns (name, position,
+        rotation)."""
         chars = [
             {
                 "name": c.name,
                 "skeleton": c.skeleton_name,
+                "profile": c.profile,
                 "position": c.group.root_pos[c.row].tolist(),
                 "rotation": c.group.root_rot[c.row].tolist(),
             }
@@ -628,3 +639,11 @@ def _rotation(value: object, what: str) -> np.ndarray:
     if norm < 1e-6:
         raise WorldError("bad_value", f"{what} must be a unit quaternion [x,y,z,w], got {value!r}")
     return q / norm
+
+
+def _profile(name: object) -> str:
+    """A profile name checked against gaze.profiles; WorldError bad_value naming them."""
+    try:
+        return profiles.profile(name).name
+    except ValueError as exc:
+        raise WorldError("bad_value", str(exc)) from None

@@ -93,6 +93,7 @@ class RealizerServer:
             max_characters=config.max_characters,
             max_controllers=config.max_controllers,
             speech_rate_wpm=config.speech_rate_wpm,
+            profile=config.profile,
         )
         self.clients: dict[int, Client] = {}
         # Feedback subscribers by followed character ("*" ones apart), kept in step with each
@@ -542,6 +543,7 @@ class RealizerServer:
                     _skeleton_in(msg.coords, msg.skeleton),
                     _position_in(msg.coords, msg.position),
                     _quat_in(msg.coords, msg.rotation),
+                    msg.profile,
                 )
                 self._tell_named(msg.name, protocol.character_created(msg.name, self._time()))
                 return {"character": msg.name}
@@ -631,7 +633,8 @@ class RealizerServer:
         for joint in data["joints"]:
             joint["offset"] = np.round(coords.position_to(coords_name, joint["offset"]), 7).tolist()
             joint["rotation"] = np.round(coords.quat_to(coords_name, joint["rotation"]), 7).tolist()
-        return {"character": character, "coords": coords_name, **data}
+        profile = self.world.profile_of(character)
+        return {"character": character, "coords": coords_name, "profile": profile, **data}
 
     def _scene(self, coords_name: str) -> dict[str, Any]:
         # In the client's coords, as it gave them in character.create, move and pawn.set.

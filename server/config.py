@@ -9,6 +9,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from bml.timing import SPEECH_RATE_WPM
+from gaze import profiles
 
 
 @dataclass
@@ -33,6 +34,7 @@ class ServerConfig:
     nvbg_rules: str | None = None  # a directory of extra NVBG rule stylesheets
     latency_stats: bool = False  # stamp BML arrival and frame sends for GET /healthz
     idle_gc: bool = True  # collect garbage between ticks, not inside them (server.collector)
+    profile: str = profiles.DEFAULT_PROFILE  # characters' motion profile unless they name one
 
 
 # (option, lowest, highest, why the bound): checked before the server starts.
@@ -68,6 +70,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         dest="origins",
         metavar="ORIGIN",
         help="allow browsers from this Origin (repeatable); default: any origin",
+    )
+    parser.add_argument(
+        "--profile",
+        choices=tuple(profiles.PROFILES),
+        default=d.profile,
+        help=f"motion profile of characters that name none (default {d.profile}; docs/gaze.md)",
     )
     parser.add_argument("--no-demo", action="store_true", help="start with an empty scene")
     parser.add_argument("--max-characters", type=int, default=d.max_characters)
@@ -148,4 +156,5 @@ def config_from_args(args: argparse.Namespace) -> ServerConfig:
         nvbg_rules=args.nvbg_rules,
         latency_stats=args.latency_stats,
         idle_gc=not args.no_idle_gc,
+        profile=args.profile,
     )

@@ -63,6 +63,9 @@ class CharacterCreate(_Message):
     type: Literal["character.create"]
     name: Name
     skeleton: Literal["smartbody", "humanoid"] | dict[str, Any] = "smartbody"
+    profile: Literal["human", "smartbody-2009"] | None = Field(
+        None, description="motion profile (docs/gaze.md); default: the server's --profile"
+    )
     position: Vec3 = (0.0, 0.0, 0.0)
     rotation: Quat = (0.0, 0.0, 0.0, 1.0)
     coords: Coords = Field(
