@@ -931,8 +931,11 @@ class GazeRig:
         local_t = quat.rotate_inv(parent_rot, rel)
         # The eyes' rays start at their centres (their origin offset is always zero).
         ray = aim(local_t, b.origin[:, g]) if g.start == 0 else aim_from_centre(local_t)
-        off = b.off[:, g] if b.has_off else None
-        bias = b.bias[:, g] if b.has_bias else None
+        if b.bias_tick is None:
+            off = b.off[:, g] if b.has_off else None
+            bias = b.bias[:, g] if b.has_bias else None
+        else:  # human slots easing a bias or an offset in or out
+            off, bias = b.off_tick[:, g], b.bias_tick[:, g]
         k = g.start
         goal = weighted_goal(
             ray,
@@ -954,38 +957,76 @@ class GazeRig:
 
     def _human_targets(
         self, b: _Batch, world_t: np.ndarray, world_pos: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The human slots' mid-eye points `(H, 3)`, unit directions to their targets from
-        there `(H, 3)` and distances `(H,)`, from the pose `world_pos`."""
+        there in the characters' root frames `(H, 3)`, distances `(H,)`, from the pose
+        `world_pos`, and the root rotations `(H, 4)`. The shifts are kept in the root frame,
+        so that a character turned (move_character) carries its shift along."""
         rows = b.sc[b.hsel]
         mid = world_pos[rows][:, self._eyes].mean(axis=1, dtype=np.float64)
         target = world_t[b.hsel].astype(np.float64)
         rel = np.where(b.tdir[b.hsel][:, None], target, target - mid)
         dist = np.sqrt(np.einsum("...i,...i->...", rel, rel))
-        return mid, human.unit(rel), dist
+        root = self._root_rot[rows].astype(np.float64)
+        return mid, quat.rotate_inv(root, human.unit(rel)), dist, root
 
     def _human_body(self, b: _Batch, world_t: np.ndarray, dt: float) -> np.ndarray:
         """Per-joint targets `(M, B, 3)` for the body: the human slots' from their shifts
         (planned first where one begins), the others' the slots' own targets."""
         hs, nb = b.hsel, self._nb
         rows = b.sc[hs]
-        _, to_target, _ = self._human_targets(b, world_t, self.world_pos)
+        _, to_target, _, root = self._human_targets(b, world_t, self.world_pos)
         # Each joint aims its ray along a direction (a point FAR away), from where the ray
         # starts now toward the target: a share of a shift turns the ray by that share of
         # the angle, and the whole of it meets the target.
         rot = self.world_rot[rows][:, self._body]
         if not self._aligned_rest:
             rot = quat.mul(rot, quat.conj(self._zj[:nb]))
-        start = self.world_pos[rows][:, self._body] + quat.rotate(rot, b.origin[hs][:, :nb])
+        start = self.world_pos[rows][:, self._body] + quat.rotate(rot, self._fo[:nb])
         target = world_t[hs].astype(np.float64)[:, None, :]
         is_dir = b.tdir[hs][:, None, None]
         to_joint = human.unit(np.where(is_dir, target, target - start))
+        root_j = root[:, None, :]
+        to_joint = quat.rotate_inv(root_j, to_joint)
+        rot = quat.mul(quat.conj(root_j), rot.astype(np.float64))
         need = b.hneed | human.shifted(b.hstate, to_target, dt)
         if quat.some(need):
-            self._human_plan(b, np.flatnonzero(need), to_target, to_joint)
+            self._human_plan(b, np.flatnonzero(need), to_target, to_joint, root)
             b.hneed = np.zeros_like(need)
         out = np.repeat(world_t[:, None, :], nb, axis=1)
-        out[hs] = FAR * human.body_directions(b.hstate, to_target, to_joint, dt)
+        dirs, progress = human.body_directions(b.hstate, to_target, to_joint, dt)
+        self._human_ease(b, slice(0, nb), progress)
+        if b.bias_tick is not None or b.has_bias or b.has_off:
+            dirs = self._human_posture(b, rot, dirs)
+        out[hs] = FAR * quat.rotate(root_j, dirs)
+        return out
+
+    def _human_posture(self, b: _Batch, rot: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        """Body aims `dirs` `(H, B, 3)` carried by the biases and offsets of the joints below
+        each in the slot's range, so that postures add up along the chain (each joint aims
+        along a world direction, which would otherwise undo its parents' bias) as far as the
+        joint is not to reach the target itself: a joint taking the whole shift (its share
+        1, as a priority key's) aims at the target whatever its parents' posture, as the
+        paper's priority joint does; `rot` the body joints' aligned rotations `(H, B, 4)` in
+        the frame of `dirs` (the root's)."""
+        hs = b.hsel
+        off = b.off if b.off_tick is None else b.off_tick
+        bias = b.bias if b.bias_tick is None else b.bias_tick
+        post = quat.mul(off[hs, : self._nb], bias[hs, : self._nb]).astype(np.float64)
+        moving = (b.hparams["group"] != human.NONE)[..., None]
+        post = np.where(moving, post, quat.identity())
+        # Each joint's posture as a rotation of the root frame: W P W^-1.
+        world = quat.mul(quat.mul(rot, post), quat.conj(rot))
+        group = b.hparams["group"]
+        carried = quat.identity(len(hs))
+        keep = 1.0 - b.hstate["share"]
+        out = np.array(dirs)
+        for j in range(1, self._nb):
+            # The head keeps its bearing as the torso bows (it is carried by the postures of
+            # the neck and head alone), as the paper's head does.
+            same = (group[:, j] == group[:, j - 1])[:, None]
+            carried = np.where(same, quat.mul(world[:, j - 1], carried), quat.identity())
+            out[:, j] = quat.rotate(quat.power(carried, keep[:, j]), dirs[:, j])
         return out
 
     def _human_eyes(
@@ -993,31 +1034,101 @@ class GazeRig:
     ) -> np.ndarray:
         """Targets `(M, 3)` for the eyes: the human slots' along their saccades or pursuit,
         from this tick's head (`world_pos`), the others' the slots' own."""
-        mid, to_target, dist = self._human_targets(b, world_t, world_pos)
-        dirs = human.eye_directions(b.hstate, to_target, dt)
+        mid, to_target, dist, root = self._human_targets(b, world_t, world_pos)
+        dirs, progress = human.eye_directions(b.hstate, to_target, dt)
+        dirs = quat.rotate(root, dirs)
         out = np.array(world_t)
         out[b.hsel] = human.aim_points(mid, dist, dirs, b.tdir[b.hsel], FAR)
+        nb = self._nb
+        self._human_ease(b, slice(nb, nb + 2), np.repeat(progress[:, None], 2, axis=1))
         return out
 
+    def _head_posture(
+        self, rot: np.ndarray, post: np.ndarray, group: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The world rotations `(H, 4)` by which the postures `post` `(H, B, 4)` (offset then
+        bias, in each joint's frame) of the head group's joints below its top, and of its top,
+        turn the head's forward; `rot` the body joints' aligned world rotations `(H, B, 4)`."""
+        world = quat.mul(quat.mul(rot, post), quat.conj(rot))
+        head = group == human.HEAD
+        top = np.where(head, np.arange(self._nb), -1).max(axis=1)
+        rows = np.arange(len(rot))
+        carried = quat.identity(len(rot))
+        for j in range(self._nb):
+            below = (head[:, j] & (j < top))[:, None]
+            carried = np.where(below, quat.mul(world[:, j], carried), carried)
+        own = np.where((top >= 0)[:, None], world[rows, np.maximum(top, 0)], quat.identity())
+        return carried, own
+
+    def _human_ease(self, b: _Batch, g: slice, progress: np.ndarray) -> None:
+        """The bias and offset of the gaze joints `g` of the human slots that change them,
+        eased from where they were to the slots' own along each joint's `progress` `(H, G_g)`
+        through its shift; into `b.bias_tick` and `b.off_tick`, which `_solve` uses."""
+        st = b.hstate
+        if g.start == 0:
+            b.bias_tick = b.off_tick = None
+        eases = st["eases"] > 0.0
+        if not quat.some(eases):
+            return
+        if b.bias_tick is None:
+            b.bias_tick, b.off_tick = np.array(b.bias), np.array(b.off)
+        at = b.hsel[eases]
+        t = progress[eases]
+        bias = quat.slerp(st["bias_start"][eases, g], b.bias[at, g], t)
+        off = quat.slerp(st["off_start"][eases, g], b.off[at, g], t)
+        st["bias_now"][eases, g] = bias
+        st["off_now"][eases, g] = off
+        b.bias_tick[at, g] = bias
+        b.off_tick[at, g] = off
+
     def _human_plan(
-        self, b: _Batch, k: np.ndarray, to_target: np.ndarray, to_joint: np.ndarray
+        self,
+        b: _Batch,
+        k: np.ndarray,
+        to_target: np.ndarray,
+        to_joint: np.ndarray,
+        root: np.ndarray,
     ) -> None:
         """Begin a shift for the human slots `k` (positions in `b.hsel`) from last tick's
         pose: where each joint points now, its aim with offset and bias taken off; the
         directions to the target from the mid-eye point `to_target` `(H, 3)` and from each
-        body joint's ray `to_joint` `(H, B, 3)`."""
+        body joint's ray `to_joint` `(H, B, 3)`, in the root frames whose rotations `root`
+        `(H, 4)` are."""
         at = b.hsel[k]
         rows, nb = b.sc[at], self._nb
         rot = self.world_rot[rows][:, self._gj]
         if not self._aligned_rest:
             rot = quat.mul(rot, quat.conj(self._zj))
-        ahead = quat.forward(quat.mul(rot, quat.conj(quat.mul(b.off[at], b.bias[at]))))
-        ahead = ahead.astype(np.float64)
-        up = quat.rotate(rot[:, nb - 1], np.array([0.0, 1.0, 0.0])).astype(np.float64)
+        rot = quat.mul(quat.conj(root[k][:, None, :]), rot.astype(np.float64))
+        st = b.hstate
+        # A slot that shifts again goes on from where it aimed and the bias and offset it had
+        # reached; a new one from the pose as it is, easing its bias and offset in.
+        again = st["planned"][k] > 0.0
+        ahead = quat.forward(rot)
+        body_start = np.where(again[:, None, None], st["aim"][k], ahead[:, :nb])
+        eyes = human.unit(ahead[:, nb] + ahead[:, nb + 1])
+        eye_start = np.where(again[:, None], st["eye_dir"][k], eyes)
+        ident = quat.identity()
+        bias_from = np.where(again[:, None, None], st["bias_now"][k], ident)
+        off_from = np.where(again[:, None, None], st["off_now"][k], ident)
+        bias_to, off_to = b.bias[at].astype(np.float64), b.off[at].astype(np.float64)
+        turn = np.degrees(
+            quat.angle_between(bias_from, bias_to) + quat.angle_between(off_from, off_to)
+        )
+        group = b.hparams["group"][k]
+        extra = (
+            np.max(turn[:, nb:], axis=1),
+            np.sum(np.where(group == human.HEAD, turn[:, :nb], 0.0), axis=1),
+            np.sum(np.where(group == human.TORSO, turn[:, :nb], 0.0), axis=1),
+        )
+        up = quat.rotate(rot[:, nb - 1], np.array([0.0, 1.0, 0.0]))
         p = {name: values[k] for name, values in b.hparams.items()}
+        posture = None
+        if quat.some(turn[:, :nb] > 0.0) or not quat.every(bias_to == ident):
+            posture = self._head_posture(rot[:, :nb], quat.mul(off_to, bias_to)[:, :nb], group)
         new = human.plan(
-            human.unit(ahead[:, nb] + ahead[:, nb + 1]),
-            ahead[:, :nb],
+            eye_start,
+            body_start,
             to_target[k],
             to_joint[k],
             up,
@@ -1031,9 +1142,16 @@ class GazeRig:
             p["head_speed"],
             p["eye_speed"],
             p["time_hint"],
+            extra,
+            posture,
         )
+        new["planned"] = np.ones(len(k))
+        new["bias_start"], new["off_start"] = bias_from, off_from
+        new["bias_now"], new["off_now"] = bias_from, off_from
+        still = [np.all(q == ident, axis=(1, 2)) for q in (bias_from, bias_to, off_from, off_to)]
+        new["eases"] = (~(still[0] & still[1] & still[2] & still[3])).astype(np.float64)
         for name, values in new.items():
-            b.hstate[name][k] = values
+            st[name][k] = values
         slots = (rows, b.sl[at])
         self.shift_onset[slots] = True
         self.shift_amplitude[slots] = new["amplitude"]
@@ -1201,8 +1319,9 @@ class _Batch:
     hparams: dict[str, np.ndarray] = field(default_factory=dict)
     hstate: dict[str, np.ndarray] = field(default_factory=dict)
     hneed: np.ndarray | None = None
-    # This tick's directions to the targets from the mid-eye point, and their distances.
-    htarget: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    # This tick's biases and offsets where human slots ease them (else None: `bias`, `off`).
+    bias_tick: np.ndarray | None = None
+    off_tick: np.ndarray | None = None
 
 
 # gaze.human.plan's parameters as the rig stores them (`_h_<name>`, per slot) ...
@@ -1227,6 +1346,8 @@ _HUMAN_STATE = (
     "eye_peak",
     "eye_k",
     "body_start",
+    "body_side",
+    "eye_side",
     "share",
     "lat",
     "dur",
@@ -1234,13 +1355,24 @@ _HUMAN_STATE = (
     "plan_dir",
     "prev_dir",
     "amplitude",
+    # where each body joint aimed last (bias and offset apart), and whether that is known
+    "aim",
+    "planned",
+    # the bias and offset each gaze joint eases from over the shift, and where they are now
+    "bias_start",
+    "off_start",
+    "bias_now",
+    "off_now",
+    "eases",
 )
 
 
 def _human_state_shapes(nb: int) -> list[tuple[str, tuple[int, ...]]]:
     """The shapes after (C, L) of the human shift state, for `nb` body joints."""
     shapes = {"eye_start": (3,), "eye_dir": (3,), "plan_dir": (3,), "prev_dir": (3,)}
-    shapes |= {"body_start": (nb, 3), "share": (nb,), "lat": (nb,), "dur": (nb,)}
+    shapes |= {"eye_side": (3,), "body_side": (nb, 3)}
+    shapes |= {"body_start": (nb, 3), "share": (nb,), "lat": (nb,), "dur": (nb,), "aim": (nb, 3)}
+    shapes |= {name: (nb + 2, 4) for name in ("bias_start", "off_start", "bias_now", "off_now")}
     return [(name, shapes.get(name, ())) for name in _HUMAN_STATE]
 
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gaze import laws
+from gaze import laws, quat
 
 # A target that turns faster than this (deg/s), or by more than JUMP_DEG in a tick, has
 # jumped: a new shift begins (a design choice: far above the pursuit speed, below a saccade's).
@@ -34,6 +34,12 @@ REPLAN_DEG = 30.0
 NONE, TORSO, HEAD = 0, 1, 2
 
 _HEAD_K = float(laws.ratio_exponent(laws.HEAD_PEAK_RATIO))
+
+# A speed a parameter gives (sbm:joint-speed) scales the laws' velocities, and the head's and
+# torso's latencies, by its ratio to SmartBody's October 2008 defaults (gaze.defaults), so BML
+# written for the paper's controller asks for the same "faster" or "slower" here.
+REFERENCE_HEAD_SPEED = 180.0
+REFERENCE_EYE_SPEED = 1000.0
 
 
 def _norm(v: np.ndarray) -> np.ndarray:
@@ -51,20 +57,40 @@ def angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.arctan2(_norm(np.cross(a, b)), np.einsum("...i,...i->...", a, b))
 
 
-def slerp_dir(a: np.ndarray, b: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """Unit vectors the fraction `f` `(...)` of the way from `a` to `b` `(..., 3)` along the
-    great circle (a half turn goes round by any perpendicular, the same every time)."""
+def side_of(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The unit vector `(..., 3)` perpendicular to `a` toward which the great circle from `a`
+    to `b` leaves: for opposite directions, which have no great circle of their own, the way
+    round the vertical (about +X for a vertical `a`), as the engine turns exactly-behind
+    targets."""
     cos = np.einsum("...i,...i->...", a, b)
     perp = b - cos[..., None] * a
-    sin = _norm(perp)
-    # Opposite directions have no great circle of their own: turn about the vertical, or
-    # about +X for a vertical `a` (as the engine turns exactly-behind targets)
     spare = np.cross(np.array([0.0, 1.0, 0.0]), a)
     level = (_norm(spare) > 1e-6)[..., None]
     spare = np.where(level, spare, np.cross(np.array([1.0, 0.0, 0.0]), a))
-    n = np.where((sin > 1e-9)[..., None], perp, unit(spare))
-    n = unit(n)
-    theta = np.arctan2(sin, cos) * f
+    return unit(np.where((_norm(perp) > 1e-9)[..., None], perp, unit(spare)))
+
+
+# A shift toward a target behind keeps the way round it set out on until the target is this
+# far (deg) past straight behind on the other side: without it a body turning toward a
+# target straight behind would swing back and forth as its own turn moves the target across.
+BEHIND_HYSTERESIS_DEG = 60.0
+_BEHIND_COS = float(np.cos(np.radians(180.0 - BEHIND_HYSTERESIS_DEG)))
+
+
+def slerp_dir(
+    a: np.ndarray, b: np.ndarray, f: np.ndarray, side: np.ndarray | None = None
+) -> np.ndarray:
+    """Unit vectors the fraction `f` `(...)` of the way from `a` to `b` `(..., 3)` along the
+    great circle; with `side` (`side_of` when the way was set out on), a target behind `a`
+    that has crossed to the other side is still gone round the way set out on."""
+    cos = np.einsum("...i,...i->...", a, b)
+    n = side_of(a, b)
+    theta = np.arctan2(_norm(np.cross(a, b)), cos)
+    if side is not None:
+        back = (np.einsum("...i,...i->...", n, side) < 0.0) & (cos < _BEHIND_COS)
+        theta = np.where(back, 2.0 * np.pi - theta, theta)
+        n = np.where(back[..., None], side, n)
+    theta = theta * f
     return unit(a * np.cos(theta)[..., None] + n * np.sin(theta)[..., None])
 
 
@@ -100,6 +126,8 @@ def plan(
     head_speed: np.ndarray,
     eye_speed: np.ndarray,
     time_hint: np.ndarray,
+    extra: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    posture: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> dict[str, np.ndarray]:
     """A new shift for H slots: the state `eye_directions` and `body_directions` carry on.
 
@@ -110,18 +138,23 @@ def plan(
     `share_torso`, `share_head` `(H, B)`; `top` and `torso_top` `(H,)` the
     body index of the top joint of the head group and of the torso (-1: none moves);
     `head_align`, `torso_align` in [0, 1]; `head_speed`, `eye_speed` (deg/s) and
-    `time_hint` (s) `(H,)` where a parameter gives them, NaN where not.
+    `time_hint` (s) `(H,)` where a parameter gives them, NaN where not; `extra` the degrees
+    `(H,)` the eyes, head and torso turn besides (a posture or an aversion that changes with
+    the shift), which lengthen their movements; `posture` the world rotations `(H, 4)` by
+    which the postures (bias, offset) of the head group's joints below its top, and the top's
+    own, turn the head's forward: the head turns at least far enough to keep the eyes within
+    their saturation of the target despite them (`head_share`).
     """
     h, nb = body_dir.shape[:2]
     rows = np.arange(h)
+    eye_extra, head_extra, torso_extra = (np.zeros(h),) * 3 if extra is None else extra
     gaze_amp = np.degrees(angle(eye_dir, target_dir))
     vertical = vertical_share(eye_dir, target_dir, up)
     # The eyes: a main-sequence saccade, or one at the peak velocity a parameter asks for.
-    ratio = laws.saccade_peak_ratio(gaze_amp)
-    dur = laws.saccade_duration(gaze_amp, vertical)
-    given = np.isfinite(eye_speed)
-    dur = np.where(given, ratio * gaze_amp / np.where(given, eye_speed, 1.0), dur)
-    eye_dur = np.maximum(dur, 1e-3)
+    eye_move = gaze_amp + eye_extra
+    ratio = laws.saccade_peak_ratio(eye_move)
+    eye_factor = np.where(np.isfinite(eye_speed), eye_speed / REFERENCE_EYE_SPEED, 1.0)
+    eye_dur = np.maximum(laws.saccade_duration(eye_move, vertical) / eye_factor, 1e-3)
     # The head and torso: each turns its own share of its own angle to the target.
     head, torso = np.maximum(top, 0), np.maximum(torso_top, 0)
     head_dir, head_to = body_dir[rows, head], joint_dir[rows, head]
@@ -131,17 +164,19 @@ def plan(
     head_turn = laws.head_amplitude(head_amp, vertical_share(head_dir, head_to, up), head_align)
     torso_turn = np.minimum(laws.torso_amplitude(torso_amp, torso_align), head_turn)
     f_head = np.where(top >= 0, head_turn / np.maximum(head_amp, 1e-9), 0.0)
+    if posture is not None:
+        f_head = np.where(top >= 0, head_share(f_head, head_dir, head_to, *posture), f_head)
     f_torso = np.where(torso_top >= 0, torso_turn / np.maximum(torso_amp, 1e-9), 0.0)
     share = share_torso * f_torso[:, None] + share_head * f_head[:, None]
     # Timing: the head after its latency over the head main sequence (or the speed or time
     # hint given), the torso after its own latency over the same span.
     hint = np.isfinite(time_hint)
-    head_lat = laws.head_latency(gaze_amp)
-    fast = np.isfinite(head_speed)
-    peak = np.where(fast, head_speed, laws.head_peak_velocity(head_turn))
-    head_dur = laws.head_duration(head_turn, peak)
+    factor = np.where(np.isfinite(head_speed), head_speed / REFERENCE_HEAD_SPEED, 1.0)
+    head_lat = laws.head_latency(gaze_amp) / factor
+    head_move = np.maximum(head_turn + head_extra, torso_turn + torso_extra)
+    head_dur = laws.head_duration(head_move) / factor
     head_dur = np.where(hint, np.maximum(np.where(hint, time_hint, 0.0) - head_lat, 0.05), head_dur)
-    torso_lat = np.maximum(laws.torso_latency(gaze_amp), head_lat)
+    torso_lat = np.maximum(laws.torso_latency(gaze_amp) / factor, head_lat)
     torso_lat = np.where(hint, head_lat, torso_lat)
     lat = np.where(group == TORSO, torso_lat[:, None], head_lat[:, None])
     lat = np.where(group == NONE, 0.0, lat)
@@ -151,9 +186,11 @@ def plan(
         "eye_dir": eye_dir.copy(),
         "eye_t": np.zeros(h),
         "eye_dur": eye_dur,
-        "eye_peak": laws.saccade_peak_time(gaze_amp),
+        "eye_peak": laws.saccade_peak_time(eye_move),
         "eye_k": laws.ratio_exponent(ratio),
         "body_start": body_dir.copy(),
+        "body_side": side_of(body_dir, joint_dir),
+        "eye_side": side_of(eye_dir, target_dir),
         "share": np.where(group == NONE, 0.0, share),
         "lat": lat,
         "dur": span,
@@ -162,6 +199,37 @@ def plan(
         "prev_dir": target_dir.copy(),
         "amplitude": gaze_amp,
     }
+
+
+# The head turns at least so far that the eyes end within this much more than the least a
+# posture leaves them (deg) when the posture keeps them beyond their saturation anyway.
+POSTURE_MARGIN_DEG = 5.0
+
+
+def head_share(
+    share: np.ndarray, start: np.ndarray, to: np.ndarray, carried: np.ndarray, own: np.ndarray
+) -> np.ndarray:
+    """The head's share of its angle to the target `(H,)`: `share` or more, the least that
+    leaves the eyes within laws.EYE_SATURATION_DEG of the target `to` `(H, 3)` (or within
+    POSTURE_MARGIN_DEG of the least possible) when the head turns that share from `start`
+    `(H, 3)` and the postures `carried` (below the head's top, carried as far as the share
+    leaves it) and `own` (the top's) `(H, 4)` turn it further."""
+
+    def eccentricity(f: np.ndarray) -> np.ndarray:
+        aim = slerp_dir(start, to, f)
+        forward = quat.rotate(own, quat.rotate(quat.power(carried, 1.0 - f), aim))
+        return np.degrees(angle(forward, to))
+
+    bound = np.maximum(
+        laws.EYE_SATURATION_DEG, eccentricity(np.ones_like(share)) + POSTURE_MARGIN_DEG
+    )
+    low, high = np.array(share, dtype=float), np.ones_like(share, dtype=float)
+    short = eccentricity(low) > bound
+    for _ in range(12):  # bisection to 1/4096 of the way
+        mid = 0.5 * (low + high)
+        over = eccentricity(mid) > bound
+        low, high = np.where(over, mid, low), np.where(over, high, mid)
+    return np.where(short, high, share)
 
 
 def shifted(state: dict[str, np.ndarray], target_dir: np.ndarray, dt: float) -> np.ndarray:
@@ -174,14 +242,17 @@ def shifted(state: dict[str, np.ndarray], target_dir: np.ndarray, dt: float) -> 
     return jump | (drift & done)
 
 
-def eye_directions(state: dict[str, np.ndarray], target_dir: np.ndarray, dt: float) -> np.ndarray:
+def eye_directions(
+    state: dict[str, np.ndarray], target_dir: np.ndarray, dt: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Where the eyes aim this tick `(H, 3)`: along the saccade, else pursuing the target, with
-    a catch-up saccade when pursuit falls behind. Advances the state by `dt`."""
+    a catch-up saccade when pursuit falls behind; and how far through its saccade of the
+    shift each is `(H,)` (1 once landed). Advances the state by `dt`."""
     state["eye_t"] = state["eye_t"] + dt
     tau = state["eye_t"] / state["eye_dur"]
     moving = tau < 1.0
     p = laws.profile(tau, state["eye_peak"], state["eye_k"])
-    along = slerp_dir(state["eye_start"], target_dir, p)
+    along = slerp_dir(state["eye_start"], target_dir, p, state["eye_side"])
     pursuit = toward(state["eye_dir"], target_dir, np.radians(laws.PURSUIT_DEG_PER_S) * dt)
     out = np.where(moving[:, None], along, pursuit)
     behind = ~moving & (np.degrees(angle(out, target_dir)) > laws.CATCH_UP_DEG)
@@ -189,26 +260,29 @@ def eye_directions(state: dict[str, np.ndarray], target_dir: np.ndarray, dt: flo
         amp = np.degrees(angle(out[behind], target_dir[behind]))
         ratio = laws.saccade_peak_ratio(amp)
         state["eye_start"][behind] = out[behind]
+        state["eye_side"][behind] = side_of(out[behind], target_dir[behind])
         state["eye_t"][behind] = 0.0
         state["eye_dur"][behind] = laws.saccade_duration(amp)
         state["eye_peak"][behind] = laws.saccade_peak_time(amp)
         state["eye_k"][behind] = laws.ratio_exponent(ratio)
     state["eye_dir"] = out
-    return out
+    return out, np.where(moving, p, 1.0)
 
 
 def body_directions(
     state: dict[str, np.ndarray], target_dir: np.ndarray, joint_dir: np.ndarray, dt: float
-) -> np.ndarray:
+) -> tuple[np.ndarray, np.ndarray]:
     """Where each body joint aims this tick `(H, B, 3)`: its share of the way from its start
     toward the target (`joint_dir` `(H, B, 3)`, from its ray), reached along the head's
-    movement profile. `target_dir` `(H, 3)` (from the eyes) is kept to tell jumps by.
-    Advances the state by `dt`."""
+    movement profile; and how far along that profile each is `(H, B)`. `target_dir` `(H, 3)`
+    (from the eyes) is kept to tell jumps by. Advances the state by `dt`."""
     state["t"] = state["t"] + dt
     tau = (state["t"][:, None] - state["lat"]) / state["dur"]
     p = laws.profile(tau, laws.HEAD_PEAK_TIME, _HEAD_K)
     state["prev_dir"] = target_dir
-    return slerp_dir(state["body_start"], joint_dir, state["share"] * p)
+    aim = slerp_dir(state["body_start"], joint_dir, state["share"] * p, state["body_side"])
+    state["aim"] = aim
+    return aim, p
 
 
 def aim_points(

@@ -9,10 +9,12 @@ interrupted behaviour fades out instead of snapping, and its slot is released af
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 
 from bml.plan import TargetSpec
+from gaze import profiles
 from gaze.keys import Key
 from gaze.params import ControllerParams
 
@@ -335,6 +337,11 @@ def look_back(char: Character, slot: Slot) -> None:
         slot.layer,
         Target(targets.REFERENCE, None, group.source, row, root, root, root, local),
     )
+    if profiles.profile(slot.params.profile).human:
+        # Back to rest is back to the neutral posture: head and torso align with the body
+        # again (the amplitude laws alone would leave them where a small return finds them).
+        slot.params = dataclasses.replace(slot.params, head_align=1.0, torso_align=1.0)
+        group.rig.update(row, slot.layer, slot.params)
 
 
 def aimed(char: Character, layer: int) -> Target:

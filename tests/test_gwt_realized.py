@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gaze import gwt, quat
+from gaze import gwt, profiles, quat
 from gaze.keys import Key
 from gaze.skeleton import forward_kinematics, preset
 from realizer import bvh, gallery
@@ -42,11 +42,16 @@ REQUESTS: list[tuple[str, tuple[float, float, float]]] = (
 )
 
 
+@pytest.fixture(scope="module", params=tuple(profiles.PROFILES))
+def profile(request: pytest.FixtureRequest) -> str:
+    return request.param
+
+
 @pytest.fixture(scope="module")
-def shots() -> dict[tuple[str, tuple[float, float, float]], gallery.Shot]:
+def shots(profile: str) -> dict[tuple[str, tuple[float, float, float]], gallery.Shot]:
     styles = [s for s, _ in REQUESTS]
     targets = [t for _, t in REQUESTS]
-    realized = gallery.realize(styles, targets=targets, seconds=3.0)
+    realized = gallery.realize(styles, targets=targets, seconds=3.0, profile=profile)
     return {req: shot for req, shot in zip(REQUESTS, realized, strict=True)}
 
 
@@ -114,14 +119,22 @@ def test_velocity_scales_the_time_to_90_percent(shots: dict, distilled: dict, cl
 
 
 @pytest.mark.parametrize("cls", ["EyeHead", "HeadTorso"])
-def test_layering_the_same_gwt_on_another_target_gives_the_same_bias(shots: dict, cls: str) -> None:
+def test_layering_the_same_gwt_on_another_target_gives_the_same_bias(
+    shots: dict, profile: str, cls: str
+) -> None:
     here = head_pitch(shots[(style(cls, "bowed"), gallery.TARGET)]) - head_pitch(
         shots[(style(cls), gallery.TARGET)]
     )
     there_shot = shots[(style(cls, "bowed"), OTHER)]
     there = head_pitch(there_shot) - head_pitch(shots[(style(cls), OTHER)])
-    assert there == pytest.approx(here, abs=2.0)
     assert gallery.eye_error(there_shot) < 1.0
+    if profile == "human" and cls == "EyeHead":
+        # 45 degrees bowed, the eyes would have to look 55 up at a target 10 up, beyond
+        # their range: the head lifts toward it just enough (docs/gaze.md, "Profiles"), so
+        # the posture shows a little less there, and all of it where the eyes can follow
+        assert here - 8.0 < there < here - 2.0
+    else:
+        assert there == pytest.approx(here, abs=2.0)
 
 
 @pytest.mark.parametrize("cls", gallery.CLASSES)

@@ -21,7 +21,7 @@ from server.streams import DecodedFrame
 
 # Forward of a character (and of its eyes at rest) in each engine's own axes.
 FORWARD = {"gltf": (0, 0, 1), "godot": (0, 0, 1), "unity": (0, 0, 1), "unreal": (1, 0, 0)}
-PAWN = (0.6, 1.3, 2.0)  # ours: left of, slightly below eye level of and ahead of "Gazer"
+PAWN = (1.6, 1.3, 2.0)  # ours: 40 degrees left of, below eye level of and ahead of "Gazer"
 
 
 @pytest.fixture(scope="module")

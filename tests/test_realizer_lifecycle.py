@@ -183,9 +183,10 @@ def test_a_gaze_its_limits_stop_short_reports_ready_when_it_stops():
     assert 0.2 < ready < 1.5  # the shift itself, not the planned relax at 3.5 s
     at = round(ready * w.rate) - 1
     # By then the body had stopped: over the next half second no joint turns 1 degree more,
-    # while in the fifth of a second before, it was still turning.
+    # while in the 0.4 s before, it was still turning (the human profile's movements ease
+    # out, so their last fifth of a second turns less than a degree).
     later = np.degrees(quat.angle_between(poses[at], poses[at + 30]))
-    before = np.degrees(quat.angle_between(poses[at - 12], poses[at]))
+    before = np.degrees(quat.angle_between(poses[at - 24], poses[at]))
     assert later.max() < 1.0 < before.max()
     assert eye_errors(w, "Brad", (0.0, 1.6, -3.0)).min() > 10.0  # and never got there
 
