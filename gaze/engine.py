@@ -152,6 +152,7 @@ class GazeRig:
         self._aligned_rest = bool(np.allclose(np.abs(zero_rot[:, 3]), 1.0, atol=1e-12))
         left, right = zero_pos[eyes[0]], zero_pos[eyes[1]]
         iod = float(np.linalg.norm(left - right))
+        self._iod = iod
         forward_point = 0.5 * (left + right) + np.array([0.0, 0.0, iod])
         self._fo = np.zeros((len(self._gj), 3), dtype=DTYPE)
         self._fo[:nb] = forward_point - zero_pos[body]
@@ -1038,6 +1039,11 @@ class GazeRig:
         dirs, progress = human.eye_directions(b.hstate, to_target, dt)
         dirs = quat.rotate(root, dirs)
         out = np.array(world_t)
+        # Vergence moves with the saccade (van Leeuwen et al. 1998), from where the eyes
+        # converged when the shift began: in inverse distance (diopters), as it adds up.
+        near = b.hstate["eye_vergence"]
+        reach = near + (1.0 / np.maximum(dist, 1.0 / FAR) - near) * progress
+        dist = 1.0 / np.maximum(reach, 1.0 / FAR)
         out[b.hsel] = human.aim_points(mid, dist, dirs, b.tdir[b.hsel], FAR)
         nb = self._nb
         self._human_ease(b, slice(nb, nb + 2), np.repeat(progress[:, None], 2, axis=1))
@@ -1146,6 +1152,9 @@ class GazeRig:
             posture,
         )
         new["planned"] = np.ones(len(k))
+        # How near the eyes converge now (1 / m), from the angle between them.
+        verge = quat.angle_between(rot[:, nb], rot[:, nb + 1])
+        new["eye_vergence"] = 2.0 * np.tan(0.5 * verge) / max(self._iod, 1e-9)
         new["bias_start"], new["off_start"] = bias_from, off_from
         new["bias_now"], new["off_now"] = bias_from, off_from
         still = [np.all(q == ident, axis=(1, 2)) for q in (bias_from, bias_to, off_from, off_to)]
@@ -1364,6 +1373,7 @@ _HUMAN_STATE = (
     "bias_now",
     "off_now",
     "eases",
+    "eye_vergence",
 )
 
 

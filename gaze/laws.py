@@ -52,8 +52,8 @@ def itti_peak_velocity(amplitude: Array) -> Array:
 # = c * mean, c ~ 1.5-2 for bell profiles; large head-free saccades flatten, Tomlinson &
 # Bahra 1986), so where Itti's peak and the main-sequence duration imply a flatter profile
 # (above ~25 deg) the peak rises a little above Itti's curve instead.
-PEAK_RATIO_MIN = 1.4
-PEAK_RATIO_MAX = 2.0
+PEAK_RATIO_MIN = 1.5
+PEAK_RATIO_MAX = 1.9
 
 
 def saccade_peak_ratio(amplitude: Array) -> Array:
@@ -71,24 +71,54 @@ def saccade_peak_time(amplitude: Array) -> Array:
     return 0.45 - 0.1 * np.minimum(np.abs(amplitude), 40.0) / 40.0
 
 
+# `profile`'s exponents: each side of its velocity is 1 - (1 - u^2)^k, k a whole number in
+# this range, whose peak/mean ratios run from 3 down to about 1.33.
+K_MIN, K_MAX = 1, 12
+
+
+def _fill(k: Array) -> Array:
+    """The share of its span that a side 1 - (1 - u^2)^k of `profile` fills: 1 minus the
+    integral of (1 - u^2)^k over [0, 1], (2k)!! / (2k + 1)!!."""
+    k = np.asarray(k)
+    out = np.ones(np.shape(k))
+    for i in range(1, K_MAX + 1):
+        out = np.where(i <= k, out * (2.0 * i) / (2.0 * i + 1.0), out)
+    return 1.0 - out
+
+
 def ratio_exponent(ratio: Array) -> Array:
-    """The exponent k of `profile` whose peak/mean velocity ratio is `ratio` (> 1)."""
-    # profile's velocity pieces 1 - (1 - u)^k each fill k / (k + 1) of their span
-    return 1.0 / (np.asarray(ratio) - 1.0)
+    """The whole exponent k of `profile` whose peak/mean velocity ratio comes nearest `ratio`."""
+    ks = np.arange(K_MIN, K_MAX + 1)
+    ratios = 1.0 / _fill(ks)
+    nearest = np.abs(np.asarray(ratio)[..., None] - ratios).argmin(axis=-1)
+    return ks[nearest].astype(float)
+
+
+def profile_ratio(k: Array) -> Array:
+    """The peak/mean velocity ratio of `profile` with exponent `k`."""
+    return 1.0 / _fill(np.rint(k))
 
 
 def profile(tau: Array, peak: Array, k: Array) -> Array:
     """Progress in [0, 1] at normalised time `tau` (clipped to [0, 1]) of a move whose
     velocity rises from 0 to a single peak at `peak` (fraction of the duration) and falls
-    back to 0, each side shaped 1 - (1 - u)^k: no velocity step at onset or landing, and a
-    peak/mean velocity ratio of (k + 1) / k whatever `peak` is."""
+    back to 0, each side shaped 1 - (1 - u^2)^k (k whole, `ratio_exponent`): no velocity
+    step and no jump of acceleration at onset or landing, and a peak/mean velocity ratio
+    `profile_ratio(k)` whatever `peak` is."""
     t = np.clip(tau, 0.0, 1.0)
-    v = (k + 1.0) / k  # the peak velocity, in units of the mean
+    k = np.rint(np.broadcast_to(k, np.shape(t)))
+    v = 1.0 / _fill(k)  # the peak velocity, in units of the mean
     rising = t < peak
     u = np.where(rising, t / np.maximum(peak, 1e-9), (1.0 - t) / np.maximum(1.0 - peak, 1e-9))
     u = np.clip(u, 0.0, 1.0)
-    # The integral of 1 - (1 - s)^k from 0 to u
-    area = u - (1.0 - np.power(1.0 - u, k + 1.0)) / (k + 1.0)
+    # The integral of 1 - (1 - s^2)^k from 0 to u: u - sum_i C(k, i) (-1)^i u^(2i+1) / (2i+1)
+    u2 = u * u
+    power, coef, inner = u, np.ones(np.shape(u)), np.zeros(np.shape(u))
+    for i in range(K_MAX + 1):
+        inner = inner + np.where(i <= k, coef * power / (2 * i + 1), 0.0)
+        coef = coef * -(k - i) / (i + 1)
+        power = power * u2
+    area = u - inner
     return np.where(rising, v * peak * area, 1.0 - v * (1.0 - peak) * area)
 
 
