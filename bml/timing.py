@@ -23,15 +23,6 @@ GAZE_HOLD_S = 2.0
 SPEECH_RATE_WPM = 150.0
 # One cycle of a nod or a shake, and a tilt (design choices that look natural at amount 0.5).
 HEAD_CYCLE_S = {"NOD": 0.6, "SHAKE": 0.7, "TILT": 1.0}
-# Where the head sync points sit, as fractions of the movement (BML default sync order).
-HEAD_FRACTIONS = {
-    "start": 0.0,
-    "ready": 0.1,
-    "strokeStart": 0.15,
-    "strokeEnd": 0.85,
-    "relax": 0.9,
-    "end": 1.0,
-}
 # An unsupported behaviour is only scheduled so that references to it resolve.
 OTHER_DURATION_S = 1.0
 # A SmartBody saccade mode stays on this long when nothing ends it, so its block ends.
@@ -75,16 +66,21 @@ def head_syncs(repetition: int) -> tuple[str, ...]:
 
 
 def head_segments(lexeme: str, repetition: int) -> list[Segment]:
-    """Elastic segments of a head movement of `repetition` cycles, its strokes evenly spread."""
-    duration = HEAD_CYCLE_S[lexeme] * repetition
-    frac = HEAD_FRACTIONS
-    span = frac["strokeEnd"] - frac["strokeStart"]
-    points = [frac["start"], frac["ready"], frac["strokeStart"]]
-    points += [
-        frac["strokeStart"] + span * (n - 0.5) / repetition for n in range(1, repetition + 1)
-    ]
-    points += [frac["strokeEnd"], frac["relax"], frac["end"]]
-    return [Segment(duration * (b - a)) for a, b in itertools.pairwise(points)]
+    """Segments of a head movement of `repetition` cycles (start, ready, strokeStart, stroke,
+    stroke:2.., strokeEnd, relax, end).
+
+    The movement leaves its rest at strokeStart, peaks at the stroke half a cycle later, and is
+    back at rest at strokeEnd: those gaps are rigid, at the lexeme's pace, so the default sync
+    points are where the realizer's motion is. A head starts and ends at rest, so it needs no
+    preparation or retraction: ready is strokeStart and relax strokeEnd unless the block says
+    otherwise. The waits before and after are elastic and empty, so a longer span puts the
+    movement in its middle rather than slowing it down.
+    """
+    cycle = HEAD_CYCLE_S[lexeme]
+    wait, hold = Segment(0.0), Segment(0.0, elastic=False)
+    half = Segment(0.5 * cycle, elastic=False)
+    strokes = [Segment(cycle, elastic=False) for _ in range(repetition - 1)]
+    return [wait, hold, half, *strokes, half, hold, wait]
 
 
 def fraction_segments(syncs: tuple[str, ...], duration: float) -> list[Segment]:
@@ -129,8 +125,13 @@ def _fit(out: list[float], a: int, b: int, segments: list[Segment]) -> None:
     span = out[b] - out[a]
     rigid = sum(s.length for s in segments if not s.elastic)
     elastic = sum(s.length for s in segments if s.elastic)
+    stretch = sum(1 for s in segments if s.elastic)
     if span >= rigid and elastic > _TINY:
         gaps = [s.length * (span - rigid) / elastic if s.elastic else s.length for s in segments]
+    elif span >= rigid and stretch:
+        # Elastic segments that are empty by default (a head movement's waits) share what the
+        # rigid ones leave equally.
+        gaps = [(span - rigid) / stretch if s.elastic else s.length for s in segments]
     else:
         # Too little room (or nothing elastic): share the span in proportion to the lengths,
         # the rigid ones only when even they do not fit.

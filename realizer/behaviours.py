@@ -223,11 +223,18 @@ class Behaviours:
     def _head_start(self, char: Character, brun: BehaviourRun) -> None:
         spec, sync = brun.behaviour.head, brun.behaviour.sync
         t0 = brun.block.start_tick / self._rate
-        start = sync.get("start", 0.0)
-        end = sync.get("end", start)
-        stroke = sync.get("stroke", (start + end) / 2)
+        # A hand-built plan may name only some sync points: the movement then fills its span.
+        first = sync.get("strokeStart", sync.get("start", 0.0))
+        last = sync.get("strokeEnd", sync.get("end", first))
+        stroke = sync.get("stroke", (first + last) / 2)
         brun.head = char.heads.start(
-            char.row, spec.lexeme, t0 + start, t0 + end, t0 + stroke, spec.repetition, spec.amount
+            char.row,
+            spec.lexeme,
+            t0 + first,
+            t0 + stroke,
+            t0 + last,
+            spec.repetition,
+            spec.amount,
         )
 
     def _saccade_start(self, char: Character, brun: BehaviourRun, out: list[Feedback]) -> None:

@@ -14,7 +14,7 @@ class HeadMovements:
     """Running head movements of the characters of one rig group (M of them)."""
 
     def __init__(self) -> None:
-        self._moves: dict[int, tuple[int, int, float, float, int, float]] = {}
+        self._moves: dict[int, tuple[int, int, float, float, float, int, float]] = {}
         self._stops: dict[int, float] = {}
         self._ids = itertools.count()
         self._arrays: tuple[np.ndarray, ...] | None = None
@@ -23,18 +23,19 @@ class HeadMovements:
         self,
         row: int,
         lexeme: str,
-        start: float,
-        end: float,
+        stroke_start: float,
         stroke: float,
+        stroke_end: float,
         repetition: int,
         amount: float,
     ) -> int:
-        """Add a movement of character row `row` over [start, end] (s, simulation time); its id."""
+        """Add a movement of character row `row` that leaves its rest at `stroke_start`, reaches
+        its first extreme at `stroke` and is back at rest at `stroke_end` (s, simulation time);
+        its id."""
         reps = max(1, int(repetition))
-        cycle = layers.cycle_seconds(end - start, reps)
-        begin = layers.window_start(start, end, stroke, cycle * reps)
+        code = layers.lexeme_code(lexeme)
         move_id = next(self._ids)
-        self._moves[move_id] = (row, layers.lexeme_code(lexeme), begin, cycle, reps, amount)
+        self._moves[move_id] = (row, code, stroke_start, stroke, stroke_end, reps, amount)
         self._arrays = None
         return move_id
 
@@ -61,20 +62,24 @@ class HeadMovements:
             return None
         if self._arrays is None:
             ids = list(self._moves)
-            recs = np.array([self._moves[m] for m in ids], dtype=float).reshape(-1, 6)
+            recs = np.array([self._moves[m] for m in ids], dtype=float).reshape(-1, 7)
             stops = np.array([self._stops.get(m, np.inf) for m in ids])
             rows, row_of_move = np.unique(recs[:, 0].astype(np.int64), return_inverse=True)
+            code = recs[:, 1].astype(np.int64)
             self._arrays = (
                 rows,
                 row_of_move,
-                recs[:, 1].astype(np.int64),
+                code,
                 recs[:, 2],
                 recs[:, 3],
                 recs[:, 4],
-                layers.amplitude_deg(recs[:, 1].astype(np.int64), recs[:, 5]),
+                recs[:, 5],
+                layers.amplitude_deg(code, recs[:, 6]),
                 stops,
             )
-        rows, row_of_move, lexeme, begin, cycle, reps, peak, stops = self._arrays
-        weight = layers.fade_weight(t, stops)
-        angles = layers.head_angles(t, lexeme, begin, cycle, reps, peak, weight)
+        rows, row_of_move, lexeme, stroke_start, stroke, stroke_end, reps, peak, stops = (
+            self._arrays
+        )
+        u = layers.phase(t, stroke_start, stroke, stroke_end, reps)
+        angles = layers.head_angles(u, lexeme, reps, peak, layers.fade_weight(t, stops))
         return layers.row_sums(rows, row_of_move, angles)

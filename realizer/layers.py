@@ -1,9 +1,12 @@
 """Head movements (BML `<head lexeme="NOD|SHAKE|TILT">`) added over the gaze output.
 
 Each movement is a small pure function of time: `repetition` cycles of a smooth profile whose
-size is `amount` times a share of the neck's range, placed around the behaviour's stroke. The
-result is passed to `GazeRig.step` as `additive` local rotations on the neck and head joints,
-so the eyes re-solve after it and stay on their target (VOR).
+size is `amount` times a share of the neck's range. It follows the behaviour's scheduled sync
+points: the head leaves its rest at strokeStart, reaches the first stroke's extreme at the
+stroke, and is back at rest at strokeEnd (the later strokes evenly between), so the feedback,
+reported at those times, tells when the head moves. The result is passed to `GazeRig.step` as
+`additive` local rotations on the neck and head joints, so the eyes re-solve after it and stay
+on their target (VOR).
 """
 
 from __future__ import annotations
@@ -17,12 +20,6 @@ Moving = tuple[np.ndarray, np.ndarray]
 
 LEXEMES = ("NOD", "SHAKE", "TILT")
 NOD, SHAKE, TILT = 0, 1, 2
-
-# Hale, Ward, Buccheri, Oliver & Hamilton 2020 (J Nonverbal Behav 44:63): slow nods 0.2–1.1 Hz,
-# fast nods 2.6–6.5 Hz. A cycle lasts at most 1/1.1 s, the quickest slow nod, so one nod given a
-# long span is still a nod, not a slow lean (a behaviour with less time than its repetitions
-# need nods faster, as it asks).
-LONGEST_CYCLE_S = 1.0 / 1.1
 
 # Active neck range of motion, gaze-physiology.md §2.5 (learnmuscles.com): flexion 50°,
 # rotation 80° each side, lateral flexion 45° each side; as (pitch, heading, roll).
@@ -41,15 +38,16 @@ def lexeme_code(name: str) -> int:
         raise ValueError(f"unknown head lexeme {name!r}; expected one of {LEXEMES}") from None
 
 
-def cycle_seconds(duration: float, repetition: int) -> float:
-    """Length of one cycle when `repetition` cycles share `duration` s, at a human pace."""
-    reps = max(1, repetition)
-    return min(duration / reps, LONGEST_CYCLE_S) if duration > 0 else 0.0
-
-
-def window_start(start: float, end: float, stroke: float, length: float) -> float:
-    """Start of a movement of `length` s centred on `stroke`, kept inside [start, end]."""
-    return min(max(stroke - length / 2.0, start), max(start, end - length))
+def phase(
+    t: float, stroke_start: np.ndarray, stroke: np.ndarray, stroke_end: np.ndarray, reps: np.ndarray
+) -> np.ndarray:
+    """Where M movements are in their cycles at time `t` (s): all inputs (M,) -> (M,) in
+    [0, reps]. 0 (at rest) until strokeStart, half a cycle (the first extreme) at the stroke,
+    `reps` (back at rest) from strokeEnd on, at a steady pace in between."""
+    first = 0.5 * np.clip((t - stroke_start) / np.maximum(stroke - stroke_start, _TINY), 0.0, 1.0)
+    later = np.clip((t - stroke) / np.maximum(stroke_end - stroke, _TINY), 0.0, 1.0)
+    moving = np.where(t < stroke, first, 0.5 + later * (reps - 0.5))
+    return np.where(t >= stroke_end, reps.astype(float), moving)
 
 
 def amplitude_deg(lexeme: np.ndarray, amount: np.ndarray) -> np.ndarray:
@@ -58,24 +56,21 @@ def amplitude_deg(lexeme: np.ndarray, amount: np.ndarray) -> np.ndarray:
 
 
 def head_angles(
-    t: float,
+    u: np.ndarray,
     lexeme: np.ndarray,
-    begin: np.ndarray,
-    cycle: np.ndarray,
     reps: np.ndarray,
     peak: np.ndarray,
     weight: np.ndarray,
 ) -> np.ndarray:
-    """(pitch, heading, roll) degrees of M movements at time `t`: all inputs (M,) -> (M, 3).
+    """(pitch, heading, roll) degrees of M movements at phase `u` (cycles, from `phase`): all
+    inputs (M,) -> (M, 3).
 
     A nod dips (positive pitch) and comes back once per cycle; a shake swings left and right
     once per cycle under an envelope that rises and falls over the whole movement; a tilt
     leans toward the character's right (positive roll) and back once over the movement.
     Every profile starts and ends at rest with zero velocity.
     """
-    safe_cycle = np.where(cycle > 0, cycle, 1.0)
-    u = (t - begin) / safe_cycle
-    inside = (u > 0) & (u < reps) & (cycle > 0)
+    inside = (u > 0) & (u < reps)
     u = np.where(inside, u, 0.0)
     whole = u / np.maximum(reps, 1)
     out = np.zeros((lexeme.shape[0], 3))
@@ -152,3 +147,7 @@ def _spread(rows: np.ndarray, some: np.ndarray, values: np.ndarray) -> np.ndarra
     out = np.zeros((rows.shape[0], values.shape[1]))
     out[np.searchsorted(rows, some)] = values
     return out
+
+
+# Spans below this are treated as empty, so that a ratio of tiny numbers cannot blow up.
+_TINY = 1e-12

@@ -81,7 +81,12 @@ def test_prediction_feedback_block_global_behaviours_local() -> None:
     assert gaze.tag == f"{{{BML_NS}}}gaze" and gaze.get("id") == "bml1:g"
     assert (gaze.get("start"), gaze.get("end"), gaze.get("target")) == ("1", "10", "bluebox")
     assert 1 < float(gaze.get("ready")) < float(gaze.get("relax")) < 10
-    assert (head.get("lexeme"), head.get("strokeStart")) == ("NOD", "0.3")
+    # A 0.6 s nod in the middle of its 2 s span: the head leaves its rest at 0.7 s.
+    assert (head.get("lexeme"), head.get("strokeStart"), head.get("strokeEnd")) == (
+        "NOD",
+        "0.7",
+        "1.3",
+    )
     assert (speech.get("start"), speech.get("end"), speech.get("m1")) == ("3", "3.8", None)
     [text] = list(speech)
     assert text.text == "hi there"

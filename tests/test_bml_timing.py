@@ -100,3 +100,28 @@ def test_head_segments_spread_the_strokes() -> None:
 def test_seconds_per_word() -> None:
     assert seconds_per_word(150.0) == pytest.approx(0.4)
     assert seconds_per_word(60.0) == 1.0
+
+
+def _head_times(lexeme: str, repetition: int, given: dict[str, float]) -> dict[str, float]:
+    syncs = head_syncs(repetition)
+    out = complete([given.get(s) for s in syncs], head_segments(lexeme, repetition), 0.0)
+    return dict(zip(syncs, out, strict=True))
+
+
+def test_a_long_head_span_puts_the_movement_in_its_middle_at_its_pace() -> None:
+    # Issue 22: a 5 s nod moves for one 0.6 s cycle, so its stroke sync points say when.
+    t = _head_times("NOD", 1, {"start": 0.0, "end": 5.0})
+    assert [t[s] for s in ("ready", "strokeStart", "stroke", "strokeEnd", "relax")] == (
+        pytest.approx([2.2, 2.2, 2.5, 2.8, 2.8])
+    )
+
+
+def test_given_stroke_times_set_the_movement_and_short_spans_squeeze_it() -> None:
+    slow = _head_times("SHAKE", 2, {"strokeStart": 1.0, "strokeEnd": 4.0})
+    # 2 cycles over 3 s: the first extreme half a cycle in, the second one cycle later.
+    assert (slow["stroke"], slow["stroke:2"]) == (pytest.approx(1.75), pytest.approx(3.25))
+    assert (slow["start"], slow["end"]) == (pytest.approx(1.0), pytest.approx(4.0))
+    quick = _head_times("NOD", 1, {"start": 0.0, "end": 0.3})
+    assert (quick["strokeStart"], quick["stroke"], quick["strokeEnd"]) == pytest.approx(
+        (0.0, 0.15, 0.3)
+    )

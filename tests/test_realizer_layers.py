@@ -11,11 +11,12 @@ from realizer.heads import HeadMovements
 
 
 def _angles(lexeme, t, begin=0.0, cycle=0.5, reps=1, amount=1.0, weight=1.0):
+    """Angles at time t of a movement at a steady pace of `cycle` s from `begin`."""
     code = np.array([layers.lexeme_code(lexeme)])
     peak = layers.amplitude_deg(code, np.array([amount]))
-    return layers.head_angles(
-        t, code, np.array([begin]), np.array([cycle]), np.array([reps]), peak, np.array([weight])
-    )[0]
+    n = np.array([reps])
+    u = layers.phase(t, *(np.array([begin + f * cycle]) for f in (0.0, 0.5, reps)), n)
+    return layers.head_angles(u, code, n, peak, np.array([weight]))[0]
 
 
 def test_a_nod_dips_down_and_comes_back_each_cycle():
@@ -48,19 +49,29 @@ def test_profiles_start_and_end_at_rest_smoothly():
             assert np.abs(_angles(lexeme, t, cycle=0.5, reps=2)).max() < 0.01
 
 
-def test_cycles_keep_a_human_pace():
-    # A 5 s single nod is one natural cycle, not a 5 s crawl; 20 nods in 1 s take 0.05 s each.
-    assert layers.cycle_seconds(5.0, 1) == pytest.approx(layers.LONGEST_CYCLE_S)
-    assert layers.cycle_seconds(1.0, 20) == pytest.approx(1.0 / 20)
-    assert layers.cycle_seconds(2.0, 4) == pytest.approx(0.5)
-    assert layers.cycle_seconds(1e-5, 1) == pytest.approx(1e-5)
-    assert layers.cycle_seconds(0.0, 1) == 0.0
+def test_the_phase_follows_the_stroke_sync_points():
+    # strokeStart 1, stroke 1.5, strokeEnd 4 for 3 cycles: half a cycle in 0.5 s, then
+    # 2.5 cycles in 2.5 s; at rest before and after.
+    at = [layers.phase(t, *np.array([[1.0], [1.5], [4.0]]), np.array([3])) for t in range(6)]
+    assert np.concatenate(at) == pytest.approx([0.0, 0.0, 1.0, 2.0, 3.0, 3.0])
+    mid = layers.phase(1.25, *np.array([[1.0], [1.5], [4.0]]), np.array([3]))
+    assert mid == pytest.approx([0.25])
+    # A movement given no time at all does not move (nor divides by zero).
+    flat = layers.phase(2.0, *np.full((3, 1), 2.0), np.array([1]))
+    assert flat == pytest.approx([1.0])
 
 
-def test_the_window_is_centred_on_the_stroke_and_kept_inside():
-    assert layers.window_start(0.0, 5.0, 2.5, 1.0) == pytest.approx(2.0)
-    assert layers.window_start(0.0, 5.0, 0.1, 1.0) == pytest.approx(0.0)
-    assert layers.window_start(0.0, 5.0, 4.9, 1.0) == pytest.approx(4.0)
+def test_a_nod_peaks_at_its_stroke_and_rests_outside_stroke_start_to_end():
+    code = np.array([layers.lexeme_code("NOD")])
+    peak = layers.amplitude_deg(code, np.array([1.0]))
+
+    def pitch(t):
+        u = layers.phase(t, np.array([2.0]), np.array([2.4]), np.array([3.0]), np.array([1]))
+        return layers.head_angles(u, code, np.array([1]), peak, np.ones(1))[0, 0]
+
+    assert pitch(2.4) == pytest.approx(peak[0])
+    assert pitch(1.99) == pitch(3.01) == 0.0
+    assert pitch(2.01) > 0.0 and pitch(2.99) > 0.0
 
 
 def test_interrupted_movements_fade_out():
@@ -111,19 +122,15 @@ def test_row_sums_add_up_each_rows_items_and_leave_out_rows_at_rest():
 def test_head_movements_give_the_rows_they_turn_and_their_summed_angles():
     heads = HeadMovements()
     assert heads.angles(0.0) is None
-    heads.start(5, "NOD", 0.0, 1.0, 0.5, 1, 1.0)
-    heads.start(5, "SHAKE", 0.0, 1.0, 0.5, 1, 1.0)
-    heads.start(2, "TILT", 3.0, 4.0, 3.5, 1, 1.0)  # later: row 2 is at rest at t = 0.5
-    rows, angles = heads.angles(0.5)
+    heads.start(5, "NOD", 0.0, 0.5, 1.0, 1, 1.0)
+    heads.start(5, "SHAKE", 0.0, 0.5, 1.0, 1, 1.0)
+    heads.start(2, "TILT", 3.0, 3.5, 4.0, 1, 1.0)  # later: row 2 is at rest at t = 0.4
+    rows, angles = heads.angles(0.4)
     assert rows.tolist() == [5]
     code = np.array([layers.lexeme_code("NOD"), layers.lexeme_code("SHAKE")])
-    cycle = layers.cycle_seconds(1.0, 1)
-    begin = layers.window_start(0.0, 1.0, 0.5, cycle)
     each = layers.head_angles(
-        0.5,
+        np.full(2, 0.4),
         code,
-        np.full(2, begin),
-        np.full(2, cycle),
         np.ones(2),
         layers.amplitude_deg(code, np.ones(2)),
         np.ones(2),
