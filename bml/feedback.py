@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Mapping
 from typing import Literal
 
 from lxml import etree
@@ -83,10 +84,17 @@ def warning_feedback(type: str, id: str, text: str, character_id: str | None = N
     return _string(el)
 
 
-def prediction_feedback(block: Block, global_start: float, character_id: str | None = None) -> str:
+def prediction_feedback(
+    block: Block,
+    global_start: float,
+    character_id: str | None = None,
+    realized: Mapping[str, Mapping[str, float]] | None = None,
+) -> str:
     """`<predictionFeedback>`: the block's `globalStart`/`globalEnd`, then one element per
     behaviour with its predicted sync times, block-local as in OpenBMLParser (sync references
-    from the block start); a speech's marks are `<sync id=".." ref="t"/>` in its `<text>`."""
+    from the block start); a speech's marks are `<sync id=".." ref="t"/>` in its `<text>`.
+    `realized` maps behaviour ids to the sync times a realizer predicts in place of the
+    scheduled ones (a gaze's `ready` from its geometry)."""
     root = _element("predictionFeedback", {}, character_id)
     start = format_time(global_start, name="global_start")
     end = format_time(global_start + block.end, name="global_start")
@@ -102,9 +110,10 @@ def prediction_feedback(block: Block, global_start: float, character_id: str | N
         if target is not None and target.text:
             el.set("target", _clean(target.text))
         marks = beh.speech.marks if beh.speech is not None else {}
+        own = realized.get(beh.id, {}) if realized else {}
         for sync, local in beh.sync.items():
             if sync not in marks:
-                el.set(sync, format_time(local))
+                el.set(sync, format_time(own.get(sync, local)))
         if beh.speech is not None:
             text = etree.SubElement(el, f"{{{BML_NS}}}text")
             text.text = _clean(beh.speech.text)

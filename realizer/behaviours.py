@@ -12,12 +12,14 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
-from bml.plan import TargetSpec
+import numpy as np
+
+from bml.plan import Behaviour, TargetSpec
 from gaze.keys import Key
 from gaze.params import ControllerParams
 
 from . import feedback as fb
-from . import targets
+from . import predict, targets
 from .blocks import RANK_RELEASE, BehaviourRun, EventQueue
 from .characters import Character, Slot
 from .controllers import covers, gaze_params, retarget_params
@@ -32,24 +34,64 @@ GAZE_INTERRUPT_FADE_S = 0.3
 REST_ORDER = -(2**40)
 
 Resolver = Callable[[TargetSpec], tuple[Target | None, str]]
+Locator = Callable[[Target], np.ndarray]
+
+
+def profile_of(char: Character) -> str:
+    """The motion profile a character moves by (realizer.predict.SMARTBODY or HUMAN)."""
+    return getattr(char, "profile", predict.SMARTBODY)
 
 
 class Behaviours:
     """Behaviour actions on characters' slots and head movements.
 
-    `resolve` turns a bml TargetSpec into a target tuple or (None, problem); deferred releases
-    go on `events` as ("release_slot", (character, slot)), ("release_head", (character, id))
-    and ("release_saccade", (character, id)).
+    `resolve` turns a bml TargetSpec into a target tuple or (None, problem), `locate` a target
+    tuple into the world point it stands for now; deferred releases go on `events` as
+    ("release_slot", (character, slot)), ("release_head", (character, id)) and
+    ("release_saccade", (character, id)).
     """
 
     def __init__(
-        self, events: EventQueue, rate: float, max_controllers: int, resolve: Resolver
+        self,
+        events: EventQueue,
+        rate: float,
+        max_controllers: int,
+        resolve: Resolver,
+        locate: Locator,
     ) -> None:
         self._events = events
         self._rate = rate
         self._max_controllers = max_controllers
         self._resolve = resolve
+        self._locate = locate
         self._order = 0
+
+    def predict(self, char: Character, behaviour: Behaviour) -> dict[str, float]:
+        """The sync times (block-local s) at which `behaviour` will be seen to reach the sync
+        points whose schedule is only an estimate, predicted as its block starts: a gaze's
+        `ready`, from where the character looks now and where its target is. A head movement
+        follows its schedule and needs none; a behaviour whose motion times its own sync
+        points (a face movement) would give them here."""
+        spec, sync = behaviour.gaze, behaviour.sync
+        if behaviour.kind != "gaze" or spec is None or not predict.predictable(spec):
+            return {}
+        target, _ = self._resolve(spec.target)
+        if target is None:
+            return {}  # its start will say NO_SUCH_TARGET
+        try:
+            params = gaze_params(spec)
+        except ValueError:
+            return {}  # its start will say CANNOT_CREATE_BEHAVIOR
+        group, row = char.group, char.row
+        pose = predict.Pose.of(
+            group.skeleton, group.root_pos[row], group.root_rot[row], group.pose[row]
+        )
+        seconds = predict.gaze_ready(
+            pose, self._locate(target), params, profile_of(char), self._rate
+        )
+        start = sync.get("start", 0.0)
+        # Reported at relax at the latest (blocks.Director._sync).
+        return {"ready": min(start + seconds, sync.get("relax", math.inf))}
 
     def begin(self, char: Character, brun: BehaviourRun, out: list[Feedback]) -> bool:
         """The behaviour's start: False (with a warning in `out`) when it had to be dropped."""

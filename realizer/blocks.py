@@ -112,7 +112,7 @@ class Director:
         if waits:
             run.waits_for = waits
         else:
-            self._start(run, tick, out)
+            self._start(char, run, tick, out)
 
     def run_due(self, tick: int, characters: Mapping[str, Character], out: list[Feedback]) -> None:
         """Every event due at `tick`, in order (including those that fall due meanwhile)."""
@@ -152,12 +152,13 @@ class Director:
             feedback.sync(run.character, run.id, brun.behaviour.id, name, local, tick / self._rate)
         )
 
-    def _start(self, run: BlockRun, tick: int, out: list[Feedback]) -> None:
+    def _start(self, char: Character, run: BlockRun, tick: int, out: list[Feedback]) -> None:
         run.state = RUNNING
         run.start_tick = tick
         now = tick / self._rate
         out.append(feedback.block_start(run.character, run.id, now))
-        out.append(feedback.prediction(run.character, run.block, now))
+        realized = {b.id: self._behaviours.predict(char, b) for b in run.block.behaviours}
+        out.append(feedback.prediction(run.character, run.block, now, realized))
         last = run.block.end
         for behaviour in run.block.behaviours:
             brun = BehaviourRun(run, behaviour)
@@ -200,4 +201,4 @@ class Director:
         for waiting in [b for b in char.blocks if b.state == PENDING]:
             waiting.waits_for.discard(run)
             if not waiting.waits_for:
-                self._start(waiting, tick, out)
+                self._start(char, waiting, tick, out)

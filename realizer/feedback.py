@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Literal
 
@@ -63,7 +64,13 @@ def warning(
     return Feedback(character, xml, "warning", block_id, status)
 
 
-def prediction(character: str, block: Block, global_start: float) -> Feedback:
-    """predictionFeedback for a block that starts at `global_start`."""
-    xml = bml_feedback.prediction_feedback(block, global_start, character)
+def prediction(
+    character: str,
+    block: Block,
+    global_start: float,
+    realized: Mapping[str, Mapping[str, float]] | None = None,
+) -> Feedback:
+    """predictionFeedback for a block that starts at `global_start`; `realized` gives, by
+    behaviour id, the sync times the realizer predicts in place of the schedule's."""
+    xml = bml_feedback.prediction_feedback(block, global_start, character, realized)
     return Feedback(character, xml, "prediction", block.id)

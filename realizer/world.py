@@ -81,7 +81,9 @@ class World:
         self._pawns = PawnTable()
         self._submitted: list[BlockRun] = []
         events = EventQueue()
-        behaviours = Behaviours(events, self.rate, max_controllers, self._resolve_target)
+        behaviours = Behaviours(
+            events, self.rate, max_controllers, self._resolve_target, self._point_of
+        )
         self._director = Director(self.rate, events, behaviours)
 
     @property
@@ -455,6 +457,22 @@ class World:
             ), ""
         known = _listing(sorted(self._chars) + sorted(self._pawns.rows))
         return None, f"no character or pawn named {spec.text!r}; known: {known}"
+
+    def _point_of(self, target: targets.Target) -> np.ndarray:
+        """The world point a slot target stands for now (one target: no joint table)."""
+        if target.kind != targets.REFERENCE:
+            return np.asarray(target.point, dtype=float)
+        if target.source == targets.PAWN_SOURCE:
+            positions = self._pawns.positions[target.row : target.row + 1]
+            rotations = self._pawns.rotations[target.row : target.row + 1]
+        else:
+            group = self._groups[target.source - 1]
+            positions, rotations = group.world_pos[target.row], group.rig.world_rot[target.row]
+        a, b = positions[target.joint_a], positions[target.joint_b]
+        point = a + 0.5 * (b - a)
+        if target.local is not None and np.any(target.local):
+            point = point + quat.rotate(rotations[target.frame].astype(float), target.local)
+        return point
 
     def _joint_table(self) -> targets.JointTable:
         """The world transforms of pawns then of every rig's joints."""
