@@ -326,6 +326,47 @@ def test_a_stylesheet_calling_document_is_refused(tmp_path: Path) -> None:
     assert "TOPSECRET" not in str(info.value)
 
 
+# A stylesheet that reads a file of its own rules folder (the include resolver allows it),
+# writes a file with exsl:document, or fetches a URL. Only XSLTAccessControl.DENY_ALL stops
+# the first two; the third would otherwise meet the resolver, whose message differs.
+SANDBOX_XSL = (
+    '<xsl:stylesheet version="1.0" xmlns:xsl="http://www.w3.org/1999/XSL/Transform" '
+    'xmlns:exsl="http://exslt.org/common" extension-element-prefixes="exsl">'
+    "<xsl:template match=\"gaze[@style='Read']\">"
+    "<out><xsl:value-of select=\"document('secret.xml')/s\"/></out></xsl:template>"
+    "<xsl:template match=\"gaze[@style='Write']\">"
+    "<out><exsl:document href='{written}'><w>WRITTEN</w></exsl:document></out></xsl:template>"
+    "<xsl:template match=\"gaze[@style='Fetch']\">"
+    "<out><xsl:value-of select=\"document('http://127.0.0.1:9/x.xml')/s\"/></out>"
+    "</xsl:template></xsl:stylesheet>"
+)
+
+
+@pytest.mark.parametrize(
+    ("style", "denied"),
+    [
+        ("Read", r"read rights for .*secret\.xml denied"),
+        ("Write", r"write rights for .*written\.xml denied"),
+        ("Fetch", r"read rights for http://127\.0\.0\.1:9/x\.xml denied"),
+    ],
+    ids=["file-read", "file-write", "network"],
+)
+def test_the_sandbox_itself_denies_file_read_file_write_and_network(
+    tmp_path: Path, style: str, denied: str
+) -> None:
+    rules = tmp_path / "rules"
+    rules.mkdir()
+    (rules / "secret.xml").write_text("<s>TOPSECRET</s>")
+    written = tmp_path / "written.xml"
+    (rules / "sandbox.xsl").write_text(SANDBOX_XSL.format(written=written.as_posix()))
+    nvbg = NVBG(rules)
+    # The access control's own words: neither the include resolver's "refused" nor silence.
+    with pytest.raises(NVBGError, match=denied) as info:
+        nvbg.expand(f'<gaze target="T" style="{style}"/>', "B")
+    assert "TOPSECRET" not in str(info.value)
+    assert not written.exists()
+
+
 def test_an_include_outside_the_rules_directories_is_refused(tmp_path: Path) -> None:
     outside = tmp_path / "outside.xsl"
     outside.write_text(XSL_HEAD + "</xsl:stylesheet>")
