@@ -334,6 +334,9 @@ async def test_character_limit_is_a_clear_error(peer: Peer) -> None:
         await peer.ok(type="character.remove", name=name)
 
 
+BARRIER_BML = "<bml id='barrier'><gaze target='bluebox' start='0' end='0.1'/></bml>"
+
+
 async def test_invalid_bml_is_reported_to_its_sender_only(server: RealizerServer) -> None:
     sender = await Peer.connect(url_of(server))
     bystander = await Peer.connect(url_of(server))
@@ -344,8 +347,16 @@ async def test_invalid_bml_is_reported_to_its_sender_only(server: RealizerServer
         lambda m: isinstance(m, dict) and m.get("type") == "feedback" and m["kind"] == "warning"
     )
     assert "PARSING_FAILURE" in warning["xml"]
-    await asyncio.sleep(0.05)
-    assert not [m for m in bystander.messages if isinstance(m, dict) and m["type"] == "feedback"]
+    # The barrier: the bystander's own block runs over several ticks and its end reaches it
+    # after anything the server sent it before, on this tick or a later one.
+    await bystander.ok(type="bml", character="Rachel", bml=BARRIER_BML)
+    await bystander.block_ended("Rachel", "barrier")
+    others = [
+        m
+        for m in bystander.messages
+        if isinstance(m, dict) and m["type"] == "feedback" and m.get("block") != "barrier"
+    ]
+    assert not others, others
     await sender.close()
     await bystander.close()
 
@@ -449,6 +460,31 @@ async def test_token_in_query_or_first_message() -> None:
         await later.ok(type="auth", token="s3cret")
         assert (await later.ok(type="scene"))["type"] == "scene"
         await later.close()
+
+
+async def _http_get(server: RealizerServer, path: str) -> tuple[int, bytes]:
+    """The status code and body of a plain HTTP GET of `path` on the server's port."""
+    reader, writer = await asyncio.open_connection("127.0.0.1", server.port)
+    writer.write(f"GET {path} HTTP/1.1\r\nHost: localhost\r\n\r\n".encode())
+    await writer.drain()
+    head = await reader.readuntil(b"\r\n\r\n")
+    lines = head.split(b"\r\n")
+    length = next(int(h.split(b":")[1]) for h in lines if h.lower().startswith(b"content-length"))
+    body = await reader.readexactly(length)
+    writer.close()
+    return int(lines[0].split()[1]), body
+
+
+async def test_latency_stamps_need_the_token_when_the_server_has_one() -> None:
+    # They name blocks and characters: with a token, only whoever holds it may read them.
+    async with running_server(token="s3cret", latency_stats=True) as srv:
+        assert (await _http_get(srv, "/latency"))[0] == 401
+        assert (await _http_get(srv, "/latency?token=wrong"))[0] == 401
+        status, body = await _http_get(srv, "/latency?token=s3cret")
+        assert status == 200 and json.loads(body) == {"blocks": []}
+        assert (await _http_get(srv, "/healthz"))[0] == 200  # health stays open
+    async with running_server(latency_stats=True) as srv:  # no token: open to all
+        assert (await _http_get(srv, "/latency"))[0] == 200
 
 
 async def test_origin_allow_list() -> None:
