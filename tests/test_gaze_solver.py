@@ -104,6 +104,9 @@ def test_clamp_matches_a_brute_force_nearest_point() -> None:
     assert np.all((sx / a) ** 2 + (sy / limits[:, 2]) ** 2 <= 1.0 + 1e-9)
     assert np.all(np.abs(tw) <= limits[:, 3] + 1e-12)
     qx, qy, qt = swing_twist(q)
+    over = np.abs(qt) > limits[:, 3]
+    assert over.sum() > 50
+    np.testing.assert_allclose(tw[over], np.copysign(limits[over, 3], qt[over]), atol=1e-9)
     qa = np.where(qx > 0, limits[:, 1], limits[:, 0])
     inside = (qx / qa) ** 2 + (qy / limits[:, 2]) ** 2 < 1.0
     untwisted = np.abs(qt) < limits[:, 3]
@@ -145,6 +148,22 @@ def test_a_roll_limit_of_half_a_turn_or_more_leaves_every_twist_alone() -> None:
     for roll in (180.0, 200.0, 300.0, 359.0, 400.0, 720.0):
         out = clamp(q, np.broadcast_to(np.radians([30.0, 30.0, 30.0, roll]), (6, 4)))
         np.testing.assert_allclose(swing_twist(out)[2], twists, atol=1e-12)
+
+
+@pytest.mark.parametrize("swing", [0.0, 0.2])
+def test_a_twist_past_its_limit_is_clipped_to_the_bound_on_its_own_side(swing: float) -> None:
+    # -60 deg of twist with a 10 deg roll limit ends at -10 deg, not at +10: |twist| <= limit
+    # alone would take either. With a swing inside its ellipse too, which the clamp keeps.
+    twists = np.radians([-60.0, -11.0, 11.0, 60.0, -170.0, 170.0])
+    limits = np.broadcast_to(np.radians([30.0, 30.0, 30.0, 10.0]), (6, 4))
+    tilt = quat.from_axis_angle(np.array([1.0, 0.0, 0.0]), swing)
+    q = quat.mul(
+        np.broadcast_to(tilt, (6, 4)), quat.from_axis_angle(np.broadcast_to(Z, (6, 3)), twists)
+    )
+    sx, sy, tw = swing_twist(clamp(q, limits))
+    np.testing.assert_allclose(tw, np.copysign(np.radians(10.0), twists), atol=1e-12)
+    qx, qy, _ = swing_twist(q)
+    np.testing.assert_allclose(np.stack((sx, sy)), np.stack((qx, qy)), atol=1e-12)
 
 
 def test_clamp_holds_flat_ellipses_too() -> None:
