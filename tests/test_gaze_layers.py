@@ -10,7 +10,7 @@ from test_gaze_engine import Scene, _point
 
 from gaze import quat
 from gaze.keys import Key
-from gaze.layering import layer_plan
+from gaze.layering import blend_layers, layer_plan
 from gaze.params import ControllerParams
 from gaze.skeleton import forward_kinematics
 
@@ -120,6 +120,43 @@ def test_fade_to_partial_weight_blends_halfway() -> None:
     scene.rig.fade(0, 0, to=0.5, seconds=0.0)
     half = quat.angle(scene.run(0.1)[0, head])
     assert half == pytest.approx(0.5 * full, rel=0.02)
+
+
+X = np.array([1.0, 0.0, 0.0])
+
+
+@pytest.mark.parametrize("depth", [1, 2])
+def test_blending_over_a_base_stored_with_w_below_zero_takes_the_short_way(depth: int) -> None:
+    # (0, 0, 0, -1) is the identity: a 40 deg slot at half weight over it ends at 20 deg, as
+    # over (0, 0, 0, 1). A blend that ignored the sign would end 160 deg away.
+    turned = quat.from_axis_angle(X, math.radians(40.0))
+    for base_w in (1.0, -1.0):
+        base = np.array([[[0.0, 0.0, 0.0, base_w]]])  # (C=1, K=1, 4)
+        if depth == 1:
+            plan = layer_plan(np.array([0]), np.array([0]), np.array([0]))
+            alpha, rot = np.array([[0.5]]), turned[None, None]
+        else:  # a second slot of weight 0 below: the stacked closed form
+            plan = layer_plan(np.array([0, 0]), np.array([0, 1]), np.array([0, 1]))
+            alpha, rot = np.array([[0.0], [0.5]]), np.stack((turned, turned))[:, None]
+        assert plan.depth == depth
+        rows, out = blend_layers(plan, alpha, rot, base)
+        assert rows.tolist() == [0]
+        want = quat.from_axis_angle(X, math.radians(20.0))
+        assert math.degrees(quat.angle_between(out[0, 0], want)) < 1e-9
+
+
+def test_a_base_pose_given_with_w_below_zero_moves_the_rig_alike() -> None:
+    poses = []
+    for sign in (1.0, -1.0):
+        scene = Scene()
+        scene.base[0] *= sign  # the same rest pose, every rotation as -q
+        params = ControllerParams(low=Key.NECK, blend={Key.NECK: 0.5, Key.HEAD: 0.5})
+        scene.rig.start(0, 0, params, order=0)
+        scene.targets[0, 0] = _point(40, 10, 2.0, 1.6)
+        poses.append(scene.run(2.0)[0])
+    head = scene.sk.index("skullbase")
+    assert math.degrees(quat.angle(poses[0][head])) > 5.0  # it moved: the blend was seen
+    assert np.all(np.degrees(quat.angle_between(poses[1], poses[0])) < 1e-3)
 
 
 def test_eyes_hold_their_target_through_an_additive_nod() -> None:
