@@ -15,6 +15,7 @@ from gaze.keys import Key
 from gaze.limits import swing_twist
 from gaze.params import Bias, ControllerParams, Offset
 from gaze.skeleton import preset
+from gaze.timing import hint_head_speed, smoothing_lag
 
 # The engine computes in float32 (docs/gaze.md, "Precision"): agreement to this, in radians
 # or meters, is agreement to its working precision.
@@ -257,6 +258,55 @@ def test_bias_roll_is_applied() -> None:
     assert float(roll) == pytest.approx(10.0, abs=1.0)
 
 
+def test_an_offset_roll_rolls_the_keys_it_is_on() -> None:
+    # sbm:roll: the aversion's roll about the joint's own forward axis (SmartBody's offset),
+    # taken by the task weight as the rest of the offset is: the priority head's is 1.
+    scene = Scene()
+    offset = Offset(roll=12.0, keys=(Key.HEAD,))
+    scene.rig.start(0, 0, ControllerParams(priority=Key.HEAD, offset=offset), order=0)
+    scene.targets[0, 0] = _point(0, 0, 2.0, 1.6)
+    pose = scene.run(2.0)[0]
+    _, _, roll = quat.to_euler(pose[scene.sk.index("skullbase")])
+    assert float(roll) == pytest.approx(12.0, abs=1.0)
+    assert np.all(scene.eye_errors() < 0.5)  # a roll does not move the aim
+
+
+def test_task_weights_override_the_chain_per_key() -> None:
+    target = _point(35, 10, 2.0, 1.6)
+    turns = {}
+    for name, weights in [
+        ("chain", None),
+        ("no body", {Key.BACK: 0.0, Key.CHEST: 0.0}),
+        ("full head", {Key.HEAD: 1.0}),
+    ]:
+        scene = Scene()
+        scene.rig.start(0, 0, ControllerParams(task_weights=weights), order=0)
+        scene.targets[0, 0] = target
+        pose = scene.run(3.0)[0]
+        body = [j for k in (Key.BACK, Key.CHEST) for j in scene.sk.key_joints[k]]
+        head = scene.sk.key_joints[Key.HEAD][0]
+        turns[name] = (float(np.degrees(quat.angle(pose[body])).max()), _head_forward(scene))
+        assert np.all(scene.eye_errors() < 0.5), name  # the eyes take up what is left
+    assert turns["chain"][0] > 0.5 and turns["no body"][0] < 1e-3
+    way = target - scene.rig.world_pos[0, head]
+    # A head of weight 1 faces the target; the chain's 1/2 leaves it well short.
+    assert _angle(turns["full head"][1], way) < 2.0 < 5.0 < _angle(turns["chain"][1], way)
+
+
+def test_acquired_is_an_error_of_one_degree_at_most() -> None:
+    # Slow speeds, so the error passes through every value between 30 deg and 0 on the way.
+    scene = Scene()
+    scene.rig.start(0, 0, ControllerParams(head_speed=20.0, eye_speed=20.0), order=0)
+    scene.targets[0, 0] = _point(30, 0, 2.0, 1.6)
+    seen = []
+    for _ in range(300):
+        scene.step(1.0 / 60.0)
+        seen.append((float(scene.rig.error_deg[0, 0]), bool(scene.rig.acquired[0, 0])))
+    assert all(acquired == (error <= 1.0) for error, acquired in seen)
+    assert sum(1.0 < error <= 3.0 for error, _ in seen) >= 3  # close to the line, not over it
+    assert seen[-1][1]
+
+
 @pytest.mark.parametrize(("direction", "angle"), [(0, 10), (90, 20), (225, 15), (180, 5)])
 def test_aversion_leaves_the_eyes_off_target_by_the_angle(direction: float, angle: float) -> None:
     scene = Scene()
@@ -341,6 +391,23 @@ def test_time_hint_finishes_near_the_hint(heading: float, axis: tuple[int, int, 
         left = quat.angle_between(np.array(heads), heads[-1])
         done = int(np.argmax(left < 0.05 * left[0])) / rate  # 95 % of the head's shift
         assert 0.8 * hint <= done <= 1.2 * hint, (hint, done)
+
+
+def test_the_time_hint_leaves_the_smoothing_lag_out_of_the_head_speed() -> None:
+    # One joint of weight 1 with limits that never bind: it travels the whole 30 deg, in the
+    # hint minus the lag of its smoothing (the decaying average's time constant), and never
+    # in less than half the hint.
+    theta = math.radians(30.0)
+    to_target = np.array([[math.sin(theta), 0.0, math.cos(theta)]] * 3)
+    weights = np.ones((3, 1))
+    limits = np.full((3, 1, 4), math.pi)
+    keep = np.array([[0.0], [0.3], [0.3]])
+    hint = np.array([0.5, 0.5, 0.05])
+    lag = 1.0 / (30.0 * math.log(1.0 / 0.3))
+    assert float(smoothing_lag(np.array(0.3))) == pytest.approx(lag, rel=1e-12)
+    assert float(smoothing_lag(np.array(0.0))) == 0.0
+    speed = hint_head_speed(to_target, weights, limits, keep, hint)
+    np.testing.assert_allclose(speed, [theta / 0.5, theta / (0.5 - lag), theta / 0.025], rtol=1e-9)
 
 
 def test_a_key_of_blend_zero_is_as_if_outside_the_range() -> None:
