@@ -17,6 +17,21 @@ def test_the_main_sequence_and_the_move_profile():
     assert saccades.minimum_jerk(s) == pytest.approx([0.0, 0.0, 0.5, 1.0, 1.0])
 
 
+def test_a_saccade_follows_the_minimum_jerk_profile_between_its_ends():
+    # 10 s^3 - 15 s^4 + 6 s^5: slow out, fastest mid-way (1.875 x the mean speed), slow in.
+    # The quarter points tell it from a linear or an ease-in-only profile.
+    s = np.array([0.1, 0.25, 0.75, 0.9])
+    expected = [0.00856, 0.103515625, 0.896484375, 0.99144]
+    assert saccades.minimum_jerk(s) == pytest.approx(expected, abs=1e-12)
+    h = 1e-6
+    speed = saccades.minimum_jerk(np.array([0.5 + h])) - saccades.minimum_jerk(np.array([0.5 - h]))
+    assert speed[0] / (2 * h) == pytest.approx(1.875, rel=1e-6)
+    # A 10 deg move lasts its main-sequence 49 ms and is a tenth done at a quarter of it.
+    origin, goal = np.array([[0.0, 0.0]]), np.array([[0.0, 10.0]])
+    quarter = saccades._position(origin, goal, 0.25 * 0.049)
+    assert quarter[0] == pytest.approx([0.0, 1.03515625], abs=1e-9)
+
+
 def test_magnitudes_are_exponential_and_capped():
     u = np.array([1.0, np.exp(-1.0), 1e-9])
     assert saccades.magnitude_deg(u, np.array(10.0)) == pytest.approx([0.0, 6.9, 10.0])
