@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import logging
 import math
+import os
+import re
+import signal
 import sys
 import time
 from collections.abc import Callable
@@ -226,6 +229,10 @@ def test_a_killed_worker_loses_no_character(caplog: pytest.LogCaptureFixture, wh
         send = worker.tick
 
         def send_then_die(*args: Any) -> None:
+            # Stopped before the tick is sent, the worker cannot answer it before it dies:
+            # without the stop, it often answers before the SIGKILL lands.
+            worker._process.send_signal(signal.SIGSTOP)
+            os.waitpid(worker._process.pid, os.WUNTRACED)  # returns once it has stopped
             send(*args)
             worker._process.kill()
             worker._process.wait()
@@ -253,13 +260,16 @@ def test_a_worker_that_cannot_start_leaves_the_rig_in_one_process(
     monkeypatch.setattr(sys, "executable", "/bin/false")
     pair = _pair()
     with caplog.at_level(logging.ERROR, logger="realizer.shards"):
-        since = time.monotonic()
-        while time.monotonic() - since < WORKER_START_S:
-            _assert_same(pair, *(c.step() for c in pair))
-            if "failed to start" in caplog.text:
-                break
-            time.sleep(0.01)
-    assert "failed to start" in caplog.text
+        # The first tick starts the worker. Once /bin/false has exited, the next tick hears
+        # it is gone. It may exit before the rig's first message: then that tick's start
+        # fails instead, as "cannot start gaze workers"; either way it ticks in one process.
+        _assert_same(pair, *(c.step() for c in pair))
+        for worker in pair[1].rig._workers:
+            assert worker._process.wait(timeout=WORKER_START_S) == 1
+        _assert_same(pair, *(c.step() for c in pair))
+    assert re.search(
+        r"(failed to start|cannot start gaze workers).*ticking in one process", caplog.text
+    )
     assert not pair[1].rig.sharded and not pair[1].rig._workers
     for _ in range(5):
         _assert_same(pair, *(c.step() for c in pair))
