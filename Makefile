@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: serve test lint bench clean
+.PHONY: serve test lint bench mutate clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -27,5 +27,18 @@ test: lint
 bench: $(STAMP)
 	$(BIN)/gaze-realizer bench
 
+# Mutation testing (not part of `make test`): mutmut mutates the modules whose mutant names
+# match MUTATE (module path, then the function) and runs the tests that call each mutant.
+# A subset per run keeps it bounded; `make mutate MUTATE='gaze.*'` takes all of gaze/.
+MUTATE ?= gaze.limits.* gaze.motion.* bml.schedule.* bml.syncref.* realizer.blocks.*
+# The mutated copy lives in mutants/, whose parent is this checkout: the tests' shared/ is
+# the one beside the checkout.
+mutate: export GAZE_REALIZER_SHARED ?= $(abspath ../shared)
+mutate: $(STAMP)
+	$(BIN)/python -m pip install --quiet -e '.[test,mutate]'
+	rm -rf mutants
+	$(BIN)/mutmut run --max-children 2 $(foreach m,$(MUTATE),'$(m)')
+	$(BIN)/mutmut results
+
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache
+	rm -rf $(VENV) .pytest_cache .ruff_cache mutants
