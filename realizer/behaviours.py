@@ -83,9 +83,7 @@ class Behaviours:
         pose = predict.Pose.of(
             group.skeleton, group.root_pos[row], group.root_rot[row], group.pose[row]
         )
-        seconds = predict.gaze_ready(
-            pose, self._locate(target), params, char.profile, self._rate
-        )
+        seconds = predict.gaze_ready(pose, self._locate(target), params, char.profile, self._rate)
         start = sync.get("start", 0.0)
         # Reported at relax at the latest (blocks.Director._sync).
         return {"ready": min(start + seconds, sync.get("relax", math.inf))}
