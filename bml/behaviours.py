@@ -17,12 +17,23 @@ from bml.errors import (
     PARSING_FAILURE,
 )
 from bml.gazespec import read_gaze
-from bml.names import CORE_NAMESPACES, SBM_NS_PREFIX, element_namespace, local_name, usable_id
-from bml.plan import GazeSpec, HeadSpec, SaccadeSpec, SpeechSpec
+from bml.names import (
+    CORE_EXTENSIONS_NS,
+    CORE_NAMESPACES,
+    SBM_NS_PREFIX,
+    element_namespace,
+    local_name,
+    usable_id,
+)
+from bml.plan import FaceSpec, GazeSpec, HeadSpec, SaccadeSpec, SpeechSpec
 from bml.quote import quote
 from bml.schedule import Draft, sync_named
 from bml.syncref import SyncRef, SyncRefError, parse_number, parse_syncref
 from bml.timing import (
+    BLINK_SEGMENTS_S,
+    FACE_ATTACK_S,
+    FACE_DECAY_S,
+    FACE_HOLD_S,
     GAZE_HOLD_S,
     OTHER_DURATION_S,
     SACCADE_MODE_S,
@@ -37,14 +48,35 @@ from bml.timing import (
 
 # Default sync points of the behaviours we only schedule (BMLRealizerTester DefaultSyncPoints).
 _STROKED = ("start", "ready", "strokeStart", "stroke", "strokeEnd", "relax", "end")
+_FACE_SYNCS = ("start", "attackPeak", "relax", "end")
 _OTHER_SYNCS = {
     "gesture": _STROKED,
     "pointing": _STROKED,
-    "face": ("start", "attackPeak", "relax", "end"),
-    "faceLexeme": ("start", "attackPeak", "relax", "end"),
-    "faceFacs": ("start", "attackPeak", "relax", "end"),
     "posture": ("start", "ready", "relax", "end"),
 }
+# FACS action units performed, as face actions (bml.plan.FaceAction).
+_FACS = {
+    1: "AU1",
+    2: "AU2",
+    4: "LOWER_BROWS",
+    5: "WIDEN_EYES",
+    7: "AU7",
+    43: "CLOSE_EYES",
+    45: "BLINK",
+}
+# faceLexeme lexemes performed: BML 1.0's core eye-region ones, and BLINK.
+_LEXEMES = (
+    "WIDEN_EYES",
+    "CLOSE_EYES",
+    "RAISE_BROWS",
+    "RAISE_LEFT_BROW",
+    "RAISE_RIGHT_BROW",
+    "LOWER_BROWS",
+    "LOWER_LEFT_BROW",
+    "LOWER_RIGHT_BROW",
+    "OBLIQUE_BROWS",
+    "BLINK",
+)
 _GAZE_SYNCS = ("start", "ready", "relax", "end")
 _MAX_REPETITION = 100
 _WORD = re.compile(r"\w[\w'’-]*")
@@ -64,7 +96,10 @@ def read_behaviour(
     """
     tag = local_name(element.tag)
     ns = element_namespace(element.tag)
-    if ns not in CORE_NAMESPACES or tag not in _READERS:
+    performed = tag in _READERS and (
+        ns in CORE_NAMESPACES or (ns == CORE_EXTENSIONS_NS and tag == "faceFacs")
+    )
+    if not performed:
         return _unsupported(element, beh_id, ns, tag, warn)
     attrs = Attrs(element, f"<{tag} id={quote(beh_id)}>", warn)
     # NVBG writes a priority on every behaviour; SmartBody reads it nowhere, nor do we.
@@ -345,6 +380,74 @@ def _saccade(element: etree._Element, beh_id: str, attrs: Attrs, ctx: _Context) 
     return Draft(beh_id, "saccade", syncs, [Segment(length)], output=syncs, spec=spec)
 
 
+def _face_lexeme(element: etree._Element, beh_id: str, attrs: Attrs, ctx: _Context) -> Draft | None:
+    raw = attrs.text("lexeme")
+    lexeme = (raw or "").strip().upper()
+    if lexeme not in _LEXEMES:
+        ctx.warn(
+            CANNOT_CREATE_BEHAVIOR,
+            f"{attrs.what}: lexeme={quote(raw)} is not supported; expected one of "
+            f"{', '.join(_LEXEMES)}; the behaviour is dropped",
+        )
+        return None
+    # BML 1.0's amount defaults to 0.5; a blink closes the lids unless told otherwise.
+    return _face_draft(beh_id, lexeme, attrs, default_amount=1.0 if lexeme == "BLINK" else 0.5)
+
+
+def _face(element: etree._Element, beh_id: str, attrs: Attrs, ctx: _Context) -> Draft | None:
+    """SmartBody's and BML's draft `<face type="facs" au=".."/>`; `<face lexeme=".."/>` (any
+    other type) is a faceLexeme."""
+    kind = (attrs.text("type") or "").strip().lower()
+    if kind == "facs":
+        return _face_facs(element, beh_id, attrs, ctx)
+    return _face_lexeme(element, beh_id, attrs, ctx)
+
+
+def _face_facs(element: etree._Element, beh_id: str, attrs: Attrs, ctx: _Context) -> Draft | None:
+    raw = attrs.text("au")
+    try:
+        au = parse_number(raw or "", "au")
+    except ValueError:
+        au = -1.0
+    if au not in _FACS:
+        known = ", ".join(str(k) for k in _FACS)
+        ctx.warn(
+            CANNOT_CREATE_BEHAVIOR,
+            f"{attrs.what}: au={quote(raw)} is not supported; expected one of {known}; "
+            "the behaviour is dropped",
+        )
+        return None
+    return _face_draft(beh_id, _FACS[int(au)], attrs, default_amount=1.0)
+
+
+def _blink(element: etree._Element, beh_id: str, attrs: Attrs, ctx: _Context) -> Draft | None:
+    """`<blink/>`, the forced blink of the SignON realizer."""
+    return _face_draft(beh_id, "BLINK", attrs, default_amount=1.0)
+
+
+def _face_draft(beh_id: str, action: str, attrs: Attrs, *, default_amount: float) -> Draft:
+    """A face action's draft: its amount and side, the four face sync points (SmartBody's
+    `ready` read as `attackPeak`) and their default timing: a blink's kinematics for BLINK."""
+    if attrs.has("ready") and not attrs.has("attackPeak"):
+        attrs.values["attackPeak"] = attrs.values.pop("ready")
+    amount = attrs.number("amount", minimum=0.0, maximum=1.0)
+    side = "BOTH"
+    raw = attrs.text("side")
+    if raw is not None:
+        side = raw.strip().upper()
+        if side not in ("BOTH", "LEFT", "RIGHT"):
+            attrs.bad("side", raw, "BOTH, LEFT or RIGHT", "BOTH")
+            side = "BOTH"
+    spec = FaceSpec(action=action, amount=default_amount if amount is None else amount, side=side)
+    lengths = BLINK_SEGMENTS_S if action == "BLINK" else (FACE_ATTACK_S, FACE_HOLD_S, FACE_DECAY_S)
+    segments = [
+        Segment(lengths[0], elastic=False),
+        Segment(lengths[1]),
+        Segment(lengths[2], elastic=False),
+    ]
+    return Draft(beh_id, "face", _FACE_SYNCS, segments, output=_FACE_SYNCS, spec=spec)
+
+
 _READERS: dict[str, Callable[[etree._Element, str, Attrs, _Context], Draft | None]] = {
     "gaze": _gaze,
     "gazeShift": _gaze_shift,
@@ -352,4 +455,8 @@ _READERS: dict[str, Callable[[etree._Element, str, Attrs, _Context], Draft | Non
     "speech": _speech,
     "wait": _wait,
     "saccade": _saccade,
+    "faceLexeme": _face_lexeme,
+    "face": _face,
+    "faceFacs": _face_facs,
+    "blink": _blink,
 }

@@ -9,6 +9,8 @@ from bml.syncref import parse_number
 BML_NS = "http://www.bml-initiative.org/bml/bml-1.0"
 MINDMAKERS_NS = "http://www.mindmakers.org/projects/BML"
 CORE_NAMESPACES = frozenset({"", BML_NS, MINDMAKERS_NS})
+# BML 1.0's core extensions (ext:faceFacs), in the same standard.
+CORE_EXTENSIONS_NS = "http://www.bml-initiative.org/bml/coreextensions-1.0"
 SBM_NS_PREFIX = "http://ict.usc.edu"
 # This realizer's own extensions (attributes read as 'gr:local'), for what no dialect can say.
 GR_NS = "urn:gaze-realizer:bml"

@@ -399,4 +399,6 @@ def _behaviour(d: Draft, times: dict[str, float]) -> Behaviour:
         fields["speech"] = d.spec.model_copy(update={"marks": {m: sync[m] for m in d.spec.marks}})
     elif d.kind == "saccade":
         fields["saccade"] = d.spec
+    elif d.kind == "face":
+        fields["face"] = d.spec
     return Behaviour(id=d.id, kind=d.kind, sync=sync, **fields)

@@ -13,7 +13,26 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 KeyName = Literal["BACK", "CHEST", "NECK", "HEAD", "EYES"]
 KEY_ORDER: tuple[KeyName, ...] = ("BACK", "CHEST", "NECK", "HEAD", "EYES")
 
-BehaviourKind = Literal["gaze", "gazeShift", "head", "speech", "wait", "saccade"]
+BehaviourKind = Literal["gaze", "gazeShift", "head", "speech", "wait", "saccade", "face"]
+
+# The face actions the realizer performs: the BML 1.0 core eye-region faceLexemes, a blink, and
+# the FACS action units without a core lexeme (AU1 inner brow raiser, AU2 outer brow raiser,
+# AU7 lid tightener).
+FaceAction = Literal[
+    "WIDEN_EYES",
+    "CLOSE_EYES",
+    "RAISE_BROWS",
+    "RAISE_LEFT_BROW",
+    "RAISE_RIGHT_BROW",
+    "LOWER_BROWS",
+    "LOWER_LEFT_BROW",
+    "LOWER_RIGHT_BROW",
+    "OBLIQUE_BROWS",
+    "BLINK",
+    "AU1",
+    "AU2",
+    "AU7",
+]
 
 
 class _Frozen(BaseModel):
@@ -103,6 +122,15 @@ class SaccadeSpec(_Frozen):
     mode: str | None = None
 
 
+class FaceSpec(_Frozen):
+    """A face action (`faceLexeme`, `face`, `faceFacs`, `blink`): `amount` 0..1 at its
+    attackPeak, on `side` (LEFT and RIGHT are the character's own)."""
+
+    action: FaceAction
+    amount: float = Field(1.0, ge=0.0, le=1.0)
+    side: Literal["BOTH", "LEFT", "RIGHT"] = "BOTH"
+
+
 class Behaviour(_Frozen):
     """One scheduled behaviour. `sync` maps each sync point to block-local seconds, in the
     behaviour's default order (speech: start, its marks in text order, end)."""
@@ -114,6 +142,7 @@ class Behaviour(_Frozen):
     head: HeadSpec | None = None
     speech: SpeechSpec | None = None
     saccade: SaccadeSpec | None = None
+    face: FaceSpec | None = None
 
     @model_validator(mode="after")
     def _spec_fits_kind(self) -> Behaviour:
@@ -135,8 +164,9 @@ _SPEC_OF: dict[str, str] = {
     "head": "head",
     "speech": "speech",
     "saccade": "saccade",
+    "face": "face",
 }
-_NEEDS_SPEC = ("gaze", "head")  # speech and saccade have defaults for everything
+_NEEDS_SPEC = ("gaze", "head", "face")  # speech and saccade have defaults for everything
 
 
 class PlanWarning(_Frozen):

@@ -16,7 +16,7 @@ import itertools
 import math
 from dataclasses import dataclass, field
 
-from bml.plan import GazeSpec, HeadSpec, SaccadeSpec, SpeechSpec
+from bml.plan import FaceSpec, GazeSpec, HeadSpec, SaccadeSpec, SpeechSpec
 from bml.quote import quote
 from bml.syncref import SyncRef
 from bml.timing import MAX_TIME_S, Segment, complete
@@ -43,7 +43,7 @@ class Draft:
     refs: dict[str, SyncRef] = field(default_factory=dict)
     rigid: dict[str, float] = field(default_factory=dict)
     output: tuple[str, ...] = ()
-    spec: GazeSpec | HeadSpec | SpeechSpec | SaccadeSpec | None = None
+    spec: GazeSpec | HeadSpec | SpeechSpec | SaccadeSpec | FaceSpec | None = None
     supported: bool = True
     required: bool = False
 

@@ -32,6 +32,14 @@ HEAD_FRACTIONS = {
     "relax": 0.9,
     "end": 1.0,
 }
+# A face action (faceLexeme, face, faceFacs) without times: 0.3 s to its attackPeak, held 1 s
+# to relax, 0.3 s back (design choices: a deliberate expression, not a flicker).
+FACE_ATTACK_S = 0.3
+FACE_HOLD_S = 1.0
+FACE_DECAY_S = 0.3
+# A blink: closing 0.08 s, closed 0.02 s, reopening 0.18 s (gaze.lids' blink kinematics, after
+# Stern, Walrath & Goldstein 1984 and Evinger et al. 1991; repeated here: bml/ knows no gaze/).
+BLINK_SEGMENTS_S = (0.08, 0.02, 0.18)
 # An unsupported behaviour is only scheduled so that references to it resolve.
 OTHER_DURATION_S = 1.0
 # A SmartBody saccade mode stays on this long when nothing ends it, so its block ends.

@@ -181,10 +181,17 @@ def test_long_speech_and_nod(conformance_dir: Path) -> None:
     assert beh(block, "speech1").sync["start"] == pytest.approx(1)
 
 
+def test_testface_raises_the_left_brow_with_the_face_sync_points(conformance_dir: Path) -> None:
+    block = load(conformance_dir, "testface.xml")
+    [face] = block.behaviours
+    assert block.warnings == [] and face.kind == "face"
+    assert (face.face.action, face.face.amount, face.face.side) == ("RAISE_LEFT_BROW", 1.0, "BOTH")
+    assert face.sync == {"start": 0.0, "attackPeak": 0.3, "relax": 1.3, "end": 1.6}
+
+
 @pytest.mark.parametrize(
     ("name", "dropped"),
     [
-        ("testface.xml", ["face1"]),
         ("testpose.xml", ["pose1"]),
         ("testpoint.xml", ["point1"]),
         ("testbeatgesture.xml", ["g1"]),
