@@ -3,7 +3,8 @@
 A gaze starts a controller slot (or, through `sbm:handle`, takes over a running one), fades
 it out between relax and end and stops it at end; a gazeShift's slot stays as part of the rest
 gaze, below every temporary gaze. A head behaviour adds a head movement for its span, a
-saccade behaviour "Eyes Alive" saccades over the gaze for its span. An
+saccade behaviour "Eyes Alive" saccades over the gaze for its span, a face behaviour (a
+faceLexeme, a FACS action unit, a blink) a face action on the face channels. An
 interrupted behaviour fades out instead of snapping, and its slot is released afterwards.
 """
 
@@ -16,8 +17,8 @@ from bml.plan import TargetSpec
 from gaze.keys import Key
 from gaze.params import ControllerParams
 
+from . import face, targets
 from . import feedback as fb
-from . import targets
 from .blocks import RANK_RELEASE, BehaviourRun, EventQueue
 from .characters import Character, Slot
 from .controllers import covers, gaze_params, retarget_params
@@ -38,8 +39,8 @@ class Behaviours:
     """Behaviour actions on characters' slots and head movements.
 
     `resolve` turns a bml TargetSpec into a target tuple or (None, problem); deferred releases
-    go on `events` as ("release_slot", (character, slot)), ("release_head", (character, id))
-    and ("release_saccade", (character, id)).
+    go on `events` as ("release_slot", (character, slot)), ("release_head", (character, id)),
+    ("release_saccade", (character, id)) and ("release_face", (character, id)).
     """
 
     def __init__(
@@ -60,6 +61,8 @@ class Behaviours:
             self._head_start(char, brun)
         elif kind == "saccade":
             self._saccade_start(char, brun, out)
+        elif kind == "face":
+            self._face_start(char, brun)
         return True
 
     def relax(self, char: Character, brun: BehaviourRun) -> None:
@@ -88,6 +91,9 @@ class Behaviours:
         if brun.saccade is not None:
             char.saccades.remove(brun.saccade)
             brun.saccade = None
+        if brun.face is not None:
+            char.group.face.remove(brun.face)
+            brun.face = None
         slot = _detach(char, brun)
         if slot is None:
             return
@@ -123,6 +129,13 @@ class Behaviours:
             else:
                 char.heads.remove(brun.head)
             brun.head = None
+        if brun.face is not None:
+            if fade:
+                char.group.face.interrupt(brun.face, tick / self._rate)
+                self._release_after(tick, HEAD_FADE_S, "release_face", (char, brun.face))
+            else:
+                char.group.face.remove(brun.face)
+            brun.face = None
         slot = _detach(char, brun)
         if slot is None:
             return
@@ -148,6 +161,8 @@ class Behaviours:
             char.heads.remove(item)
         elif kind == "release_saccade":
             char.saccades.remove(item)
+        elif kind == "release_face":
+            char.group.face.remove(item)
         elif char.slots.get(item.layer) is item:
             stop_slot(char, item)
 
@@ -228,6 +243,18 @@ class Behaviours:
         stroke = sync.get("stroke", (start + end) / 2)
         brun.head = char.heads.start(
             char.row, spec.lexeme, t0 + start, t0 + end, t0 + stroke, spec.repetition, spec.amount
+        )
+
+    def _face_start(self, char: Character, brun: BehaviourRun) -> None:
+        spec, sync = brun.behaviour.face, brun.behaviour.sync
+        t0 = brun.block.start_tick / self._rate
+        start = sync.get("start", 0.0)
+        peak = sync.get("attackPeak", start)
+        relax = sync.get("relax", peak)
+        end = sync.get("end", relax)
+        weights = face.action_weights(spec.action, spec.side, spec.amount)
+        brun.face = char.group.face.start(
+            char.row, t0 + start, t0 + peak, t0 + relax, t0 + end, weights
         )
 
     def _saccade_start(self, char: Character, brun: BehaviourRun, out: list[Feedback]) -> None:

@@ -49,6 +49,7 @@ class BehaviourRun:
     layer: int | None = None  # the gaze slot this behaviour owns
     head: int | None = None  # the head movement it drives
     saccade: int | None = None  # the saccade run it drives
+    face: int | None = None  # the face action it drives (realizer.face)
 
 
 @dataclass(eq=False)

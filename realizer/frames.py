@@ -49,8 +49,9 @@ _ROTATION = '],"rotation":['
 
 def frame_dict(snapshot: Snapshot, characters: Set[str] | None = None) -> dict:
     """`{"type":"frame","tick":n,"time":t,"characters":{name:{"position":[x,y,z],
-    "rotation":[x,y,z,w],"joints":{joint:[x,y,z,w],...}}}}` in our own conventions (glTF: +Y up,
-    +Z forward, meters), every joint's local rotation; only `characters` when given."""
+    "rotation":[x,y,z,w],"joints":{joint:[x,y,z,w],...},"channels":{channel:w,...}}}}` in our
+    own conventions (glTF: +Y up, +Z forward, meters), every joint's local rotation and every
+    face channel's weight (realizer.face); only `characters` when given."""
     out: dict[str, dict] = {}
     names, starts = snapshot.characters, snapshot.starts
     if characters is None:
@@ -65,6 +66,7 @@ def frame_dict(snapshot: Snapshot, characters: Set[str] | None = None) -> dict:
     positions = np.round(snapshot.positions[rows], DECIMALS).tolist()
     rotations = np.round(snapshot.rotations[rows], DECIMALS).tolist()
     joint_list = np.round(joints, DECIMALS).tolist()
+    channel_list = np.round(snapshot.channels[rows], DECIMALS).tolist()
     bounds = np.asarray(local_starts).tolist()
     for k, i in enumerate(rows):
         out[names[i]] = {
@@ -73,6 +75,7 @@ def frame_dict(snapshot: Snapshot, characters: Set[str] | None = None) -> dict:
             "joints": dict(
                 zip(snapshot.joint_names[i], joint_list[bounds[k] : bounds[k + 1]], strict=True)
             ),
+            "channels": dict(zip(snapshot.channel_names, channel_list[k], strict=True)),
         }
     return {
         "type": "frame",
@@ -86,7 +89,7 @@ def frame_json(snapshot: Snapshot, characters: frozenset[str] | None = None) -> 
     """The text `json.dumps(frame_dict(snapshot, characters), separators=(",", ":"))`, byte for
     byte, written from a cached template and numbers formatted in bulk. Frames holding NaN,
     infinities or numbers of 1e9 or more are that json.dumps (none comes from a World)."""
-    arrays = (snapshot.positions, snapshot.rotations, snapshot.stacked)
+    arrays = (snapshot.positions, snapshot.rotations, snapshot.stacked, snapshot.channels)
     # The world's arrays are float64. Others (float32 ones, whose digits are not those of six
     # decimals; integers, written without ".0") take the reference path.
     if all(a.dtype == np.float64 for a in arrays):
@@ -104,12 +107,14 @@ def frame_json(snapshot: Snapshot, characters: frozenset[str] | None = None) -> 
 @dataclass(frozen=True)
 class _Template:
     """The text of the characters of a frame for one subset, around its M numbers: each
-    character's position, rotation and joints, in frame order."""
+    character's position, rotation, joints and face channels, in frame order."""
 
-    names: tuple[str, ...]  # the snapshot's characters and joint names it was built for
+    names: tuple[str, ...]  # the snapshot's characters, joint and channel names it was built for
     joint_names: tuple[tuple[str, ...], ...]
+    channel_names: tuple[str, ...]
     count: int  # M
-    takes: tuple[np.ndarray, ...]  # per source array (positions, rotations, stacked), flattened
+    takes: tuple[np.ndarray, ...]  # per source array (positions, rotations, stacked,
+    # channels), flattened
     slots: tuple[np.ndarray, ...]  # where those values go among the M
     before: np.ndarray  # (M,) bytes of the separators up to the one before number i, inclusive
     separators: np.ndarray  # uint8: those that are not a lone comma, one after the other
@@ -121,7 +126,11 @@ class _Template:
     def describes(self, snapshot: Snapshot) -> bool:
         """True if built for the names of `snapshot` (fast: a world keeps its name tuples while
         nobody comes or goes, and their items compare by identity first)."""
-        return self.names == snapshot.characters and self.joint_names == snapshot.joint_names
+        return (
+            self.names == snapshot.characters
+            and self.joint_names == snapshot.joint_names
+            and self.channel_names == snapshot.channel_names
+        )
 
     def fill(self, arrays: tuple[np.ndarray, ...]) -> str | None:
         """The text with the numbers of `arrays` written in; None if some cannot be."""
@@ -290,6 +299,25 @@ def _joint_separators(joint_names: tuple[str, ...]) -> tuple[str, np.ndarray]:
     return "".join(pieces), np.array([len(p) for p in pieces], dtype=np.intp)
 
 
+@lru_cache(maxsize=8)
+def _channel_separators(channel_names: tuple[str, ...], joints: bool) -> tuple[str, np.ndarray]:
+    """The separators before each channel's number, after a character's joints (`joints`:
+    it has some, so its joints object is open), joined, and their lengths."""
+    opening = ']},"channels":{' if joints else '],"joints":{},"channels":{'
+    pieces = [
+        (opening if c == 0 else ",") + json.dumps(name) + ":"
+        for c, name in enumerate(channel_names)
+    ]
+    return "".join(pieces), np.array([len(p) for p in pieces], dtype=np.intp)
+
+
+def _closing(joints: bool, channels: bool) -> str:
+    """What follows a character's last number, and the comma after it."""
+    if channels:
+        return "}},"
+    return (']},"channels":{}},') if joints else '],"joints":{},"channels":{}},'
+
+
 def _build(snapshot: Snapshot, characters: frozenset[str] | None) -> _Template:
     names, starts = snapshot.characters, np.asarray(snapshot.starts, dtype=np.intp)
     rows = np.array(
@@ -297,7 +325,8 @@ def _build(snapshot: Snapshot, characters: frozenset[str] | None) -> _Template:
         dtype=np.intp,
     )
     counts = np.diff(starts)[rows]  # joints per character
-    sizes = 7 + 4 * counts  # numbers: position, rotation, joints
+    n_channels = len(snapshot.channel_names)
+    sizes = 7 + 4 * counts + n_channels  # numbers: position, rotation, joints, channels
     base = np.cumsum(sizes) - sizes
     joints = 4 * counts
     within = np.arange(int(joints.sum())) - np.repeat(np.cumsum(joints) - joints, joints)
@@ -306,25 +335,32 @@ def _build(snapshot: Snapshot, characters: frozenset[str] | None) -> _Template:
     joint_firsts = np.repeat(base + 7, counts) + 4 * (
         np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
     )
+    # Every channel's number follows its name.
+    channel_slots = (base + 7 + 4 * counts)[:, None] + np.arange(n_channels)
     texts: list[str] = []
     firsts: list[int] = []
     joint_lengths: list[np.ndarray] = []
+    channel_lengths: list[np.ndarray] = []
     closing = ""
     for i in rows.tolist():
         opening = f'{closing}{json.dumps(names[i])}:{{"position":['
         joint_text, lengths_of_joints = _joint_separators(snapshot.joint_names[i])
-        texts += [opening, _ROTATION, joint_text]
+        has_joints = bool(snapshot.joint_names[i])
+        channel_text, lengths_of_channels = _channel_separators(snapshot.channel_names, has_joints)
+        texts += [opening, _ROTATION, joint_text, channel_text]
         firsts.append(len(opening))
         joint_lengths.append(lengths_of_joints)
-        closing = "]}}," if snapshot.joint_names[i] else '],"joints":{}},'
+        channel_lengths.append(lengths_of_channels)
+        closing = _closing(has_joints, n_channels > 0)
     lengths = np.ones(int(sizes.sum()), dtype=np.intp)
     lengths[base] = firsts
     lengths[base + 3] = len(_ROTATION)
     lengths[joint_firsts] = np.concatenate(joint_lengths) if joint_lengths else []
+    lengths[channel_slots.reshape(-1)] = np.concatenate(channel_lengths) if channel_lengths else []
     before = np.cumsum(lengths)
     # Commas are written by fill() from the numbers' positions; the other separators byte by
     # byte, in the order of `texts`.
-    kept = np.sort(np.concatenate((base, base + 3, joint_firsts)))
+    kept = np.sort(np.concatenate((base, base + 3, joint_firsts, channel_slots.reshape(-1))))
     kept_lengths = lengths[kept]
     starts_of_kept = np.repeat(before[kept] - kept_lengths, kept_lengths)
     text = "".join(texts).encode("ascii")
@@ -333,16 +369,19 @@ def _build(snapshot: Snapshot, characters: frozenset[str] | None) -> _Template:
     return _Template(
         names=snapshot.characters,
         joint_names=snapshot.joint_names,
+        channel_names=snapshot.channel_names,
         count=len(lengths),
         takes=(
             (3 * rows[:, None] + np.arange(3)).reshape(-1),
             (4 * rows[:, None] + np.arange(4)).reshape(-1),
             np.repeat(4 * starts[rows], joints) + within,
+            (n_channels * rows[:, None] + np.arange(n_channels)).reshape(-1),
         ),
         slots=(
             (base[:, None] + np.arange(3)).reshape(-1),
             (base[:, None] + 3 + np.arange(4)).reshape(-1),
             np.repeat(base + 7, joints) + within,
+            channel_slots.reshape(-1),
         ),
         separators=np.frombuffer(text, dtype=np.uint8),
         owners=np.repeat(kept, kept_lengths),

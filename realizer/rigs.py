@@ -8,7 +8,7 @@ from gaze import quat
 from gaze.keys import Key
 from gaze.skeleton import Skeleton, forward_kinematics
 
-from . import layers, targets
+from . import face, layers, targets
 from .heads import HeadMovements
 from .saccades import Saccades
 from .shards import ShardedRig
@@ -22,7 +22,8 @@ class RigGroup:
     root_pos (C, 3), root_rot (C, 4), base (C, J, 4) underlying local pose, pose (C, J, 4)
     last output, world_pos (C, J, 3) joint positions from it; per slot target kind (C, L),
     fixed point or direction (C, L, 3), reference source/row/joint_a/joint_b (C, L);
-    awaiting (C, L) slots whose `ready` has not been reported.
+    awaiting (C, L) slots whose `ready` has not been reported; `face` the blinks, face actions
+    and face channels (C, K) of every row (realizer.face).
     """
 
     def __init__(self, source: int, skeleton: Skeleton, layers: int) -> None:
@@ -39,6 +40,7 @@ class RigGroup:
         self.ahead = _ahead(skeleton)
         self.heads = HeadMovements()
         self.saccades = Saccades()
+        self.face = face.Faces(0)
         self.members = 0
         self._allocate(0)
 
@@ -83,6 +85,7 @@ class RigGroup:
             if old:
                 array[:old] = getattr(self, name)[:old]
             setattr(self, name, array)
+        self.face.resize(cap)
 
     def add(self, position: np.ndarray, rotation: np.ndarray) -> int:
         """A new row at the given root transform, in the rest pose; its index."""
@@ -105,6 +108,7 @@ class RigGroup:
         self.rig.remove_character(row)
         self.heads.remove_row(row)
         self.saccades.remove_row(row)
+        self.face.remove_row(row)
         self.kind[row] = targets.NONE
         self.awaiting[row] = False
         self.members -= 1
@@ -127,8 +131,8 @@ class RigGroup:
         self, dt: float, t: float, table_targets: np.ndarray, is_direction: np.ndarray
     ) -> None:
         """Advance every row by dt s to time t: targets (C, L, 3), is_direction (C, L), with
-        the group's head movements and saccades as the additive layer. Updates pose and
-        world_pos."""
+        the group's head movements and saccades as the additive layer. Updates pose,
+        world_pos and the face channels (from this tick's eyes and gaze shifts)."""
         layer = layers.additive_layer(
             self.heads.angles(t),
             self.saccades.offsets(t),
@@ -151,6 +155,12 @@ class RigGroup:
         )
         # Row-major float64: the joint table reshapes it to (C J, 3) every tick, as a view.
         self.world_pos = quat.row_major(self.rig.world_pos)
+        shift_deg = np.zeros(self.capacity)
+        onset = self.rig.shift_onset
+        if quat.some(onset):
+            shift_deg = np.where(onset, self.rig.shift_amplitude, 0.0).max(axis=1)
+        eyes = face.eye_angles(self.pose, self.skeleton.rest, self.eye_joints)
+        self.face.step(t, eyes, shift_deg)
 
 
 # "Straight ahead" is a point this far in front of the eyes: far enough that the two eyes'

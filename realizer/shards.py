@@ -50,8 +50,10 @@ ROUND = 512
 # A worker that has not answered a tick in this long is taken for dead.
 WORKER_TIMEOUT_S = 10.0
 
-# The outputs of a sharded tick gathered into the mirror only when read.
-_LAZY = ("world_pos", "world_rot", "error_deg", "acquired", "settled")
+# The outputs of a sharded tick gathered into the mirror only when read: those of every tick,
+# then those of a measured one.
+_EVERY_TICK = ("world_pos", "world_rot", "shift_onset", "shift_amplitude")
+_LAZY = (*_EVERY_TICK, "error_deg", "acquired", "settled")
 
 # The GazeRig reads a worker answers.
 _READS = frozenset({"key_values"})
@@ -388,7 +390,7 @@ class ShardedRig:
                 deal.view(pose, k)[...] = deal.compact(part.pose, k)
         # The weights now: lost rows resume with them. The rest when first read.
         self._gather_output("weight")
-        self._stale |= set(_LAZY) if measure else {"world_pos", "world_rot"}
+        self._stale |= set(_LAZY if measure else _EVERY_TICK)
         if lost:
             # The lost rows stand still this tick, where they were last seen, and go on from
             # there in this process; the others have ticked.
@@ -512,7 +514,8 @@ class _Views:
 
     Inputs: root_pos (n, 3), root_rot (n, 4), local (n, J, 4), additive (n, J, 4) and
     additive_rows (n,), targets (n, L, 3), is_dir (n, L). Outputs: pose (n, J, 4), world_pos
-    (n, J, 3), world_rot (n, J, 4), weight, error_deg, acquired, settled (n, L). Each array has
+    (n, J, 3), world_rot (n, J, 4), weight, error_deg, acquired, settled, shift_onset,
+    shift_amplitude (n, L). Each array has
     the order the engine keeps it in, so no copy reorders it.
     """
 
@@ -544,6 +547,8 @@ def _fields(n: int, j: int, nl: int) -> list[tuple[str, tuple[int, ...], Any, st
         ("error_deg", (n, nl), f64, "F"),
         ("acquired", (n, nl), np.bool_, "F"),
         ("settled", (n, nl), np.bool_, "F"),
+        ("shift_onset", (n, nl), np.bool_, "F"),
+        ("shift_amplitude", (n, nl), f64, "F"),
     ]
 
 
@@ -775,6 +780,8 @@ def _write_outputs(v: _Views, rig: GazeRig, pose: np.ndarray, measure: bool) -> 
     v.world_pos[...] = rig.world_pos
     v.world_rot[...] = rig.world_rot
     v.weight[...] = rig.weight
+    v.shift_onset[...] = rig.shift_onset
+    v.shift_amplitude[...] = rig.shift_amplitude
     if measure:
         v.error_deg[...] = rig.error_deg
         v.acquired[...] = rig.acquired

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
+
+from .face import CHANNELS
 
 
 @dataclass(frozen=True)
@@ -17,7 +19,9 @@ class Snapshot:
     `rotations` (N, 4) is character i's root transform. Every character's local joint
     rotations [x, y, z, w], in skeleton order, are rows `starts[i]:starts[i + 1]` of one
     stacked array `stacked` (ΣJ_i, 4), so that a tick gathers and encoders convert them in
-    one operation whatever the number of characters; `joint_names[i]` names them.
+    one operation whatever the number of characters; `joint_names[i]` names them. Row i of
+    `channels` (N, K) is character i's face channel weights, named by `channel_names` (the
+    same for every character; all 0 when not given).
     """
 
     tick: int
@@ -28,6 +32,14 @@ class Snapshot:
     stacked: np.ndarray
     starts: np.ndarray  # (N + 1,) int: character i's joints are stacked[starts[i]:starts[i+1]]
     joint_names: tuple[tuple[str, ...], ...]
+    channels: np.ndarray = field(default=None)  # type: ignore[assignment]
+    channel_names: tuple[str, ...] = CHANNELS
+
+    def __post_init__(self) -> None:
+        if self.channels is None:
+            object.__setattr__(
+                self, "channels", np.zeros((len(self.characters), len(self.channel_names)))
+            )
 
     @classmethod
     def from_joints(
@@ -39,12 +51,16 @@ class Snapshot:
         rotations: np.ndarray,
         joints: Sequence[np.ndarray],
         joint_names: tuple[tuple[str, ...], ...],
+        channels: np.ndarray | None = None,
     ) -> Snapshot:
-        """A snapshot from one (J_i, 4) array per character (tests, tools; not the tick)."""
+        """A snapshot from one (J_i, 4) array per character and, optionally, their face
+        channels (N, K) (tests, tools; not the tick)."""
         counts = [len(j) for j in joints]
         stacked = np.concatenate(joints, axis=0) if joints else np.zeros((0, 4))
         starts = np.concatenate(([0], np.cumsum(counts, dtype=np.intp))).astype(np.intp)
-        return cls(tick, time, characters, positions, rotations, stacked, starts, joint_names)
+        return cls(
+            tick, time, characters, positions, rotations, stacked, starts, joint_names, channels
+        )
 
     @cached_property
     def joints(self) -> tuple[np.ndarray, ...]:

@@ -32,6 +32,7 @@ from .errors import WorldError
 from .feedback import Feedback
 from .pawns import PawnTable
 from .rigs import RigGroup
+from .saccades import seed_of
 from .snapshot import Snapshot
 
 __all__ = ["Feedback", "Snapshot", "World", "WorldError"]
@@ -132,6 +133,9 @@ class World:
         skel, label = self._skeleton_of(skeleton)
         group = self._group_for(skel)
         row = group.add(pos, rot)
+        # The human profile blinks on its own and with its gaze shifts; smartbody-2009 only
+        # when a block asks. The blinks' random stream is fixed by the name.
+        group.face.add(row, seed_of("face", name), motion == profiles.HUMAN, self.time)
         char = Character(name, group, row, label, motion)
         self._chars[name] = char
         self._by_row[(group.source, row)] = char
@@ -369,13 +373,23 @@ class World:
             positions = np.concatenate([g.root_pos[a:b] for g, a, b in runs])
             rotations = np.concatenate([g.root_rot[a:b] for g, a, b in runs])
             stacked = np.concatenate([g.pose[a:b].reshape(-1, 4) for g, a, b in runs])
+            channels = np.concatenate([g.face.channels[a:b] for g, a, b in runs])
         else:
             # One gather per array over all rig groups: no loop over characters.
             positions = np.concatenate([g.root_pos for g in self._groups])[rows]
             rotations = np.concatenate([g.root_rot for g in self._groups])[rows]
             stacked = np.concatenate([g.pose.reshape(-1, 4) for g in self._groups])[joint_rows]
+            channels = np.concatenate([g.face.channels for g in self._groups])[rows]
         return Snapshot(
-            self.tick_index, self.time, names, positions, rotations, stacked, starts, joint_names
+            self.tick_index,
+            self.time,
+            names,
+            positions,
+            rotations,
+            stacked,
+            starts,
+            joint_names,
+            channels,
         )
 
     def _snapshot_order(self) -> tuple:

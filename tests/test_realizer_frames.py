@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Set
 
@@ -12,6 +13,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from gaze.skeleton import preset
+from realizer.face import CHANNELS
 from realizer.frames import frame_dict, frame_json
 from realizer.snapshot import Snapshot
 from realizer.world import World
@@ -64,6 +66,9 @@ def reference_frame(snapshot: Snapshot, characters: Set[str] | None = None) -> d
                 joint: np.round(q, 6).tolist()
                 for joint, q in zip(snapshot.joint_names[i], joints, strict=True)
             },
+            "channels": dict(
+                zip(snapshot.channel_names, np.round(snapshot.channels[i], 6).tolist(), strict=True)
+            ),
         }
     return {
         "type": "frame",
@@ -90,6 +95,7 @@ NUMBERS = st.one_of(
     st.floats(-1e5, 1e5),
     st.floats(-1e9, 1e9),
 )
+CHANNEL_SETS = (CHANNELS, (), ("only",), ('q"uote', "é", "\x02"))
 JOINT_SETS = (
     preset("smartbody").names,
     preset("humanoid").names,
@@ -113,6 +119,9 @@ def snapshots(draw: st.DrawFn) -> tuple[Snapshot, frozenset[str] | None]:
         joints=joints,
         joint_names=joint_names,
     )
+    channel_names = draw(st.sampled_from(CHANNEL_SETS))
+    channels = draw(arrays(np.float64, (n, len(channel_names)), elements=NUMBERS))
+    snapshot = dataclasses.replace(snapshot, channels=channels, channel_names=channel_names)
     subset = draw(st.none() | st.frozensets(st.sampled_from([*names, "nobody"])))
     return snapshot, subset
 
@@ -181,11 +190,14 @@ def test_no_characters_and_characters_without_joints() -> None:
     bare = Snapshot.from_joints(
         1, 0.0, ("x", "y"), np.zeros((2, 3)), np.ones((2, 4)), (np.zeros((0, 4)),) * 2, ((), ())
     )
+    bare = dataclasses.replace(bare, channels=np.zeros((2, 0)), channel_names=())
     assert frame_json(bare) == (
         '{"type":"frame","tick":1,"time":0.0,"characters":{'
-        '"x":{"position":[0.0,0.0,0.0],"rotation":[1.0,1.0,1.0,1.0],"joints":{}},'
-        '"y":{"position":[0.0,0.0,0.0],"rotation":[1.0,1.0,1.0,1.0],"joints":{}}}}'
+        '"x":{"position":[0.0,0.0,0.0],"rotation":[1.0,1.0,1.0,1.0],"joints":{},"channels":{}},'
+        '"y":{"position":[0.0,0.0,0.0],"rotation":[1.0,1.0,1.0,1.0],"joints":{},"channels":{}}}}'
     )
+    blinking = dataclasses.replace(bare, channels=np.array([[1.0], [0.25]]), channel_names=("b",))
+    assert frame_json(blinking).endswith('"joints":{},"channels":{"b":0.25}}}}')
 
 
 def test_each_number_is_written_as_its_repr() -> None:
@@ -197,11 +209,14 @@ def test_each_number_is_written_as_its_repr() -> None:
         np.array([[0.0001, 123456789.1234564, -0.5, 1 / 3]]),
         (np.array([[1.2e-05, -999.9999996, 1e-07, 2.5]]),),
         (("j",),),
+        np.array([[5e-05, 0.5]]),
     )
+    snapshot = dataclasses.replace(snapshot, channel_names=("eyeBlinkLeft", "browInnerUp"))
     assert frame_json(snapshot) == (
         '{"type":"frame","tick":2,"time":0.333333,"characters":{"a":{'
         '"position":[-0.0,5e-05,-1.2e-05],"rotation":[0.0001,123456789.123456,-0.5,0.333333],'
-        '"joints":{"j":[1.2e-05,-1000.0,0.0,2.5]}}}}'
+        '"joints":{"j":[1.2e-05,-1000.0,0.0,2.5]},'
+        '"channels":{"eyeBlinkLeft":5e-05,"browInnerUp":0.5}}}}'
     )
 
 
