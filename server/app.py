@@ -33,6 +33,7 @@ from websockets.http11 import Request, Response
 from bml.errors import BMLError
 from bml.nvbg import NVBG, NVBGError
 from gaze.skeleton import Skeleton, SkeletonError
+from realizer import face
 from realizer.clock import TickSchedule
 from realizer.errors import WorldError
 from realizer.feedback import Feedback
@@ -54,6 +55,7 @@ class Subscription:
     frames: str
     feedback: bool
     coords: str
+    binary_version: int = 1
 
 
 @dataclass
@@ -275,7 +277,7 @@ class RealizerServer:
                     message = message or schema.message()
                     client.outbox.send(message)
                     client.schema_sent = schema
-                frame = encoder.binary_frame(sub.coords, sub.characters)
+                frame = encoder.binary_frame(sub.coords, sub.characters, sub.binary_version)
             else:
                 frame = encoder.json_frame(sub.coords, sub.characters)
             client.outbox.offer_frame(frame, snapshot.tick)
@@ -599,7 +601,8 @@ class RealizerServer:
                     f"no character named {', '.join(unknown)}; known: {', '.join(sorted(known))}",
                     msg.id,
                 )
-        self._set_subscription(client, Subscription(names, msg.frames, msg.feedback, msg.coords))
+        subscription = Subscription(names, msg.frames, msg.feedback, msg.coords, msg.binary_version)
+        self._set_subscription(client, subscription)
         # Every binary subscription starts with a schema, sent by the tick before its first frame.
         client.schema_sent = None
         client.send_json(protocol.ok(msg.id))
@@ -634,7 +637,13 @@ class RealizerServer:
             joint["offset"] = np.round(coords.position_to(coords_name, joint["offset"]), 7).tolist()
             joint["rotation"] = np.round(coords.quat_to(coords_name, joint["rotation"]), 7).tolist()
         profile = self.world.profile_of(character)
-        return {"character": character, "coords": coords_name, "profile": profile, **data}
+        return {
+            "character": character,
+            "coords": coords_name,
+            "profile": profile,
+            **data,
+            "channels": list(face.CHANNELS),
+        }
 
     def _scene(self, coords_name: str) -> dict[str, Any]:
         # In the client's coords, as it gave them in character.create, move and pawn.set.

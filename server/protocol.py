@@ -133,6 +133,10 @@ class Subscribe(_Message):
     type: Literal["subscribe"]
     characters: list[Name] | Literal["*"] = "*"
     frames: Literal["json", "binary", "none"] = "json"
+    binary_version: Annotated[StrictInt, Field(ge=1, le=2)] = Field(
+        1,
+        description="layout of binary frames: 1 (joints only) or 2 (joints and face channels)",
+    )
     feedback: StrictBool = True
     coords: Coords = "gltf"
 

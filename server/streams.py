@@ -6,11 +6,14 @@ of control messages (replies, feedback: never dropped) and a single slot holding
 frame, drained by the client's own sender task.  A client that stops reading loses frames and
 slows nobody; one whose send stays blocked longer than `stuck_seconds` is aborted.
 
-Binary frame layout (little-endian; docs/protocol.md has the byte table):
+Binary frame layouts (little-endian; docs/protocol.md has the byte tables). Version 1:
     header  24 bytes  magic b"GZRF", u16 version, u16 coords code, u32 tick, f64 time,
                       u16 schema, u16 character count
     record  32 + 16 J bytes per character: u16 character index (into the schema), u16 J,
                       f32 position[3], f32 rotation[4] (x, y, z, w), f32 joints[J][4]
+Version 2 (asked for with "binary_version": 2), with the face channels:
+    header  28 bytes  version 1's, then u16 K (channels per character), u16 0
+    record  32 + 16 J + 4 K bytes: version 1's, then f32 channels[K] (the schema's order)
 """
 
 from __future__ import annotations
@@ -33,8 +36,12 @@ from realizer.snapshot import Snapshot
 from server import coords as coords_mod
 
 MAGIC = b"GZRF"
-BINARY_VERSION = 1
+# The newest binary layout; a subscription gets version 1 unless it asks for this one.
+BINARY_VERSION = 2
+BINARY_VERSIONS = (1, 2)
 HEADER = struct.Struct("<4sHHIdHH")
+# Version 2's header: version 1's, then the channel count K and a reserved u16.
+HEADER_V2 = struct.Struct("<4sHHIdHHHH")
 RECORD_FIXED_BYTES = 32
 
 
@@ -45,6 +52,7 @@ class Schema:
     number: int
     characters: tuple[str, ...]
     joint_names: tuple[tuple[str, ...], ...]
+    channel_names: tuple[str, ...] = ()
 
     def message(self) -> str:
         """The JSON `schema` message sent to binary subscribers before frames that use it."""
@@ -58,6 +66,7 @@ class Schema:
                 "schema": self.number,
                 "joint_sets": [list(s) for s in sets],
                 "characters": entries,
+                "channels": list(self.channel_names),
             },
             separators=(",", ":"),
         )
@@ -74,10 +83,14 @@ class SchemaTracker:
         if (
             snapshot.characters == self.current.characters
             and snapshot.joint_names == self.current.joint_names
+            and snapshot.channel_names == self.current.channel_names
         ):
             return
         self.current = Schema(
-            (self.current.number + 1) % 65536, snapshot.characters, snapshot.joint_names
+            (self.current.number + 1) % 65536,
+            snapshot.characters,
+            snapshot.joint_names,
+            snapshot.channel_names,
         )
 
 
@@ -138,35 +151,45 @@ class FrameEncoder:
             self._cache[key] = cached
         return cached  # type: ignore[return-value]
 
-    def binary_frame(self, coords: str, names: frozenset[str] | None) -> bytes:
-        """The binary frame for the subset `names`, laid out as in the module docstring."""
-        key = ("binary", coords, names)
+    def binary_frame(self, coords: str, names: frozenset[str] | None, version: int = 1) -> bytes:
+        """The binary frame for the subset `names` in layout `version` (1 or 2), laid out as
+        in the module docstring."""
+        if version not in BINARY_VERSIONS:
+            raise ValueError(
+                f"binary frame version must be one of {BINARY_VERSIONS}, got {version!r}"
+            )
+        key = ("binary", coords, names, version)
         cached = self._cache.get(key)
         if cached is None:
-            cached = self._encode_binary(coords, self.indices(names))
+            cached = self._encode_binary(coords, self.indices(names), version)
             self._cache[key] = cached
         return cached  # type: ignore[return-value]
 
-    def _encode_binary(self, coords: str, rows: np.ndarray) -> bytes:
+    def _encode_binary(self, coords: str, rows: np.ndarray, version: int) -> bytes:
         conv = self._arrays(coords)
         snap = self.snapshot
-        header = HEADER.pack(
+        fields = (
             MAGIC,
-            BINARY_VERSION,
+            version,
             coords_mod.CODES[coords],
             snap.tick % 2**32,
             snap.time,
             self.schema.number,
             len(rows),
         )
+        k = len(snap.channel_names) if version == 2 else 0
+        header = HEADER.pack(*fields) if version == 1 else HEADER_V2.pack(*fields, k, 0)
         counts = self._counts[rows]
         parts = [header]
-        # Characters sharing a joint count are packed together: a record is 8 + 4 J 32-bit
-        # words (the two u16 as one little-endian u32, then floats), one row per character.
+        # Characters sharing a joint count are packed together: a record is 8 + 4 J (+ K)
+        # 32-bit words (the two u16 as one little-endian u32, then floats), one row per
+        # character.
         for count in np.unique(counts).tolist():
             group = rows[counts == count]
             n = len(group)
-            out = np.empty((n, 8 + 4 * count), dtype="<f4")
+            out = np.empty((n, 8 + 4 * count + k), dtype="<f4")
+            if k:
+                out[:, 8 + 4 * count :] = snap.channels[group]
             out[:, :1].view("<u4")[:, 0] = (group & 0xFFFF) + (count << 16)
             if group[-1] - group[0] == n - 1:
                 # Consecutive rows (every character, or a run of them): slices, no gather.
@@ -174,13 +197,14 @@ class FrameEncoder:
                 start = int(self._starts[first])
                 out[:, 1:4] = conv.positions[first : first + n]
                 out[:, 4:8] = conv.rotations[first : first + n]
-                out[:, 8:] = conv.joints[start : start + n * count].reshape(n, 4 * count)
+                joints = conv.joints[start : start + n * count]
+                out[:, 8 : 8 + 4 * count] = joints.reshape(n, 4 * count)
             else:
                 out[:, 1:4] = conv.positions[group]
                 out[:, 4:8] = conv.rotations[group]
                 if count:
                     gather = self._starts[group][:, None] + np.arange(count)
-                    out[:, 8:] = conv.joints[gather].reshape(n, 4 * count)
+                    out[:, 8 : 8 + 4 * count] = conv.joints[gather].reshape(n, 4 * count)
             parts.append(out.tobytes())
         return b"".join(parts)
 
@@ -196,27 +220,38 @@ class DecodedFrame:
     positions: dict[int, np.ndarray]  # character index -> (3,)
     rotations: dict[int, np.ndarray]  # character index -> (4,)
     joints: dict[int, np.ndarray]  # character index -> (J, 4)
+    version: int = 1
+    channels: dict[int, np.ndarray] = dataclasses.field(default_factory=dict)  # index -> (K,)
 
 
 def decode_binary(data: bytes) -> DecodedFrame:
-    """Parses a binary frame; ValueError if it is not one."""
+    """Parses a binary frame of either version; ValueError if it is not one."""
     if len(data) < HEADER.size:
         raise ValueError(f"binary frame too short: {len(data)} bytes, header is {HEADER.size}")
     magic, version, coords_code, tick, time, schema, count = HEADER.unpack_from(data, 0)
-    if magic != MAGIC or version != BINARY_VERSION:
-        raise ValueError(f"not a gaze-realizer binary frame v1 (magic {magic!r}, v{version})")
-    offset = HEADER.size
-    positions, rotations, joints = {}, {}, {}
+    if magic != MAGIC or version not in BINARY_VERSIONS:
+        raise ValueError(f"not a gaze-realizer binary frame v1 or v2 (magic {magic!r}, v{version})")
+    offset, k = HEADER.size, 0
+    if version == 2:
+        if len(data) < HEADER_V2.size:
+            raise ValueError(f"binary frame v2 too short: {len(data)} bytes")
+        k = HEADER_V2.unpack_from(data, 0)[7]
+        offset = HEADER_V2.size
+    positions, rotations, joints, channels = {}, {}, {}, {}
     for _ in range(count):
         index, n = struct.unpack_from("<HH", data, offset)
-        floats = np.frombuffer(data, "<f4", 7 + 4 * n, offset + 4)
+        floats = np.frombuffer(data, "<f4", 7 + 4 * n + k, offset + 4)
         positions[index] = floats[:3]
         rotations[index] = floats[3:7]
-        joints[index] = floats[7:].reshape(n, 4)
-        offset += RECORD_FIXED_BYTES + 16 * n
+        joints[index] = floats[7 : 7 + 4 * n].reshape(n, 4)
+        if version == 2:
+            channels[index] = floats[7 + 4 * n :]
+        offset += RECORD_FIXED_BYTES + 16 * n + 4 * k
     if offset != len(data):
         raise ValueError(f"binary frame has {len(data) - offset} trailing bytes")
-    return DecodedFrame(coords_code, tick, time, schema, positions, rotations, joints)
+    return DecodedFrame(
+        coords_code, tick, time, schema, positions, rotations, joints, version, channels
+    )
 
 
 class Connection(Protocol):

@@ -124,6 +124,7 @@ def test_json_frames_are_the_reference_frame_of_the_converted_pose(engine: str) 
         coords.quat_to(engine, snap.stacked),
         snap.starts,
         snap.joint_names,
+        snap.channels,
     )
     encoder = _encoder(snap)
     for names in (None, frozenset({"c4", "c1"}), frozenset({"c2", "Nobody"}), frozenset()):
