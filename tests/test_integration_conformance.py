@@ -25,7 +25,6 @@ DEFAULT_ORDER = {
     "head": ("start", "ready", "strokeStart", "stroke", "strokeEnd", "relax", "end"),
 }
 UNSUPPORTED = {
-    "testface.xml": {"face1"},
     "testpose.xml": {"pose1"},
     "testpoint.xml": {"point1"},
     "testbeatgesture.xml": {"g1"},
@@ -64,6 +63,7 @@ SCENARIOS: dict[str, tuple[list[tuple[str, float]], list[str]]] = {
         [("replace/testlongspeechandnod.xml", 0), ("replace/replace.xml", 0.7)],
         ["bml1", "bml3"],
     ),
+    "face": ([("testface.xml", 0)], ["bml1"]),
     **{name: ([(name, 0)], ["bml1"]) for name in UNSUPPORTED},
 }
 _names = iter(range(10_000))

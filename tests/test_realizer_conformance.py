@@ -272,10 +272,18 @@ def test_replace_ends_the_running_block_early(core):
     assert ends[-2:] == [("bml3:start", None), ("bml3:end", "complete")]
 
 
+def test_testface_raises_the_brow_and_reports_the_face_sync_points(core):
+    s = _run(core, "testface.xml")
+    assert s.warnings() == []
+    syncs = s.syncs("bml1:face1")
+    assert list(syncs) == ["start", "attackPeak", "relax", "end"]
+    assert syncs["attackPeak"] == pytest.approx(0.3, abs=0.1)
+    assert syncs["end"] == pytest.approx(1.6, abs=0.1)
+
+
 @pytest.mark.parametrize(
     ("name", "dropped"),
     [
-        ("testface.xml", {"bml1:face1"}),
         ("testpose.xml", {"bml1:pose1"}),
         ("testpoint.xml", {"bml1:point1"}),
         ("testbeatgesture.xml", {"bml1:g1"}),
