@@ -424,7 +424,10 @@ class GazeRig:
         self.settled[row, layer] = False
         self._still_for[row, layer] = 0.0
         self._gaze_dir[row, layer] = 0.0  # no direction yet: the first tick is never still
+        # A (re)started slot's first shift begins from the pose the character shows, not from
+        # where the slot last aimed (another layer may have hidden it since).
         self._h_need[row, layer] = True
+        self._hs_planned[row, layer] = 0.0
 
     def update(self, row: int, layer: int, params: ControllerParams) -> None:
         """Change the parameters of a running slot, keeping its motion state.
