@@ -229,7 +229,10 @@ class GazeRig:
             "_h_time_hint": np.zeros((capacity, nl)),
             # ... whether a shift must be planned, and the shift under way (`human.plan`)
             "_h_need": np.zeros((capacity, nl), dtype=bool),
-            **{f"_hs_{name}": np.zeros((capacity, nl, *shape)) for name, shape in hstate},
+            **{
+                f"_hs_{name}": np.zeros((capacity, nl, *shape), dtype=dtype)
+                for name, shape, dtype in hstate
+            },
             "shift_onset": np.zeros((capacity, nl), dtype=bool),
             "shift_amplitude": np.zeros((capacity, nl)),
         }
@@ -428,6 +431,7 @@ class GazeRig:
         # where the slot last aimed (another layer may have hidden it since).
         self._h_need[row, layer] = True
         self._hs_planned[row, layer] = 0.0
+        self._hs_clock[row, layer] = 0.0
 
     def update(self, row: int, layer: int, params: ControllerParams) -> None:
         """Change the parameters of a running slot, keeping its motion state.
@@ -738,6 +742,8 @@ class GazeRig:
         self._follow_roots(root_pos, root_rot)
         at = batch.at
         tdir[:] = inputs.is_dir[at]
+        if batch.hsel is not None:
+            batch.hdir = quat.some(tdir)
         batch.weight[:] = self.weight[at]
         world_t = np.asfortranarray(inputs.targets[at], dtype=DTYPE)
         if quat.some(tdir):
@@ -814,11 +820,29 @@ class GazeRig:
             (root_pos != self._root_pos).any(axis=1) | (root_rot != self._root_rot).any(axis=1)
         )
         delta = quat.mul(root_rot[moved], quat.conj(self._root_rot[moved]))[:, None, :]
+        self._carry_shifts(moved, delta[:, 0])
         rel = self.world_pos[moved] - self._root_pos[moved][:, None, :]
         self.world_pos[moved] = root_pos[moved][:, None, :] + quat.rotate(delta, rel)
         self.world_rot[moved] = quat.mul(delta, self.world_rot[moved])
         self._root_pos[moved] = root_pos[moved]
         self._root_rot[moved] = root_rot[moved]
+
+    def _carry_shifts(self, moved: np.ndarray, delta: np.ndarray) -> None:
+        """Turn the human shifts of the characters `moved` `(K,)` by their roots' turns
+        `delta` `(K, 4)`: the shifts' directions are in the world, and a character turned
+        (move_character) carries its shift along."""
+        b = self._batch
+        if b is None or b.hsel is None:
+            return
+        rows = b.sc[b.hsel]
+        mine = np.isin(rows, moved)
+        if not quat.some(mine):
+            return
+        turn = delta[np.searchsorted(moved, rows[mine])].astype(np.float64)
+        for name in _HUMAN_DIRECTIONS:
+            values = b.hstate[name]
+            per_joint = values.ndim == 3
+            values[mine] = quat.rotate(turn[:, None] if per_joint else turn, values[mine])
 
     def _advance_fades(self, dt: float) -> None:
         w, to = self.weight, self._fade_to
@@ -884,6 +908,9 @@ class GazeRig:
                 b.hparams = {name: getattr(self, f"_h_{name}")[at] for name in _HUMAN_PARAMS}
                 b.hstate = {name: getattr(self, f"_hs_{name}")[at] for name in _HUMAN_STATE}
                 b.hneed = self._h_need[at]
+                b.hall = len(hsel) == len(sc)
+                b.hrows = row_run if b.hall and row_run is not None else sc[hsel]
+                b.hdir = False
         return self._batch
 
     def _flush(self) -> None:
@@ -961,48 +988,48 @@ class GazeRig:
 
     def _human_targets(
         self, b: _Batch, world_t: np.ndarray, world_pos: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The human slots' mid-eye points `(H, 3)`, unit directions to their targets from
-        there in the characters' root frames `(H, 3)`, distances `(H,)`, from the pose
-        `world_pos`, and the root rotations `(H, 4)`. The shifts are kept in the root frame,
-        so that a character turned (move_character) carries its shift along."""
-        rows = b.sc[b.hsel]
-        mid = world_pos[rows][:, self._eyes].mean(axis=1, dtype=np.float64)
-        target = world_t[b.hsel].astype(np.float64)
-        rel = np.where(b.tdir[b.hsel][:, None], target, target - mid)
+        there `(H, 3)` and distances `(H,)`, from the pose `world_pos`."""
+        eyes = world_pos[b.hrows, self._sel["eyes"][0]]
+        mid = (eyes[:, 0] + eyes[:, 1]).astype(np.float64) * 0.5
+        target = world_t if b.hall else world_t[b.hsel]
+        rel = target - mid
+        if b.hdir:
+            rel = np.where(b.tdir[b.hsel][:, None], target, rel)
         dist = np.sqrt(np.einsum("...i,...i->...", rel, rel))
-        root = self._root_rot[rows].astype(np.float64)
-        return mid, quat.rotate_inv(root, human.unit(rel)), dist, root
+        return mid, rel * (1.0 / np.maximum(dist, 1e-300))[:, None], dist
 
     def _human_body(self, b: _Batch, world_t: np.ndarray, dt: float) -> np.ndarray:
         """Per-joint targets `(M, B, 3)` for the body: the human slots' from their shifts
         (planned first where one begins), the others' the slots' own targets."""
         hs, nb = b.hsel, self._nb
-        rows = b.sc[hs]
-        _, to_target, _, root = self._human_targets(b, world_t, self.world_pos)
+        _, to_target, _ = self._human_targets(b, world_t, self.world_pos)
         # Each joint aims its ray along a direction (a point FAR away), from where the ray
         # starts now toward the target: a share of a shift turns the ray by that share of
         # the angle, and the whole of it meets the target.
-        rot = self.world_rot[rows][:, self._body]
+        rot = self.world_rot[b.hrows, self._sel["body"][0]]
         if not self._aligned_rest:
             rot = quat.mul(rot, quat.conj(self._zj[:nb]))
-        start = self.world_pos[rows][:, self._body] + quat.rotate(rot, self._fo[:nb])
-        target = world_t[hs].astype(np.float64)[:, None, :]
-        is_dir = b.tdir[hs][:, None, None]
-        to_joint = human.unit(np.where(is_dir, target, target - start))
-        root_j = root[:, None, :]
-        to_joint = quat.rotate_inv(root_j, to_joint)
-        rot = quat.mul(quat.conj(root_j), rot.astype(np.float64))
+        start = self.world_pos[b.hrows, self._sel["body"][0]] + quat.rotate(rot, self._fo[:nb])
+        target = (world_t if b.hall else world_t[hs])[:, None, :]
+        rel = target - start
+        if b.hdir:
+            rel = np.where(b.tdir[hs][:, None, None], target, rel)
+        to_joint = human.unit(rel)
         need = b.hneed | human.shifted(b.hstate, to_target, dt)
         if quat.some(need):
-            self._human_plan(b, np.flatnonzero(need), to_target, to_joint, root)
+            self._human_plan(b, np.flatnonzero(need), to_target, to_joint, rot)
             b.hneed = np.zeros_like(need)
-        out = np.repeat(world_t[:, None, :], nb, axis=1)
-        dirs, progress = human.body_directions(b.hstate, to_target, to_joint, dt)
+        dirs, progress = human.body_directions(b.hstate, to_joint, dt)
         self._human_ease(b, slice(0, nb), progress)
         if b.bias_tick is not None or b.has_bias or b.has_off:
-            dirs = self._human_posture(b, rot, dirs)
-        out[hs] = FAR * quat.rotate(root_j, dirs)
+            dirs = self._human_posture(b, rot.astype(np.float64), dirs)
+        dirs = (dirs * FAR).astype(DTYPE)  # the solve runs in the engine's precision
+        if b.hall:
+            return dirs
+        out = np.repeat(world_t[:, None, :], nb, axis=1)
+        out[hs] = dirs
         return out
 
     def _human_posture(self, b: _Batch, rot: np.ndarray, dirs: np.ndarray) -> np.ndarray:
@@ -1038,18 +1065,18 @@ class GazeRig:
     ) -> np.ndarray:
         """Targets `(M, 3)` for the eyes: the human slots' along their saccades or pursuit,
         from this tick's head (`world_pos`), the others' the slots' own."""
-        mid, to_target, dist, root = self._human_targets(b, world_t, world_pos)
+        mid, to_target, dist = self._human_targets(b, world_t, world_pos)
         dirs, progress = human.eye_directions(b.hstate, to_target, dt)
-        dirs = quat.rotate(root, dirs)
         out = np.array(world_t)
         # Vergence moves with the saccade (van Leeuwen et al. 1998), from where the eyes
         # converged when the shift began: in inverse distance (diopters), as it adds up.
         near = b.hstate["eye_vergence"]
         reach = near + (1.0 / np.maximum(dist, 1.0 / FAR) - near) * progress
         dist = 1.0 / np.maximum(reach, 1.0 / FAR)
-        out[b.hsel] = human.aim_points(mid, dist, dirs, b.tdir[b.hsel], FAR)
+        out[b.hsel] = human.aim_points(mid, dist, dirs, b.tdir[b.hsel], FAR).astype(DTYPE)
         nb = self._nb
-        self._human_ease(b, slice(nb, nb + 2), np.repeat(progress[:, None], 2, axis=1))
+        if quat.some(b.hstate["eases"] > 0.0):
+            self._human_ease(b, slice(nb, nb + 2), np.repeat(progress[:, None], 2, axis=1))
         return out
 
     def _head_posture(
@@ -1096,19 +1123,19 @@ class GazeRig:
         k: np.ndarray,
         to_target: np.ndarray,
         to_joint: np.ndarray,
-        root: np.ndarray,
+        body_rot: np.ndarray,
     ) -> None:
         """Begin a shift for the human slots `k` (positions in `b.hsel`) from last tick's
         pose: where each joint points now, its aim with offset and bias taken off; the
         directions to the target from the mid-eye point `to_target` `(H, 3)` and from each
-        body joint's ray `to_joint` `(H, B, 3)`, in the root frames whose rotations `root`
-        `(H, 4)` are."""
+        body joint's ray `to_joint` `(H, B, 3)`; `body_rot` the body joints' aligned world
+        rotations `(H, B, 4)`."""
         at = b.hsel[k]
         rows, nb = b.sc[at], self._nb
-        rot = self.world_rot[rows][:, self._gj]
+        eyes = self.world_rot[rows][:, self._eyes]
         if not self._aligned_rest:
-            rot = quat.mul(rot, quat.conj(self._zj))
-        rot = quat.mul(quat.conj(root[k][:, None, :]), rot.astype(np.float64))
+            eyes = quat.mul(eyes, quat.conj(self._zj[nb:]))
+        rot = np.concatenate((body_rot[k], eyes), axis=1).astype(np.float64)
         st = b.hstate
         # A slot that shifts again goes on from where it aimed and the bias and offset it had
         # reached; a new one from the pose as it is, easing its bias and offset in.
@@ -1331,6 +1358,9 @@ class _Batch:
     hparams: dict[str, np.ndarray] = field(default_factory=dict)
     hstate: dict[str, np.ndarray] = field(default_factory=dict)
     hneed: np.ndarray | None = None
+    hall: bool = False  # every slot of the batch is a human one, in order
+    hrows: Any = None  # their rows: a slice where they are a run, else indices
+    hdir: bool = False  # some slot of the batch aims at a direction this tick
     # This tick's biases and offsets where human slots ease them (else None: `bias`, `off`).
     bias_tick: np.ndarray | None = None
     off_tick: np.ndarray | None = None
@@ -1364,6 +1394,8 @@ _HUMAN_STATE = (
     "lat",
     "dur",
     "t",
+    "clock",
+    "done_t",
     "plan_dir",
     "prev_dir",
     "amplitude",
@@ -1380,13 +1412,34 @@ _HUMAN_STATE = (
 )
 
 
-def _human_state_shapes(nb: int) -> list[tuple[str, tuple[int, ...]]]:
-    """The shapes after (C, L) of the human shift state, for `nb` body joints."""
+# The state's world directions: a character's turn carries them along (`_carry_shifts`).
+_HUMAN_DIRECTIONS = (
+    "eye_start",
+    "eye_dir",
+    "eye_side",
+    "body_start",
+    "body_side",
+    "aim",
+    "plan_dir",
+    "prev_dir",
+)
+
+
+# The per-joint state of the body's shifts is kept in the engine's precision (it is the
+# bulk of a tick's human work); the eyes' and the slots' scalars in float64.
+_HUMAN_BODY_STATE = ("body_start", "body_side", "aim", "share", "lat", "dur")
+
+
+def _human_state_shapes(nb: int) -> list[tuple[str, tuple[int, ...], type]]:
+    """The shapes after (C, L) and dtypes of the human shift state, for `nb` body joints."""
     shapes = {"eye_start": (3,), "eye_dir": (3,), "plan_dir": (3,), "prev_dir": (3,)}
     shapes |= {"eye_side": (3,), "body_side": (nb, 3)}
     shapes |= {"body_start": (nb, 3), "share": (nb,), "lat": (nb,), "dur": (nb,), "aim": (nb, 3)}
     shapes |= {name: (nb + 2, 4) for name in ("bias_start", "off_start", "bias_now", "off_now")}
-    return [(name, shapes.get(name, ())) for name in _HUMAN_STATE]
+    return [
+        (name, shapes.get(name, ()), DTYPE if name in _HUMAN_BODY_STATE else np.float64)
+        for name in _HUMAN_STATE
+    ]
 
 
 def _add(

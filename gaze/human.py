@@ -21,19 +21,28 @@ import numpy as np
 
 from gaze import laws, quat
 
-# A target that turns faster than this (deg/s), or by more than JUMP_DEG in a tick, has
-# jumped: a new shift begins (a design choice: far above the pursuit speed, below a saccade's).
+# A target that turned faster than this (deg/s) on average, or by more than JUMP_DEG, since a
+# slot last looked (REPLAN_PERIOD) has jumped: a new shift begins (a design choice: far above
+# the pursuit speed, below a saccade's).
 JUMP_DEG = 2.0
 JUMP_DEG_PER_S = 300.0
 # A shift whose target has drifted this far (deg) from where it was planned, once its body has
 # finished moving, is planned again from where the body is (so the shares stay shares of a
 # shift, and a target going round the character is followed round).
 REPLAN_DEG = 30.0
+# How often (s) a slot looks whether its target has drifted that far: far below the ~0.2 s a
+# person takes to react, so it adds no lag one would see.
+REPLAN_PERIOD = 0.1
 
 # Joint groups (`group` arrays): not moved by the laws, torso (BACK, CHEST), head (NECK, HEAD).
 NONE, TORSO, HEAD = 0, 1, 2
 
 _HEAD_K = float(laws.ratio_exponent(laws.HEAD_PEAK_RATIO))
+# The head's and torso's movements all have one profile: sampled once, read by np.interp
+# (which holds 0 before a movement and 1 after it).
+_HEAD_TAU = np.linspace(0.0, 1.0, 2049)
+_HEAD_PROGRESS = laws.profile(_HEAD_TAU, laws.HEAD_PEAK_TIME, _HEAD_K)
+_CATCH_UP_CHORD2 = float(4.0 * np.sin(np.radians(laws.CATCH_UP_DEG) / 2.0) ** 2)
 
 # A speed a parameter gives (sbm:joint-speed) scales the laws' velocities, and the head's and
 # torso's latencies, by its ratio to SmartBody's October 2008 defaults (gaze.defaults), so BML
@@ -83,22 +92,39 @@ def slerp_dir(
     """Unit vectors the fraction `f` `(...)` of the way from `a` to `b` `(..., 3)` along the
     great circle; with `side` (`side_of` when the way was set out on), a target behind `a`
     that has crossed to the other side is still gone round the way set out on."""
-    cos = np.einsum("...i,...i->...", a, b)
-    n = side_of(a, b)
-    theta = np.arctan2(_norm(np.cross(a, b)), cos)
-    if side is not None:
-        back = (np.einsum("...i,...i->...", n, side) < 0.0) & (cos < _BEHIND_COS)
-        theta = np.where(back, 2.0 * np.pi - theta, theta)
-        n = np.where(back[..., None], side, n)
-    theta = theta * f
-    return unit(a * np.cos(theta)[..., None] + n * np.sin(theta)[..., None])
+    cos = np.clip(np.einsum("...i,...i->...", a, b), -1.0, 1.0)
+    # a turned by f theta toward b: a cos(f theta) + n sin(f theta), n the unit part of b
+    # across a (a zero n for b = a, where f theta is 0 too)
+    perp = b - cos[..., None] * a
+    across = np.einsum("...i,...i->...", perp, perp)
+    turn = np.arccos(cos) * f
+    scale = np.sin(turn) / np.sqrt(np.maximum(across, 1e-300))
+    out = a * np.cos(turn)[..., None]
+    out += perp * scale[..., None]
+    back = cos < _BEHIND_COS
+    if np.any(back):  # far round: along the great circle toward `side` (or b's own way)
+        ab, bb, cb = a[back], b[back], cos[back]
+        perp = bb - cb[..., None] * ab
+        length = np.sqrt(np.einsum("...i,...i->...", perp, perp))[..., None]
+        spare = side_of(ab, bb) if side is None else side[back]
+        n = np.where(length > 1e-9, perp / np.maximum(length, 1e-300), spare)
+        theta = np.arccos(cb)
+        if side is not None:
+            flip = np.einsum("...i,...i->...", n, side[back]) < 0.0
+            theta = np.where(flip, 2.0 * np.pi - theta, theta)
+            n = np.where(flip[..., None], side[back], n)
+        theta = theta * np.broadcast_to(f, cos.shape)[back]
+        out[back] = a[back] * np.cos(theta)[..., None] + n * np.sin(theta)[..., None]
+    return out
 
 
-def toward(a: np.ndarray, b: np.ndarray, max_rad: np.ndarray) -> np.ndarray:
-    """`a` turned toward `b` by at most `max_rad` (`(...)`), or `b` itself when nearer."""
-    gap = angle(a, b)
-    f = np.where(gap > max_rad, max_rad / np.maximum(gap, 1e-12), 1.0)
-    return slerp_dir(a, b, f)
+def toward(a: np.ndarray, b: np.ndarray, max_rad: float) -> np.ndarray:
+    """`a` turned toward `b` by about `max_rad` at most, or `b` itself when nearer (by the
+    chord, which is the angle to within 1 % up to 28 degrees: pursuit's steps are small)."""
+    gap = b - a
+    chord = np.sqrt(np.einsum("...i,...i->...", gap, gap))
+    f = np.minimum(max_rad / np.maximum(chord, 1e-12), 1.0)
+    return unit(a + gap * f[..., None])
 
 
 def vertical_share(a: np.ndarray, b: np.ndarray, up: np.ndarray) -> np.ndarray:
@@ -195,6 +221,7 @@ def plan(
         "lat": lat,
         "dur": span,
         "t": np.zeros(h),
+        "done_t": np.max(lat + span, axis=-1, initial=0.0),
         "plan_dir": target_dir.copy(),
         "prev_dir": target_dir.copy(),
         "amplitude": gaze_amp,
@@ -232,14 +259,35 @@ def head_share(
     return np.where(short, high, share)
 
 
+def _chord2(angle_deg: float) -> float:
+    """The squared chord between unit vectors `angle_deg` apart."""
+    return float(4.0 * np.sin(np.radians(angle_deg) / 2.0) ** 2)
+
+
+_REPLAN_CHORD2 = _chord2(REPLAN_DEG)
+
+
+_JUMP_CHORD2 = _chord2(JUMP_DEG + JUMP_DEG_PER_S * REPLAN_PERIOD)
+
+
 def shifted(state: dict[str, np.ndarray], target_dir: np.ndarray, dt: float) -> np.ndarray:
-    """Which of the slots' targets `target_dir` `(H, 3)` jumped this tick, or drifted far from
-    where their finished shift was planned: they begin a new shift `(H,)`."""
-    step = np.degrees(angle(state["prev_dir"], target_dir))
-    jump = step > JUMP_DEG + JUMP_DEG_PER_S * dt
-    done = state["t"] >= np.max(state["lat"] + state["dur"], axis=-1, initial=0.0)
-    drift = np.degrees(angle(state["plan_dir"], target_dir)) > REPLAN_DEG
-    return jump | (drift & done)
+    """Which of the slots whose targets are `target_dir` `(H, 3)` begin a new shift `(H,)`:
+    those whose target jumped, or drifted far from where their finished shift was planned.
+    Each slot looks every REPLAN_PERIOD of its own time since it started (its `clock`,
+    which a new shift does not reset), below a person's reaction time, so that a crowd
+    following moving targets plans its new shifts together, a few ticks apart, rather than
+    a few of them every tick."""
+    t, clock = state["t"], state["clock"]
+    due = np.floor((clock + dt) * (1.0 / REPLAN_PERIOD)) != np.floor(clock * (1.0 / REPLAN_PERIOD))
+    state["clock"] = clock + dt
+    if not np.any(due):
+        return due
+    step = state["prev_dir"] - target_dir
+    jump = np.einsum("...i,...i->...", step, step) > _JUMP_CHORD2
+    away = state["plan_dir"] - target_dir
+    far = np.einsum("...i,...i->...", away, away) > _REPLAN_CHORD2
+    state["prev_dir"] = np.where(due[:, None], target_dir, state["prev_dir"])
+    return due & (jump | (far & (t >= state["done_t"])))
 
 
 def eye_directions(
@@ -251,11 +299,15 @@ def eye_directions(
     state["eye_t"] = state["eye_t"] + dt
     tau = state["eye_t"] / state["eye_dur"]
     moving = tau < 1.0
-    p = laws.profile(tau, state["eye_peak"], state["eye_k"])
-    along = slerp_dir(state["eye_start"], target_dir, p, state["eye_side"])
-    pursuit = toward(state["eye_dir"], target_dir, np.radians(laws.PURSUIT_DEG_PER_S) * dt)
-    out = np.where(moving[:, None], along, pursuit)
-    behind = ~moving & (np.degrees(angle(out, target_dir)) > laws.CATCH_UP_DEG)
+    p = np.ones(len(tau))
+    out = toward(state["eye_dir"], target_dir, float(np.radians(laws.PURSUIT_DEG_PER_S) * dt))
+    if np.any(moving):  # the saccades under way (most eyes, most ticks, are pursuing)
+        p[moving] = laws.profile(tau[moving], state["eye_peak"][moving], state["eye_k"][moving])
+        out[moving] = slerp_dir(
+            state["eye_start"][moving], target_dir[moving], p[moving], state["eye_side"][moving]
+        )
+    gap = out - target_dir
+    behind = ~moving & (np.einsum("...i,...i->...", gap, gap) > _CATCH_UP_CHORD2)
     if np.any(behind):
         amp = np.degrees(angle(out[behind], target_dir[behind]))
         ratio = laws.saccade_peak_ratio(amp)
@@ -266,20 +318,19 @@ def eye_directions(
         state["eye_peak"][behind] = laws.saccade_peak_time(amp)
         state["eye_k"][behind] = laws.ratio_exponent(ratio)
     state["eye_dir"] = out
-    return out, np.where(moving, p, 1.0)
+    return out, p
 
 
 def body_directions(
-    state: dict[str, np.ndarray], target_dir: np.ndarray, joint_dir: np.ndarray, dt: float
+    state: dict[str, np.ndarray], joint_dir: np.ndarray, dt: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Where each body joint aims this tick `(H, B, 3)`: its share of the way from its start
     toward the target (`joint_dir` `(H, B, 3)`, from its ray), reached along the head's
-    movement profile; and how far along that profile each is `(H, B)`. `target_dir` `(H, 3)`
-    (from the eyes) is kept to tell jumps by. Advances the state by `dt`."""
+    movement profile; and how far along that profile each is `(H, B)`. Advances the state by
+    `dt`."""
     state["t"] = state["t"] + dt
     tau = (state["t"][:, None] - state["lat"]) / state["dur"]
-    p = laws.profile(tau, laws.HEAD_PEAK_TIME, _HEAD_K)
-    state["prev_dir"] = target_dir
+    p = np.interp(tau, _HEAD_TAU, _HEAD_PROGRESS)
     aim = slerp_dir(state["body_start"], joint_dir, state["share"] * p, state["body_side"])
     state["aim"] = aim
     return aim, p

@@ -99,6 +99,28 @@ def profile_ratio(k: Array) -> Array:
     return 1.0 / _fill(np.rint(k))
 
 
+def side_area(u: Array, k: Array) -> Array:
+    """The integral from 0 to `u` (in [0, 1]) of a side 1 - (1 - s^2)^k of `profile`, in units
+    of the side's fill (so 1 at u = 1): u - sum_i C(k, i) (-1)^i u^(2i+1) / (2i+1), over
+    its fill."""
+    u = np.asarray(u, dtype=float)
+    k = np.rint(np.broadcast_to(k, u.shape))
+    u2 = u * u
+    power, coef, inner = u, np.ones(u.shape), np.zeros(u.shape)
+    for i in range(K_MAX + 1):
+        inner = inner + np.where(i <= k, coef * power / (2 * i + 1), 0.0)
+        coef = coef * -(k - i) / (i + 1)
+        power = power * u2
+    return (u - inner) / _fill(k)
+
+
+# `profile` reads its sides from this table, exact at its samples and linear between them:
+# within 1e-6 of side_area (tested), where the polynomial's 13 terms cost far more a tick.
+_SAMPLES = 2049
+_GRID = np.linspace(0.0, 1.0, _SAMPLES)
+_TABLE = np.stack([side_area(_GRID, k) for k in range(K_MIN, K_MAX + 1)]).ravel()
+
+
 def profile(tau: Array, peak: Array, k: Array) -> Array:
     """Progress in [0, 1] at normalised time `tau` (clipped to [0, 1]) of a move whose
     velocity rises from 0 to a single peak at `peak` (fraction of the duration) and falls
@@ -106,20 +128,16 @@ def profile(tau: Array, peak: Array, k: Array) -> Array:
     step and no jump of acceleration at onset or landing, and a peak/mean velocity ratio
     `profile_ratio(k)` whatever `peak` is."""
     t = np.clip(tau, 0.0, 1.0)
-    k = np.rint(np.broadcast_to(k, np.shape(t)))
-    v = 1.0 / _fill(k)  # the peak velocity, in units of the mean
     rising = t < peak
+    # Each side covers its share of the way: the rising side peak / (peak + (1 - peak)) of
+    # it when both have one k, since both fill the same share of their spans.
     u = np.where(rising, t / np.maximum(peak, 1e-9), (1.0 - t) / np.maximum(1.0 - peak, 1e-9))
-    u = np.clip(u, 0.0, 1.0)
-    # The integral of 1 - (1 - s^2)^k from 0 to u: u - sum_i C(k, i) (-1)^i u^(2i+1) / (2i+1)
-    u2 = u * u
-    power, coef, inner = u, np.ones(np.shape(u)), np.zeros(np.shape(u))
-    for i in range(K_MAX + 1):
-        inner = inner + np.where(i <= k, coef * power / (2 * i + 1), 0.0)
-        coef = coef * -(k - i) / (i + 1)
-        power = power * u2
-    area = u - inner
-    return np.where(rising, v * peak * area, 1.0 - v * (1.0 - peak) * area)
+    x = np.minimum(u, 1.0) * (_SAMPLES - 1)
+    i = np.minimum(x.astype(np.intp), _SAMPLES - 2)
+    i += (np.rint(k).astype(np.intp) - K_MIN) * _SAMPLES
+    low = _TABLE[i]
+    area = low + (_TABLE[i + 1] - low) * (x - (i % _SAMPLES))
+    return np.where(rising, peak * area, 1.0 - (1.0 - peak) * area)
 
 
 def head_amplitude(amplitude: Array, vertical: Array = 0.0, align: Array = 0.0) -> Array:

@@ -1,8 +1,10 @@
 """`gaze-realizer bench`: median milliseconds per tick of the gaze engine for growing crowds.
 
 Each character runs the full controller (all keys, default parameters) on a target that
-circles in front of it, so every joint keeps moving. Times are medians over repeated ticks
-after a warm-up. `--frames` measures the encoding of the frames streamed to subscribers instead
+circles in front of it, so every joint keeps moving, in each motion profile (gaze.profiles).
+Times are medians over repeated ticks after a warm-up; the profiles are measured in turn,
+alternating, and compared as the median of their ratios round by round. `--frames` measures
+the encoding of the frames streamed to subscribers instead
 (JSON and binary, each sample a new tick's snapshot of a gazing crowd); `--server` the running
 service (server.bench_server).
 """
@@ -18,6 +20,9 @@ from collections.abc import Iterator
 
 import numpy as np
 
+# The profiles measured (gaze.profiles), the default one first: its figure ends the table.
+PROFILES = ("human", "smartbody-2009")
+DEFAULT_PROFILE = "human"
 FRAME_MS = 1000.0 / 60.0
 SIZES = [1, 100, 1000, 10000]
 FRAME_SIZES = [100, 1000]
@@ -44,6 +49,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=int,
         default=None,
         help="processes a big crowd may tick in (default: one per core, at most 2; 1: one)",
+    )
+    parser.add_argument(
+        "--profile",
+        choices=("both", *PROFILES),
+        default="both",
+        help="motion profile to measure (default: both, alternating, with their ratio)",
+    )
+    parser.add_argument(
+        "--rounds", type=int, default=3, help="alternating rounds per size with both profiles"
     )
     parser.add_argument(
         "--frames",
@@ -75,9 +89,11 @@ def measure(
     warmup: int = 10,
     seconds: float = 2.0,
     shards: int | None = None,
+    profile: str = DEFAULT_PROFILE,
 ) -> tuple[float, float, int]:
     """Median (wall, CPU) ms per tick of the realizer's rig (`realizer.shards.ShardedRig`)
-    with `n` characters gazing at moving targets, and the processes it ticked in.
+    with `n` characters gazing at moving targets in motion `profile`, and the processes it
+    ticked in.
 
     The CPU time of this process is reported beside the wall clock because on a shared
     machine other processes stretch the wall clock but not the work done; a worker process's
@@ -90,7 +106,7 @@ def measure(
 
     sk = preset(skeleton)
     rig = ShardedRig(sk, layers=2, capacity=n, shards=shards)
-    params = ControllerParams()
+    params = ControllerParams(profile=profile)
     for _ in range(n):
         rig.add_character()
     for row in range(n):
@@ -107,10 +123,12 @@ def measure(
     cpu: list[float] = []
 
     def move_targets(k: int) -> None:
+        # An ellipse 1 to 2 m in front of the character, 3 m wide, once every 4 s: up to 75
+        # degrees either side and 90 deg/s, all the time in front of the eyes.
         a = phase + 2.0 * math.pi * 0.25 * k * dt
-        targets[:, 0, 0] = 2.0 * np.sin(a)
+        targets[:, 0, 0] = 1.5 * np.sin(a)
         targets[:, 0, 1] = 1.6 + 0.3 * np.sin(2.0 * a)
-        targets[:, 0, 2] = 1.0 + np.cos(a)
+        targets[:, 0, 2] = 1.5 + 0.5 * np.cos(a)
 
     def tick() -> None:
         rig.step(dt, root_pos, root_rot, base, targets, is_dir)
@@ -193,6 +211,9 @@ def run(args: argparse.Namespace) -> int:
     if args.shards is not None and args.shards < 1:
         print("error: --shards must be >= 1")
         return 2
+    if args.rounds < 1:
+        print("error: --rounds must be >= 1")
+        return 2
     try:
         preset(args.skeleton)
     except SkeletonError as exc:
@@ -200,18 +221,41 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if args.frames:
         return _run_frames(sizes, args)
+    both = args.profile == "both"
+    names = tuple(PROFILES) if both else (args.profile,)
+    rounds = args.rounds if both else 1
     print(f"gaze engine, skeleton {args.skeleton}, all keys, moving target; median of ticks")
     head = f"{'characters':>10}  {'ms/tick':>9}  {'cpu ms':>8}  {'us/char':>8}  {'60 Hz frame':>11}"
-    print(f"{head}  processes")
-    results = {}
+    print(f"{head}  processes  profile")
+    main = DEFAULT_PROFILE if DEFAULT_PROFILE in names else names[0]
+    results: dict[int, float] = {}
+    ratios: dict[int, float] = {}
     for n in sizes:
-        ms, cpu, procs = measure(n, args.skeleton, args.warmup, args.seconds, args.shards)
-        results[n] = ms
-        share = 100.0 * ms / FRAME_MS
-        row = f"{n:>10}  {ms:>9.3f}  {cpu:>8.3f}  {1000.0 * ms / n:>8.2f}  {share:>10.1f}%"
-        print(f"{row}  {procs:>9}")
+        runs: dict[str, list[tuple[float, float, int]]] = {p: [] for p in names}
+        for r in range(rounds):
+            # Alternate which profile goes first, so that neither always meets a warmer machine.
+            for profile in names if r % 2 == 0 else names[::-1]:
+                runs[profile].append(
+                    measure(n, args.skeleton, args.warmup, args.seconds, args.shards, profile)
+                )
+        for profile in names:
+            ms = statistics.median(m[0] for m in runs[profile])
+            cpu = statistics.median(m[1] for m in runs[profile])
+            procs = max(m[2] for m in runs[profile])
+            share = 100.0 * ms / FRAME_MS
+            row = f"{n:>10}  {ms:>9.3f}  {cpu:>8.3f}  {1000.0 * ms / n:>8.2f}  {share:>10.1f}%"
+            print(f"{row}  {procs:>9}  {profile}")
+            if profile == main:
+                results[n] = ms
+        if both:
+            human, paper = runs[PROFILES[0]], runs[PROFILES[1]]
+            ratios[n] = statistics.median(h[0] / s[0] for h, s in zip(human, paper, strict=True))
+    for n, ratio in ratios.items():
+        print(f"{PROFILES[0]} / {PROFILES[1]} at {n} characters: {ratio:.2f} (median of {rounds})")
     if 1000 not in results:
-        results[1000] = measure(1000, args.skeleton, args.warmup, args.seconds, args.shards)[0]
+        results[1000] = measure(1000, args.skeleton, args.warmup, args.seconds, args.shards, main)[
+            0
+        ]
     print(f"1000 characters: {results[1000]:.3f} ms/tick")
     return 0
 
