@@ -27,9 +27,9 @@ from gaze import laws, quat
 JUMP_DEG = 2.0
 JUMP_DEG_PER_S = 300.0
 # A shift whose target has drifted this far (deg) from where it was planned, once its body has
-# finished moving, is planned again from where the body is (so the shares stay shares of a
-# shift, and a target going round the character is followed round).
-REPLAN_DEG = 30.0
+# finished moving, is planned again from where the body is: the shares follow a moving target
+# (`recruit`), and a new start keeps a target going round the character followed round.
+REPLAN_DEG = 60.0
 # How often (s) a slot looks whether its target has drifted that far: far below the ~0.2 s a
 # person takes to react, so it adds no lag one would see.
 REPLAN_PERIOD = 0.1
@@ -64,6 +64,37 @@ def unit(v: np.ndarray) -> np.ndarray:
 def angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Angles (rad) between unit vectors `a` and `b` `(..., 3)`, exact for small ones."""
     return np.arctan2(_norm(np.cross(a, b)), np.einsum("...i,...i->...", a, b))
+
+
+def recruit(
+    body_dir: np.ndarray,
+    joint_dir: np.ndarray,
+    top: np.ndarray,
+    torso_top: np.ndarray,
+    share_torso: np.ndarray,
+    share_head: np.ndarray,
+    head_vertical: np.ndarray,
+    head_align: np.ndarray,
+    torso_align: np.ndarray,
+    head_more: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each body joint's share `(H, B)` of its angle from `body_dir` to the target (seen
+    along `joint_dir`, both `(H, B, 3)`): the head's and the torso's turns (`laws`) over
+    their own angles (`(H,)` each, degrees, returned too), shared along the chain by
+    `share_torso` and `share_head` `(H, B)`; `top`, `torso_top` `(H,)` the groups' top
+    joints (-1: none), `head_vertical` how vertical the head's shift is, the alignments, and
+    `head_more` `(H,)` a share the head takes besides (`head_share`)."""
+    rows = np.arange(len(top))
+    head, torso = np.maximum(top, 0), np.maximum(torso_top, 0)
+    head_amp = np.degrees(angle(body_dir[rows, head], joint_dir[rows, head]))
+    torso_amp = np.degrees(angle(body_dir[rows, torso], joint_dir[rows, torso]))
+    head_turn = laws.head_amplitude(head_amp, head_vertical, head_align)
+    torso_turn = np.minimum(laws.torso_amplitude(torso_amp, torso_align), head_turn)
+    f_head = np.minimum(head_turn / np.maximum(head_amp, 1e-9) + head_more, 1.0)
+    f_head = np.where(top >= 0, f_head, 0.0)
+    f_torso = np.where(torso_top >= 0, torso_turn / np.maximum(torso_amp, 1e-9), 0.0)
+    share = share_torso * f_torso[:, None] + share_head * f_head[:, None]
+    return share, head_turn, torso_turn
 
 
 def side_of(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -182,18 +213,16 @@ def plan(
     eye_factor = np.where(np.isfinite(eye_speed), eye_speed / REFERENCE_EYE_SPEED, 1.0)
     eye_dur = np.maximum(laws.saccade_duration(eye_move, vertical) / eye_factor, 1e-3)
     # The head and torso: each turns its own share of its own angle to the target.
-    head, torso = np.maximum(top, 0), np.maximum(torso_top, 0)
+    head = np.maximum(top, 0)
     head_dir, head_to = body_dir[rows, head], joint_dir[rows, head]
-    torso_dir, torso_to = body_dir[rows, torso], joint_dir[rows, torso]
-    head_amp = np.degrees(angle(head_dir, head_to))
-    torso_amp = np.degrees(angle(torso_dir, torso_to))
-    head_turn = laws.head_amplitude(head_amp, vertical_share(head_dir, head_to, up), head_align)
-    torso_turn = np.minimum(laws.torso_amplitude(torso_amp, torso_align), head_turn)
-    f_head = np.where(top >= 0, head_turn / np.maximum(head_amp, 1e-9), 0.0)
-    if posture is not None:
-        f_head = np.where(top >= 0, head_share(f_head, head_dir, head_to, *posture), f_head)
-    f_torso = np.where(torso_top >= 0, torso_turn / np.maximum(torso_amp, 1e-9), 0.0)
-    share = share_torso * f_torso[:, None] + share_head * f_head[:, None]
+    head_vertical = vertical_share(head_dir, head_to, up)
+    shares = (top, torso_top, share_torso, share_head, head_vertical, head_align, torso_align)
+    share, head_turn, torso_turn = recruit(body_dir, joint_dir, *shares, np.zeros(h))
+    more = np.zeros(h)
+    if posture is not None:  # the head lifts the eyes back into their range
+        f_head = share[rows, head] if share_head.size else np.zeros(h)
+        more = np.where(top >= 0, head_share(f_head, head_dir, head_to, *posture) - f_head, 0.0)
+        share = share + share_head * more[:, None]
     # Timing: the head after its latency over the head main sequence (or the speed or time
     # hint given), the torso after its own latency over the same span.
     hint = np.isfinite(time_hint)
@@ -218,6 +247,8 @@ def plan(
         "body_side": side_of(body_dir, joint_dir),
         "eye_side": side_of(eye_dir, target_dir),
         "share": np.where(group == NONE, 0.0, share),
+        "head_vertical": head_vertical,
+        "head_more": more,
         "lat": lat,
         "dur": span,
         "t": np.zeros(h),
@@ -322,16 +353,31 @@ def eye_directions(
 
 
 def body_directions(
-    state: dict[str, np.ndarray], joint_dir: np.ndarray, dt: float
+    state: dict[str, np.ndarray], params: dict[str, np.ndarray], joint_dir: np.ndarray, dt: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Where each body joint aims this tick `(H, B, 3)`: its share of the way from its start
     toward the target (`joint_dir` `(H, B, 3)`, from its ray), reached along the head's
-    movement profile; and how far along that profile each is `(H, B)`. Advances the state by
-    `dt`."""
+    movement profile; and how far along that profile each is `(H, B)`. The shares follow the
+    amplitude laws as the target moves on (`recruit`, with the slots' `params`, the engine's
+    `_h_*` values). Advances the state by `dt`."""
     state["t"] = state["t"] + dt
     tau = (state["t"][:, None] - state["lat"]) / state["dur"]
     p = np.interp(tau, _HEAD_TAU, _HEAD_PROGRESS)
-    aim = slerp_dir(state["body_start"], joint_dir, state["share"] * p, state["body_side"])
+    share, _, _ = recruit(
+        state["body_start"],
+        joint_dir,
+        params["top"],
+        params["torso_top"],
+        params["share_torso"],
+        params["share_head"],
+        state["head_vertical"],
+        params["head_align"],
+        params["torso_align"],
+        state["head_more"],
+    )
+    share = np.where(params["group"] == NONE, 0.0, share)
+    state["share"] = share
+    aim = slerp_dir(state["body_start"], joint_dir, share * p, state["body_side"])
     state["aim"] = aim
     return aim, p
 
