@@ -24,6 +24,7 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("bench", "server.bench", "measure the gaze engine (and with --server, the service)"),
     ("gwt", "server.gwt_cli", "derive and distill Gaze Warping Transformations"),
     ("gallery", "realizer.gallery", "render every gaze class x GWT style to BVH files"),
+    ("report", "realizer.report", "measure gaze kinematics against the literature: table, plots"),
 )
 
 
