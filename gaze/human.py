@@ -62,8 +62,9 @@ def unit(v: np.ndarray) -> np.ndarray:
 
 
 def angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Angles (rad) between unit vectors `a` and `b` `(..., 3)`, exact for small ones."""
-    return np.arctan2(_norm(np.cross(a, b)), np.einsum("...i,...i->...", a, b))
+    """Angles (rad) between unit vectors `a` and `b` `(..., 3)`: to about 1e-8 rad in
+    float64, 3e-4 in float32 (arccos of the dot; the laws read degrees)."""
+    return np.arccos(np.clip(np.einsum("...i,...i->...", a, b), -1.0, 1.0))
 
 
 def recruit(
@@ -104,10 +105,16 @@ def side_of(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     targets."""
     cos = np.einsum("...i,...i->...", a, b)
     perp = b - cos[..., None] * a
-    spare = np.cross(np.array([0.0, 1.0, 0.0]), a)
-    level = (_norm(spare) > 1e-6)[..., None]
-    spare = np.where(level, spare, np.cross(np.array([1.0, 0.0, 0.0]), a))
-    return unit(np.where((_norm(perp) > 1e-9)[..., None], perp, unit(spare)))
+    length = _norm(perp)[..., None]
+    out = perp / np.maximum(length, 1e-300)
+    lost = (length <= 1e-9)[..., 0]
+    if np.any(lost):
+        a_lost = a[lost]
+        spare = np.cross(np.array([0.0, 1.0, 0.0]), a_lost)
+        level = (_norm(spare) > 1e-6)[..., None]
+        spare = np.where(level, spare, np.cross(np.array([1.0, 0.0, 0.0]), a_lost))
+        out[lost] = unit(spare)
+    return out
 
 
 # A shift toward a target behind keeps the way round it set out on until the target is this

@@ -86,12 +86,16 @@ def _fill(k: Array) -> Array:
     return 1.0 - out
 
 
+_KS = np.arange(K_MIN, K_MAX + 1)
+# The ratios of k = K_MIN .. K_MAX, falling, and the midpoints between neighbours, rising.
+_RATIOS = 1.0 / _fill(_KS)
+_MIDPOINTS = (0.5 * (_RATIOS[:-1] + _RATIOS[1:]))[::-1]
+
+
 def ratio_exponent(ratio: Array) -> Array:
     """The whole exponent k of `profile` whose peak/mean velocity ratio comes nearest `ratio`."""
-    ks = np.arange(K_MIN, K_MAX + 1)
-    ratios = 1.0 / _fill(ks)
-    nearest = np.abs(np.asarray(ratio)[..., None] - ratios).argmin(axis=-1)
-    return ks[nearest].astype(float)
+    above = np.searchsorted(_MIDPOINTS, np.asarray(ratio, dtype=float))
+    return (K_MAX - above).astype(float)
 
 
 def profile_ratio(k: Array) -> Array:
