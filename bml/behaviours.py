@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import re
+import typing
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -25,7 +26,7 @@ from bml.names import (
     local_name,
     usable_id,
 )
-from bml.plan import FaceSpec, GazeSpec, HeadSpec, SaccadeSpec, SpeechSpec
+from bml.plan import FaceAction, FaceSpec, GazeSpec, HeadSpec, SaccadeSpec, SpeechSpec
 from bml.quote import quote
 from bml.schedule import Draft, sync_named
 from bml.syncref import SyncRef, SyncRefError, parse_number, parse_syncref
@@ -64,19 +65,9 @@ _FACS = {
     43: "CLOSE_EYES",
     45: "BLINK",
 }
-# faceLexeme lexemes performed: BML 1.0's core eye-region ones, and BLINK.
-_LEXEMES = (
-    "WIDEN_EYES",
-    "CLOSE_EYES",
-    "RAISE_BROWS",
-    "RAISE_LEFT_BROW",
-    "RAISE_RIGHT_BROW",
-    "LOWER_BROWS",
-    "LOWER_LEFT_BROW",
-    "LOWER_RIGHT_BROW",
-    "OBLIQUE_BROWS",
-    "BLINK",
-)
+# faceLexeme lexemes performed: BML 1.0's core eye-region ones, and BLINK (the face actions
+# that are no bare FACS unit).
+_LEXEMES = tuple(a for a in typing.get_args(FaceAction) if not a.startswith("AU"))
 _GAZE_SYNCS = ("start", "ready", "relax", "end")
 _MAX_REPETITION = 100
 _WORD = re.compile(r"\w[\w'’-]*")
