@@ -979,7 +979,9 @@ class GazeRig:
             whole=b.whole[k],
         )
         # The new states replace the old ones (pursue returns fresh arrays): no copying back.
-        if b.unsmoothed[k]:  # no smoothing in this phase: the output is the speed state
+        if b.unsmoothed[k] and b.hall:  # human slots alone: their laws pace them, no speed step
+            b.m[k] = b.y[k] = goal
+        elif b.unsmoothed[k]:  # no smoothing in this phase: the output is the speed state
             b.m[k] = b.y[k] = pursue(goal, b.m[k], None, b.step[:, g], None)[0]
         else:
             b.m[k], b.y[k] = pursue(

@@ -61,10 +61,15 @@ def unit(v: np.ndarray) -> np.ndarray:
     return np.where(n > 1e-12, v / np.maximum(n, 1e-300), np.array([0.0, 0.0, 1.0]))
 
 
+def cosines(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a.b `(...)` of unit vectors `(..., 3)`, clipped to [-1, 1] against rounding."""
+    return np.clip(np.einsum("...i,...i->...", a, b), -1.0, 1.0)
+
+
 def angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Angles (rad) between unit vectors `a` and `b` `(..., 3)`: to about 1e-8 rad in
     float64, 3e-4 in float32 (arccos of the dot; the laws read degrees)."""
-    return np.arccos(np.clip(np.einsum("...i,...i->...", a, b), -1.0, 1.0))
+    return np.arccos(cosines(a, b))
 
 
 def recruit(
@@ -78,17 +83,23 @@ def recruit(
     head_align: np.ndarray,
     torso_align: np.ndarray,
     head_more: np.ndarray,
+    cos: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Each body joint's share `(H, B)` of its angle from `body_dir` to the target (seen
     along `joint_dir`, both `(H, B, 3)`): the head's and the torso's turns (`laws`) over
     their own angles (`(H,)` each, degrees, returned too), shared along the chain by
     `share_torso` and `share_head` `(H, B)`; `top`, `torso_top` `(H,)` the groups' top
     joints (-1: none), `head_vertical` how vertical the head's shift is, the alignments, and
-    `head_more` `(H,)` a share the head takes besides (`head_share`)."""
+    `head_more` `(H,)` a share the head takes besides (`head_share`); `cos` `(H, B)` the
+    joints' `cosines` when known."""
     rows = np.arange(len(top))
     head, torso = np.maximum(top, 0), np.maximum(torso_top, 0)
-    head_amp = np.degrees(angle(body_dir[rows, head], joint_dir[rows, head]))
-    torso_amp = np.degrees(angle(body_dir[rows, torso], joint_dir[rows, torso]))
+    if cos is None:
+        head_amp = np.degrees(angle(body_dir[rows, head], joint_dir[rows, head]))
+        torso_amp = np.degrees(angle(body_dir[rows, torso], joint_dir[rows, torso]))
+    else:
+        head_amp = np.degrees(np.arccos(cos[rows, head], dtype=np.float64))
+        torso_amp = np.degrees(np.arccos(cos[rows, torso], dtype=np.float64))
     head_turn = laws.head_amplitude(head_amp, head_vertical, head_align)
     torso_turn = np.minimum(laws.torso_amplitude(torso_amp, torso_align), head_turn)
     f_head = np.minimum(head_turn / np.maximum(head_amp, 1e-9) + head_more, 1.0)
@@ -125,12 +136,18 @@ _BEHIND_COS = float(np.cos(np.radians(180.0 - BEHIND_HYSTERESIS_DEG)))
 
 
 def slerp_dir(
-    a: np.ndarray, b: np.ndarray, f: np.ndarray, side: np.ndarray | None = None
+    a: np.ndarray,
+    b: np.ndarray,
+    f: np.ndarray,
+    side: np.ndarray | None = None,
+    cos: np.ndarray | None = None,
 ) -> np.ndarray:
     """Unit vectors the fraction `f` `(...)` of the way from `a` to `b` `(..., 3)` along the
     great circle; with `side` (`side_of` when the way was set out on), a target behind `a`
-    that has crossed to the other side is still gone round the way set out on."""
-    cos = np.clip(np.einsum("...i,...i->...", a, b), -1.0, 1.0)
+    that has crossed to the other side is still gone round the way set out on. `cos`, when
+    given, is a.b clipped to [-1, 1] (`cosines`)."""
+    if cos is None:
+        cos = cosines(a, b)
     # a turned by f theta toward b: a cos(f theta) + n sin(f theta), n the unit part of b
     # across a (a zero n for b = a, where f theta is 0 too)
     perp = b - cos[..., None] * a
@@ -369,7 +386,8 @@ def body_directions(
     `_h_*` values). Advances the state by `dt`."""
     state["t"] = state["t"] + dt
     tau = (state["t"][:, None] - state["lat"]) / state["dur"]
-    p = np.interp(tau, _HEAD_TAU, _HEAD_PROGRESS)
+    p = np.interp(tau, _HEAD_TAU, _HEAD_PROGRESS).astype(joint_dir.dtype)
+    cos = cosines(state["body_start"], joint_dir)
     share, _, _ = recruit(
         state["body_start"],
         joint_dir,
@@ -381,10 +399,11 @@ def body_directions(
         params["head_align"],
         params["torso_align"],
         state["head_more"],
+        cos,
     )
-    share = np.where(params["group"] == NONE, 0.0, share)
+    share = np.where(params["group"] == NONE, 0.0, share).astype(joint_dir.dtype)
     state["share"] = share
-    aim = slerp_dir(state["body_start"], joint_dir, share * p, state["body_side"])
+    aim = slerp_dir(state["body_start"], joint_dir, share * p, state["body_side"], cos)
     state["aim"] = aim
     return aim, p
 
