@@ -1023,7 +1023,7 @@ class GazeRig:
         if quat.some(need):
             self._human_plan(b, np.flatnonzero(need), to_target, to_joint, rot)
             b.hneed = np.zeros_like(need)
-        dirs, progress = human.body_directions(b.hstate, b.hparams, to_joint, dt)
+        dirs, progress = human.body_directions(b.hstate, b.hparams, to_target, to_joint, dt)
         self._human_ease(b, slice(0, nb), progress)
         if b.bias_tick is not None or b.has_bias or b.has_off:
             dirs = self._human_posture(b, rot.astype(np.float64), dirs)

@@ -72,9 +72,22 @@ def angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.arccos(cosines(a, b))
 
 
+def amplitudes(
+    body_dir: np.ndarray, target_dir: np.ndarray, top: np.ndarray, torso_top: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The head's and the torso's angles (deg) `(H,)` to the target, from where their top
+    joints set out `body_dir` `(H, B, 3)` to the way to the target from the eyes
+    `target_dir` `(H, 3)`: one way for both, so that the torso's share never exceeds the
+    head's for reasons of where each ray starts (which moves as they turn)."""
+    rows = np.arange(len(top))
+    head = np.degrees(angle(body_dir[rows, np.maximum(top, 0)], target_dir))
+    torso = np.degrees(angle(body_dir[rows, np.maximum(torso_top, 0)], target_dir))
+    return head, torso
+
+
 def recruit(
-    body_dir: np.ndarray,
-    joint_dir: np.ndarray,
+    head_amp: np.ndarray,
+    torso_amp: np.ndarray,
     top: np.ndarray,
     torso_top: np.ndarray,
     share_torso: np.ndarray,
@@ -83,23 +96,13 @@ def recruit(
     head_align: np.ndarray,
     torso_align: np.ndarray,
     head_more: np.ndarray,
-    cos: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Each body joint's share `(H, B)` of its angle from `body_dir` to the target (seen
-    along `joint_dir`, both `(H, B, 3)`): the head's and the torso's turns (`laws`) over
-    their own angles (`(H,)` each, degrees, returned too), shared along the chain by
-    `share_torso` and `share_head` `(H, B)`; `top`, `torso_top` `(H,)` the groups' top
-    joints (-1: none), `head_vertical` how vertical the head's shift is, the alignments, and
-    `head_more` `(H,)` a share the head takes besides (`head_share`); `cos` `(H, B)` the
-    joints' `cosines` when known."""
-    rows = np.arange(len(top))
-    head, torso = np.maximum(top, 0), np.maximum(torso_top, 0)
-    if cos is None:
-        head_amp = np.degrees(angle(body_dir[rows, head], joint_dir[rows, head]))
-        torso_amp = np.degrees(angle(body_dir[rows, torso], joint_dir[rows, torso]))
-    else:
-        head_amp = np.degrees(np.arccos(cos[rows, head], dtype=np.float64))
-        torso_amp = np.degrees(np.arccos(cos[rows, torso], dtype=np.float64))
+    """Each body joint's share `(H, B)` of its angle to the target: the head's and the
+    torso's turns (`laws`) over their angles `head_amp`, `torso_amp` (`amplitudes`, deg,
+    the turns returned too), shared along the chain by `share_torso` and `share_head`
+    `(H, B)`; `top`, `torso_top` `(H,)` the groups' top joints (-1: none), `head_vertical`
+    how vertical the head's shift is, the alignments, and `head_more` `(H,)` a share the
+    head takes besides (`head_share`)."""
     head_turn = laws.head_amplitude(head_amp, head_vertical, head_align)
     torso_turn = np.minimum(laws.torso_amplitude(torso_amp, torso_align), head_turn)
     f_head = np.minimum(head_turn / np.maximum(head_amp, 1e-9) + head_more, 1.0)
@@ -241,7 +244,8 @@ def plan(
     head_dir, head_to = body_dir[rows, head], joint_dir[rows, head]
     head_vertical = vertical_share(head_dir, head_to, up)
     shares = (top, torso_top, share_torso, share_head, head_vertical, head_align, torso_align)
-    share, head_turn, torso_turn = recruit(body_dir, joint_dir, *shares, np.zeros(h))
+    amps = amplitudes(body_dir, target_dir, top, torso_top)
+    share, head_turn, torso_turn = recruit(*amps, *shares, np.zeros(h))
     more = np.zeros(h)
     if posture is not None:  # the head lifts the eyes back into their range
         f_head = share[rows, head] if share_head.size else np.zeros(h)
@@ -377,20 +381,24 @@ def eye_directions(
 
 
 def body_directions(
-    state: dict[str, np.ndarray], params: dict[str, np.ndarray], joint_dir: np.ndarray, dt: float
+    state: dict[str, np.ndarray],
+    params: dict[str, np.ndarray],
+    target_dir: np.ndarray,
+    joint_dir: np.ndarray,
+    dt: float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Where each body joint aims this tick `(H, B, 3)`: its share of the way from its start
-    toward the target (`joint_dir` `(H, B, 3)`, from its ray), reached along the head's
-    movement profile; and how far along that profile each is `(H, B)`. The shares follow the
-    amplitude laws as the target moves on (`recruit`, with the slots' `params`, the engine's
-    `_h_*` values). Advances the state by `dt`."""
+    toward the target (`joint_dir` `(H, B, 3)`, from its ray; `target_dir` `(H, 3)` from
+    the eyes), reached along the head's movement profile; and how far along that profile
+    each is `(H, B)`. The shares follow the amplitude laws as the target moves on
+    (`recruit`, with the slots' `params`, the engine's `_h_*` values). Advances the state
+    by `dt`."""
     state["t"] = state["t"] + dt
     tau = (state["t"][:, None] - state["lat"]) / state["dur"]
     p = np.interp(tau, _HEAD_TAU, _HEAD_PROGRESS).astype(joint_dir.dtype)
     cos = cosines(state["body_start"], joint_dir)
     share, _, _ = recruit(
-        state["body_start"],
-        joint_dir,
+        *amplitudes(state["body_start"], target_dir, params["top"], params["torso_top"]),
         params["top"],
         params["torso_top"],
         params["share_torso"],
@@ -399,7 +407,6 @@ def body_directions(
         params["head_align"],
         params["torso_align"],
         state["head_more"],
-        cos,
     )
     share = np.where(params["group"] == NONE, 0.0, share).astype(joint_dir.dtype)
     state["share"] = share

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -162,6 +163,23 @@ def test_explicit_smoothing_still_smooths_in_the_human_profile() -> None:
     assert head_yaw_at(3.0, smoothing={Key.NECK: 0.9, Key.HEAD: 0.9}) == pytest.approx(
         head_yaw_at(3.0), abs=0.5
     )
+
+
+@pytest.mark.parametrize("heading", [30.0, 70.0, 170.0])
+@pytest.mark.parametrize(
+    "params", [{}, {"head_align": 1.0, "torso_align": 1.0}, {"priority": Key.CHEST}]
+)
+def test_a_shift_comes_to_rest(heading: float, params: dict) -> None:
+    # Every joint aiming wholly at the target (aligned head and torso) is where a parallel
+    # solve against last tick's pose could swing back and forth: it must settle.
+    r = Rig(**params)
+    target = _around(r.mid, heading)
+    poses = []
+    for _ in range(150):
+        r.step(1.0 / 60.0, target)
+        poses.append(r.rig.world_rot[0].astype(float).copy())
+    last = [np.degrees(quat.angle_between(a, b)).max() for a, b in itertools.pairwise(poses[-30:])]
+    assert max(last) < 0.01
 
 
 def test_the_eyes_stay_within_their_limits_on_every_tick() -> None:
