@@ -8,11 +8,12 @@ joints between them in proportion, each after its latency and over its duration.
 `eye_directions` and `body_directions` then give each joint a world direction to aim at:
 the eyes along a main-sequence saccade from where they were to the target (then pursuit, and
 catch-up saccades), each body joint a share of the way from its own start toward the target.
-`aim_points` turns directions into the points the solve takes. A shift's share is a fraction
-of the angle to the *current* target, so a target that moves on is followed.
+`aim_points` turns directions into the points the solve takes. A shift's shares are
+fractions of the angle to the *current* target, by the laws at its current amplitude
+(`recruit`), so a target that moves on is followed.
 
-Shapes: H slots, B body joints; directions `(H, 3)` or `(H, B, 3)` unit world vectors,
-float64 throughout (the batch is small beside the engine's).
+Shapes: H slots, B body joints; directions `(H, 3)` or `(H, B, 3)` unit world vectors, the
+eyes' and the slots' scalars in float64, the body's per-joint arrays in the engine's float32.
 """
 
 from __future__ import annotations
@@ -42,13 +43,20 @@ _HEAD_K = float(laws.ratio_exponent(laws.HEAD_PEAK_RATIO))
 # (which holds 0 before a movement and 1 after it).
 _HEAD_TAU = np.linspace(0.0, 1.0, 2049)
 _HEAD_PROGRESS = laws.profile(_HEAD_TAU, laws.HEAD_PEAK_TIME, _HEAD_K)
-_CATCH_UP_CHORD2 = float(4.0 * np.sin(np.radians(laws.CATCH_UP_DEG) / 2.0) ** 2)
 
 # A speed a parameter gives (sbm:joint-speed) scales the laws' velocities, and the head's and
 # torso's latencies, by its ratio to SmartBody's October 2008 defaults (gaze.defaults), so BML
 # written for the paper's controller asks for the same "faster" or "slower" here.
 REFERENCE_HEAD_SPEED = 180.0
 REFERENCE_EYE_SPEED = 1000.0
+
+
+def _chord2(angle_deg: float) -> float:
+    """The squared chord between unit vectors `angle_deg` apart."""
+    return float(4.0 * np.sin(np.radians(angle_deg) / 2.0) ** 2)
+
+
+_CATCH_UP_CHORD2 = _chord2(laws.CATCH_UP_DEG)
 
 
 def _norm(v: np.ndarray) -> np.ndarray:
@@ -316,11 +324,6 @@ def head_share(
         over = eccentricity(mid) > bound
         low, high = np.where(over, mid, low), np.where(over, high, mid)
     return np.where(short, high, share)
-
-
-def _chord2(angle_deg: float) -> float:
-    """The squared chord between unit vectors `angle_deg` apart."""
-    return float(4.0 * np.sin(np.radians(angle_deg) / 2.0) ** 2)
 
 
 _REPLAN_CHORD2 = _chord2(REPLAN_DEG)
