@@ -335,11 +335,47 @@ def _humanoid() -> Skeleton:
     return _build(joints, keys)
 
 
-PRESETS = {"smartbody": _smartbody, "humanoid": _humanoid}
+# SmartBody's common.sk names for the arms and legs, in centimeters from the parent, at rest:
+# arms hanging at the sides, legs straight, for a person of the smartbody preset's height
+# (eyes at 1.61 m: shoulders at 1.43 m, wrists at 0.87 m, ankles at 0.08 m). Facing +Z, the
+# character's left is +X, as its left eye is.
+_LIMBS = (
+    ("sternoclavicular", "spine4", (2.0, -3.0, 2.0)),
+    ("acromioclavicular", "sternoclavicular", (14.0, 1.0, -3.0)),
+    ("shoulder", "acromioclavicular", (3.0, -1.0, 0.0)),
+    ("elbow", "shoulder", (0.0, -29.0, 0.0)),
+    ("forearm", "elbow", (0.0, -12.0, 0.0)),
+    ("wrist", "forearm", (0.0, -14.0, 0.0)),
+    ("hip", "base", (9.0, -5.0, 0.0)),
+    ("knee", "hip", (0.0, -40.0, 0.0)),
+    ("ankle", "knee", (0.0, -37.0, 0.0)),
+    ("forefoot", "ankle", (0.0, -6.0, 12.0)),
+    ("toe", "forefoot", (0.0, 0.0, 5.0)),
+)
+
+
+def _smartbody_full() -> Skeleton:
+    # The smartbody preset's gaze chain, its keys unchanged (so gaze runs exactly as there),
+    # and arms and legs that documents name as targets (target="Brad:l_wrist").
+    base = _smartbody()
+    joints = [
+        (name, None if p < 0 else base.names[p], tuple(float(v) * 100.0 for v in off))
+        for name, p, off in zip(base.names, base.parents, base.offsets, strict=True)
+    ]
+    for side, sign in (("l", 1.0), ("r", -1.0)):
+        for name, parent, (x, y, z) in _LIMBS:
+            up = parent if parent in ("spine4", "base") else f"{side}_{parent}"
+            joints.append((f"{side}_{name}", up, (sign * x, y, z)))
+    keys = {k: tuple(base.names[j] for j in base.key_joints[k]) for k in Key}
+    return _build(joints, keys, scale=0.01)
+
+
+PRESETS = {"smartbody": _smartbody, "smartbody-full": _smartbody_full, "humanoid": _humanoid}
 
 
 def preset(name: str) -> Skeleton:
-    """A built-in skeleton: "smartbody" or "humanoid"; SkeletonError listing the names."""
+    """A built-in skeleton: "smartbody", "smartbody-full" (the same gaze chain with SmartBody's
+    arm and leg joints) or "humanoid"; SkeletonError listing the names."""
     make = PRESETS.get(name)
     if make is None:
         known = ", ".join(PRESETS)

@@ -12,11 +12,11 @@
 }
 ```
 
-`skeleton` is a preset name ("smartbody", "humanoid") or skeleton JSON (gaze.skeleton's
-format); it defaults to "smartbody". Positions are meters, rotations quaternions [x, y, z, w],
-both optional (origin, identity). `profile` (optional) names the motion profile, "human" or
-"smartbody-2009" (gaze.profiles; the world's default otherwise). `rate` is optional (the
-render command's --rate wins).
+`skeleton` is a preset name ("smartbody", "smartbody-full", "humanoid") or skeleton JSON
+(gaze.skeleton's format); it defaults to "smartbody". Positions are meters, rotations
+quaternions [x, y, z, w], both optional (origin, identity). `profile` (optional) names the
+motion profile, "human" or "smartbody-2009" (gaze.profiles; the world's default otherwise).
+`rate` is optional (the render command's --rate wins).
 """
 
 from __future__ import annotations

@@ -62,7 +62,7 @@ class Auth(_Message):
 class CharacterCreate(_Message):
     type: Literal["character.create"]
     name: Name
-    skeleton: Literal["smartbody", "humanoid"] | dict[str, Any] = "smartbody"
+    skeleton: Literal["smartbody", "smartbody-full", "humanoid"] | dict[str, Any] = "smartbody"
     profile: Literal["human", "smartbody-2009"] | None = Field(
         None, description="motion profile (docs/gaze.md); default: the server's --profile"
     )

@@ -314,3 +314,24 @@ def test_a_skeleton_and_parameters_pickle_exactly(name: str) -> None:
     )
     again = pickle.loads(pickle.dumps(params))
     assert again == params and repr(again) == repr(params)
+
+
+def test_the_full_body_preset_adds_smartbodys_limbs_to_the_same_gaze_chain() -> None:
+    full, base = preset("smartbody-full"), preset("smartbody")
+    assert full.names[: len(base.names)] == base.names
+    assert np.allclose(full.offsets[: len(base.names)], base.offsets)
+    assert full.key_joints == base.key_joints
+    pos, _ = forward_kinematics(
+        full,
+        np.zeros((1, 3)),
+        quat.identity(1),
+        np.broadcast_to(full.rest, (1, len(full.names), 4)),
+    )
+    at = {name: pos[0, full.index(name)] for name in full.names}
+    for side, sign in (("l", 1.0), ("r", -1.0)):
+        # At rest: arms hanging at the sides (the character's left is +X), legs straight.
+        assert sign * at[f"{side}_wrist"][0] > 0.1 and 0.8 < at[f"{side}_wrist"][1] < 0.95
+        assert at[f"{side}_shoulder"][1] > at[f"{side}_elbow"][1] > at[f"{side}_wrist"][1]
+        assert 0.0 < at[f"{side}_ankle"][1] < 0.15 and at[f"{side}_toe"][2] > at[f"{side}_ankle"][2]
+    with pytest.raises(SkeletonError, match="smartbody-full"):
+        preset("smartbody-legs")
