@@ -4,8 +4,10 @@ SmartBody pipelines send `vrSpeak <agent> <addressee> <msgId> <xml>` and
 `vrAgentBML <agent> [<recipient>] <msgId> request <xml>` and expect `vrAgentBML <agent> <msgId>
 start` and `vrAgentBML <agent> <msgId> end complete|interrupted|error <text>` back
 (shared/reference/bml.md §4.2).  The xml may be an `<act>` wrapping the `<bml>`, may start with
-`cache-overwrite` and may be quoted; the `<bml>` is taken out, and given the msgId as its id when
-it has none.
+`cache-overwrite` and may be quoted; the `<bml>` is given the msgId as its id when it has none,
+and handed on inside an `<act>` (the one it came in, or a new one), so that it is read in the
+SmartBody dialect, as SmartBody reads what these lines carry: a gaze without an end persists.
+A `<bml>` in the BML 1.0 namespace is handed on alone, in the standard.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from lxml import etree
 
 from bml import xmlsafe
 from bml.errors import BMLError
+from bml.names import BML_NS
 
 PREFIXES = ("vrSpeak ", "vrAgentBML ", "vrExpress ")
 
@@ -59,7 +62,8 @@ def parse_header(line: str) -> Header:
 
 
 def extract_bml(xml: str, block_id: str) -> str:
-    """The `<bml>` element of a VH Toolkit xml payload, as text, with `id` set if missing."""
+    """The `<bml>` of a VH Toolkit xml payload as text, with `id` set if missing, in an
+    `<act>` unless it is in the BML 1.0 namespace (see the module doc)."""
     text = xml.strip()
     if text.startswith("cache-overwrite"):
         text = text[len("cache-overwrite") :].strip()
@@ -75,7 +79,13 @@ def extract_bml(xml: str, block_id: str) -> str:
         raise VHMessageError("the xml of the message holds no <bml> element")
     if not bml.get("id"):
         bml.set("id", block_id)
-    return etree.tostring(bml, encoding="unicode")
+    if etree.QName(bml).namespace == BML_NS:
+        return etree.tostring(bml, encoding="unicode")
+    act = bml.getparent()
+    if act is None or etree.QName(act).localname != "act":
+        act = etree.Element("act")
+        act.append(bml)
+    return etree.tostring(act, encoding="unicode")
 
 
 def _find_bml(root: etree._Element) -> etree._Element | None:

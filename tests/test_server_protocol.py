@@ -93,14 +93,25 @@ def _vh_request(line: str) -> tuple[str, str, str]:
     return head.agent, head.msg_id, vhmsg.extract_bml(head.xml, head.msg_id)
 
 
-def test_vrspeak_line_takes_the_bml_out_of_its_act() -> None:
+def test_vrspeak_line_keeps_the_act_around_the_bml_and_gives_it_the_msg_id() -> None:
     line = (
         "vrSpeak Brad user sp1 <?xml version='1.0'?><act><participant id='Brad' role='actor'/>"
         '<bml><gaze target="bluebox"/></bml></act>'
     )
     agent, msg_id, bml = _vh_request(line)
     assert (agent, msg_id) == ("Brad", "sp1")
-    assert bml.startswith("<bml") and 'id="sp1"' in bml and "bluebox" in bml
+    act = etree.fromstring(bml)
+    assert act.tag == "act" and act.find("participant").get("id") == "Brad"
+    assert act.find("bml").get("id") == "sp1" and act.find("bml/gaze").get("target") == "bluebox"
+
+
+def test_a_bare_vh_bml_is_put_in_an_act_unless_it_is_bml_1_0() -> None:
+    # What these lines carry is SmartBody's; a BML 1.0 block stays in the standard.
+    bare = _vh_request('vrAgentBML Brad m1 request <bml><gaze target="x"/></bml>')[2]
+    assert etree.fromstring(bare).tag == "act"
+    ns = "http://www.bml-initiative.org/bml/bml-1.0"
+    line = f'vrAgentBML Brad m2 request <bml xmlns="{ns}"><gaze id="g" target="x"/></bml>'
+    assert etree.fromstring(_vh_request(line)[2]).tag == f"{{{ns}}}bml"
 
 
 def test_vragentbml_request_keeps_an_existing_id() -> None:
@@ -116,7 +127,7 @@ def test_vh_bml_may_use_the_sbm_prefix_undeclared() -> None:
         "vrSpeak Brad all m9 <act><bml><gaze target='x' sbm:joint-range='HEAD EYES'/></bml></act>"
     )
     bml = _vh_request(line)[2]
-    gaze = etree.fromstring(bml).find("gaze")
+    gaze = etree.fromstring(bml).find("bml/gaze")
     assert gaze is not None and gaze.get("{http://ict.usc.edu}joint-range") == "HEAD EYES"
 
 
