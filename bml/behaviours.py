@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import math
 import re
 import typing
 from collections.abc import Callable
@@ -36,6 +37,7 @@ from bml.timing import (
     FACE_DECAY_S,
     FACE_HOLD_S,
     GAZE_HOLD_S,
+    HEAD_CYCLE_S,
     OTHER_DURATION_S,
     SACCADE_MODE_S,
     SACCADE_S,
@@ -79,9 +81,14 @@ def read_behaviour(
     *,
     words_per_minute: float,
     warn: Warn,
+    standard: bool = True,
 ) -> Draft | None:
     """A Draft for one behaviour element, or None when it cannot be scheduled at all (after a
     warning). Unsupported behaviours give a warning and a Draft with supported=False.
+
+    `standard` is False for a document outside the BML 1.0 namespace (Greta, SmartBody): a
+    negative time then means the block start, with a warning, instead of dropping the
+    behaviour.
 
     What depends on the block's constraints is left to `settle`, once they are read.
     """
@@ -91,14 +98,14 @@ def read_behaviour(
         ns in CORE_NAMESPACES or (ns == CORE_EXTENSIONS_NS and tag == "faceFacs")
     )
     if not performed:
-        return _unsupported(element, beh_id, ns, tag, warn)
+        return _unsupported(element, beh_id, ns, tag, warn, standard)
     attrs = Attrs(element, f"<{tag} id={quote(beh_id)}>", warn)
     # NVBG writes a priority on every behaviour; SmartBody reads it nowhere, nor do we.
     attrs.ignore("id", "priority")
     draft = _READERS[tag](element, beh_id, attrs, _Context(words_per_minute, warn))
     if draft is None:
         return None
-    refs = _sync_refs(attrs, draft.syncs)
+    refs = _sync_refs(attrs, draft.syncs, standard)
     if refs is None:
         return None
     draft.refs = refs
@@ -126,7 +133,7 @@ def settle(draft: Draft, *, pinned: set[str], bounded: set[str], smartbody: bool
 
 
 def _unsupported(
-    element: etree._Element, beh_id: str, ns: str, tag: str, warn: Warn
+    element: etree._Element, beh_id: str, ns: str, tag: str, warn: Warn, standard: bool
 ) -> Draft | None:
     """A Draft that only lets references to the behaviour resolve, after one warning: the
     element is not performed, so its attributes are not warned about one by one, and a bad sync
@@ -135,7 +142,7 @@ def _unsupported(
     problems: list[str] = []
     attrs = Attrs(element, what, lambda _type, text: problems.append(text))
     syncs = _OTHER_SYNCS.get(tag, ("start", "end"))
-    refs = _sync_refs(attrs, syncs)
+    refs = _sync_refs(attrs, syncs, standard)
     custom = ns not in CORE_NAMESPACES
     text = f"{what}: this realizer does not perform these behaviours; the rest of the block runs"
     warn(
@@ -163,10 +170,14 @@ class _Context:
     warn: Warn
 
 
-def _sync_refs(attrs: Attrs, syncs: tuple[str, ...]) -> dict[str, SyncRef] | None:
+def _sync_refs(
+    attrs: Attrs, syncs: tuple[str, ...], standard: bool = True
+) -> dict[str, SyncRef] | None:
     """The sync references among the attributes, by the sync point each spells (`sync_named`);
     None, after a warning, when one breaks the grammar. An attribute the behaviour's reader
-    consumed (a speech's sound `ref`) is not a sync point, whatever its name."""
+    consumed (a speech's sound `ref`) is not a sync point, whatever its name. Outside BML 1.0
+    (`standard` False) a negative time is the block start: Greta computes times that fall
+    before it, and plays them from the start."""
     spellings: dict[str, list[str]] = {}
     for name in attrs.values:
         sync = None if name in attrs.used else sync_named(syncs, name)
@@ -185,10 +196,19 @@ def _sync_refs(attrs: Attrs, syncs: tuple[str, ...]) -> dict[str, SyncRef] | Non
                     f"{other} is ignored",
                 )
         try:
-            refs[sync] = parse_syncref(attrs.values[name])
+            ref = parse_syncref(attrs.values[name], negative=not standard)
         except SyncRefError as exc:
             attrs.warn(PARSING_FAILURE, f"{attrs.what}: {name}: {exc}; the behaviour is dropped")
             return None
+        if ref.behaviour is None and ref.offset < 0:
+            attrs.warn(
+                PARSING_FAILURE,
+                f"{attrs.what}: {name}={quote(attrs.values[name])} is before the block start; "
+                "read as 0 (the block start), as outside the BML 1.0 namespace times are "
+                "clamped there",
+            )
+            ref = SyncRef(None, None, 0.0, ref.block)
+        refs[sync] = ref
     return refs
 
 
@@ -240,20 +260,43 @@ def _head(element: etree._Element, beh_id: str, attrs: Attrs, ctx: _Context) -> 
             "the behaviour is dropped",
         )
         return None
-    repetition = 1
-    rep_name = "repetition" if attrs.has("repetition") else "repeats"
-    rep = attrs.number(rep_name, minimum=1, maximum=_MAX_REPETITION)
-    if rep is not None:
-        if rep != int(rep):
-            attrs.bad(rep_name, attrs.values[rep_name], "a whole number of repetitions", "1")
-        else:
+    repetition, cycle = 1, None
+    if attrs.has("repetition"):
+        rep = attrs.number("repetition", minimum=1, maximum=_MAX_REPETITION)
+        if rep is not None and rep != int(rep):
+            attrs.bad(
+                "repetition", attrs.values["repetition"], "a whole number of repetitions", "1"
+            )
+        elif rep is not None:
             repetition = int(rep)
-    attrs.ignore("repeats", "repetition")
+        attrs.ignore("repeats")
+    else:
+        repetition, cycle = _smartbody_repeats(lexeme, attrs)
+    attrs.ignore("repeats", "repetition", "velocity")
     amount = attrs.number("amount", minimum=0.0, maximum=1.0)
     spec = HeadSpec(lexeme=lexeme, repetition=repetition, amount=0.5 if amount is None else amount)
     syncs = head_syncs(repetition)
     output = tuple(s for s in syncs if not s.startswith("stroke:"))
-    return Draft(beh_id, "head", syncs, head_segments(lexeme, repetition), output=output, spec=spec)
+    segments = head_segments(lexeme, repetition, cycle)
+    return Draft(beh_id, "head", syncs, segments, output=output, spec=spec)
+
+
+def _smartbody_repeats(lexeme: str, attrs: Attrs) -> tuple[int, float | None]:
+    """(repetitions, cycle s or None for the lexeme's) from SmartBody's `repeats` and
+    `velocity`: SmartBody's nod lasts repeats / velocity seconds (bml_head.cpp: velocity is
+    cycles per second) and NVBG writes half nods (`repeats="0.5"`). The realizer's movements
+    are whole cycles, so a fraction becomes the next whole number of cycles in the same span:
+    a half nod is one quick nod."""
+    repeats = attrs.number("repeats", positive=True, maximum=_MAX_REPETITION)
+    velocity = attrs.number("velocity", positive=True, maximum=100.0)
+    if repeats is None and velocity is None:
+        return 1, None
+    count = 1.0 if repeats is None else repeats
+    repetition = max(1, math.ceil(count - 1e-9))
+    cycle = HEAD_CYCLE_S[lexeme] if velocity is None else 1.0 / velocity
+    if velocity is None and count == repetition:
+        return repetition, None
+    return repetition, cycle * count / repetition
 
 
 def _speech(element: etree._Element, beh_id: str, attrs: Attrs, ctx: _Context) -> Draft | None:
@@ -289,10 +332,13 @@ class _SpeechClock:
         for child in el:
             if isinstance(child.tag, str):
                 name = local_name(child.tag)
-                if name in ("sync", "mark"):
+                # BML 1.0's <sync id>, SSML's <mark name> (SmartBody), Greta's <tm id>.
+                if name in ("sync", "mark", "tm"):
                     self._mark(child, name)
                 elif name == "break":
                     self._pause(child)
+                elif name == "description":
+                    pass  # Greta's and SmartBody's alternative forms (a phoneme file), not words
                 else:
                     self.walk(child)
             self._words(child.tail)
@@ -324,7 +370,7 @@ class _SpeechClock:
         self.t += value
 
     def _mark(self, el: etree._Element, name: str) -> None:
-        mark_id = (el.get("id") if name == "sync" else el.get("name")) or el.get("id")
+        mark_id = (el.get("name") if name == "mark" else el.get("id")) or el.get("id")
         if not usable_id(mark_id or "") or mark_id in ("start", "end") or mark_id in self.marks:
             self.warn(
                 PARSING_FAILURE,
@@ -451,3 +497,17 @@ _READERS: dict[str, Callable[[etree._Element, str, Attrs, _Context], Draft | Non
     "faceFacs": _face_facs,
     "blink": _blink,
 }
+
+# Elements that are behaviours, performed or not: what a document may hold on its own (a bare
+# behaviour or SmartBody's execBML fragments). BML 1.0's core behaviours, SmartBody's
+# saccade, the SignON blink.
+BEHAVIOUR_TAGS = frozenset(
+    {
+        *_READERS,
+        *_OTHER_SYNCS,
+        "postureShift",
+        "locomotion",
+        "headDirectionShift",
+        "faceShift",
+    }
+)

@@ -38,16 +38,25 @@ _KEY_ATTRS = {
 def read_gaze(
     element: etree._Element, attrs: Attrs, *, permanent: bool, warn: Warn
 ) -> GazeSpec | None:
-    """The gaze's controller settings; None (after a warning) when it has nothing to look at."""
+    """The gaze's controller settings; None (after a warning) when it has nothing to look at.
+
+    Without a target, a gaze that gives an offset (offsetDirection, offsetAngle, direction)
+    looks that far away from straight ahead in the character's own frame, as Greta's gazes
+    without a target do; `offsetDirection="NONE"` alone looks straight ahead."""
     target = _target(attrs)
     handle = attrs.text("sbm:handle")
+    direction, angle, roll, offset_given = _offset(attrs)
     if target is None and not handle:
-        warn(
-            CANNOT_CREATE_BEHAVIOR,
-            f'{attrs.what}: no target; expected target="name" or "name:joint", '
-            'sbm:target-pos="x y z", or the sbm:handle of an earlier gaze',
-        )
-        return None
+        if not offset_given:
+            warn(
+                CANNOT_CREATE_BEHAVIOR,
+                f'{attrs.what}: no target; expected target="name" or "name:joint", '
+                'sbm:target-pos="x y z", the sbm:handle of an earlier gaze, or an offset from '
+                'straight ahead (offsetDirection="LEFT" offsetAngle="20"; '
+                'offsetDirection="NONE" looks straight ahead)',
+            )
+            return None
+        target = TargetSpec(ahead=True)
     low, high = _range(attrs)
     priority = _priority(attrs, low, high)
     head_speed, eye_speed = _speeds(attrs)
@@ -66,7 +75,6 @@ def read_gaze(
             f"{attrs.what}: sbm:fade-in and sbm:fade-out cannot both be given; neither is used",
         )
         fade_in = fade_out = None
-    direction, angle, roll, offset_given = _offset(attrs)
     return GazeSpec(
         target=target,
         low=low,
@@ -130,10 +138,23 @@ def _target_offset(attrs: Attrs) -> tuple[float, float, float] | None:
 def _range(attrs: Attrs) -> tuple[KeyName, KeyName]:
     low, high = DEFAULT_RANGE
     influence = attrs.text("influence")
+    modality = attrs.text("modality")
+    if modality is not None and influence is not None:
+        attrs.warn(
+            CUSTOM_ATTRIBUTE_NOT_SUPPORTED,
+            f"{attrs.what}: modality (BML draft 1) and influence (BML 1.0) both given; "
+            "influence is used",
+        )
+    elif modality is not None:
+        # BML draft 1.0 (Greta's bml_draft1.0.xsd, the draft1 tester cases) named it modality.
+        influence = modality
+    if (attrs.values.get("type") or "").strip().upper() == "AT":
+        attrs.ignore("type")  # draft 1.0's gaze type: AT, looking at the target, is all a gaze is
     if influence is not None:
         mapped = INFLUENCE.get(influence.strip().upper())
         if mapped is None:
-            attrs.bad("influence", influence, "one of " + ", ".join(INFLUENCE), "BACK..EYES")
+            name = "influence" if attrs.has("influence") else "modality"
+            attrs.bad(name, influence, "one of " + ", ".join(INFLUENCE), "BACK..EYES")
         else:
             low, high = mapped
     joint_range = attrs.text("sbm:joint-range")

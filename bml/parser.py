@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from lxml import etree
 
 from bml.attrs import Attrs, Warn
-from bml.behaviours import read_behaviour, settle
+from bml.behaviours import BEHAVIOUR_TAGS, read_behaviour, settle
 from bml.constraints import ConstraintError, read_constraint
 from bml.errors import (
     CUSTOM_ATTRIBUTE_NOT_SUPPORTED,
@@ -23,6 +23,7 @@ from bml.errors import (
     BMLError,
 )
 from bml.names import (
+    BML_NS,
     CORE_NAMESPACES,
     MAX_ID_LENGTH,
     SBM_NS_PREFIX,
@@ -76,16 +77,25 @@ def parse_block(
         raise ValueError(f"speech_rate_wpm must be a finite number, got {speech_rate_wpm!r}")
     if speech_rate_wpm <= 0:
         raise ValueError(f"speech_rate_wpm must be > 0 words per minute, got {speech_rate_wpm}")
-    root = load(decode(text, max_bytes))
+    root = load(decode(text, max_bytes), fragments=True)
     env = _envelope(root)
     block_id = _block_id(env)
     warnings = _Warnings(block_id)
+    if env.block is not None and env.generated and not env.smartbody:
+        warnings.add(
+            PARSING_FAILURE,
+            block_id,
+            f"the <bml> block has no id; it is called {quote(block_id)} (BML 1.0 requires "
+            'one: <bml id="...">; only a block in the BML 1.0 namespace is refused without it)',
+        )
     character, composition = env.character, "MERGE"
     if env.block is not None:
         character, composition = _block_attrs(env.block, block_id, character, warnings)
     smartbody = env.smartbody or _uses_sbm(root)
     children = [env.bare] if env.bare is not None else list(env.block)
-    drafts, constraints = _read_children(children, block_id, smartbody, speech_rate_wpm, warnings)
+    drafts, constraints = _read_children(
+        children, block_id, smartbody, env.standard, speech_rate_wpm, warnings
+    )
     drafts, times = _schedule(drafts, constraints, block_id, warnings)
     kept = [d for d in drafts if d.supported]
     for d, by in covered_gazes(kept, times):
@@ -116,6 +126,14 @@ class _Envelope:
     character: str | None  # from <act><participant id=".." role="actor"/>
     smartbody: bool  # SmartBody dialect: gazes without an end persist
     generated: bool  # the block id is generated (SmartBody blocks need none)
+    standard: bool  # in the BML 1.0 namespace: the standard wins over every dialect
+
+
+# What a document may be, for the error that refuses anything else.
+_ROOTS = (
+    "<bml> (BML 1.0, its draft's mindmakers namespace or none), SmartBody's <act> holding one "
+    "<bml>, or behaviour elements on their own (SmartBody's execBML fragments: "
+)
 
 
 def _envelope(root: etree._Element) -> _Envelope:
@@ -131,7 +149,9 @@ def _envelope(root: etree._Element) -> _Envelope:
             is_actor = isinstance(child.tag, str) and local_name(child.tag) == "participant"
             if is_actor and (child.get("role") or "actor") == "actor" and child.get("id"):
                 character = child.get("id")
-        return _Envelope(blocks[0], None, character, True, blocks[0].get("id") is None)
+        _only_behaviours(blocks[0])
+        standard = element_namespace(blocks[0].tag) == BML_NS
+        return _Envelope(blocks[0], None, character, True, blocks[0].get("id") is None, standard)
     if name == "bml":
         ns = element_namespace(root.tag)
         if ns not in CORE_NAMESPACES:
@@ -140,8 +160,35 @@ def _envelope(root: etree._Element) -> _Envelope:
                 f"<bml> is in namespace {quote(ns)}; expected http://www.bml-initiative.org/bml/bml-1.0,"
                 " the mindmakers namespace or none",
             )
-        return _Envelope(root, None, None, False, False)
-    return _Envelope(None, root, None, True, True)
+        # BML 1.0 requires the id (BMLRealizerTester's bmlnoid: refused); Greta's own forms
+        # (no namespace, the mindmakers one) run without it, as Greta does.
+        generated = ns != BML_NS and not (root.get("id") or "").strip()
+        return _Envelope(root, None, None, False, generated, ns == BML_NS)
+    if name not in BEHAVIOUR_TAGS:
+        hint = ""
+        if name.startswith("fml"):
+            hint = (
+                f"; <{name}> is FML (intents, Greta's and NVBG's input), which a behaviour "
+                "planner turns into BML: send its BML, or a vrExpress line for NVBG"
+            )
+        raise BMLError(
+            PARSING_FAILURE,
+            f"the document's root element is <{quote(name, 60)[1:-1]}>; expected {_ROOTS}"
+            f"{', '.join(f'<{t}>' for t in sorted(BEHAVIOUR_TAGS))}){hint}",
+        )
+    standard = element_namespace(root.tag) == BML_NS
+    return _Envelope(None, root, None, True, True, standard)
+
+
+def _only_behaviours(block: etree._Element) -> None:
+    """Refuse an execBML fragment that holds whole blocks: one message is one block."""
+    nested = [c for c in block if isinstance(c.tag, str) and local_name(c.tag) in ("bml", "act")]
+    if nested:
+        raise BMLError(
+            PARSING_FAILURE,
+            f"the block holds a <{local_name(nested[0].tag)}>; expected behaviour elements: "
+            "send one block per message",
+        )
 
 
 def _block_id(env: _Envelope) -> str:
@@ -166,6 +213,18 @@ def _block_attrs(
     attrs = Attrs(block_el, f"<bml id={quote(block_id)}>", warnings.bound(None))
     attrs.ignore("id")
     raw_char = attrs.text("characterId")
+    # Greta names the character with `character`; BML 1.0's characterId wins when both differ.
+    greta = attrs.text("character")
+    if greta is not None and greta.strip():
+        if raw_char is not None and raw_char.strip() and raw_char.strip() != greta.strip():
+            warnings.add(
+                PARSING_FAILURE,
+                block_id,
+                f"characterId={quote(raw_char)} and character={quote(greta)} name different "
+                "characters; characterId (BML 1.0) is used",
+            )
+        else:
+            raw_char = greta
     if raw_char is not None and raw_char.strip():
         character = raw_char.strip()
     composition = "MERGE"
@@ -202,6 +261,7 @@ def _read_children(
     children: list[etree._Element],
     block_id: str,
     smartbody: bool,
+    standard: bool,
     wpm: float,
     warnings: _Warnings,
 ) -> tuple[list[Draft], list[Constraint]]:
@@ -230,10 +290,12 @@ def _read_children(
     ids = _behaviour_ids(elements, block_id, smartbody, warnings)
     drafts: list[Draft] = []
     seen: set[str] = set()
+    taken = {i for i in ids if i is not None}
+    counters: dict[str, int] = {}
     for (el, required), beh_id in zip(elements, ids, strict=True):
         if beh_id is None:
             continue
-        if beh_id in seen:
+        if beh_id in seen and standard:
             warnings.add(
                 PARSING_FAILURE,
                 f"{block_id}:{beh_id}",
@@ -241,9 +303,22 @@ def _read_children(
                 "is dropped",
             )
             continue
+        if beh_id in seen:
+            # Greta runs both; references to the id name the first, as in document order.
+            counters.setdefault(f"{beh_id}.", 1)  # the first is the id itself: then .2, .3
+            renamed = fresh_id(f"{beh_id}.", taken, counters)
+            warnings.add(
+                PARSING_FAILURE,
+                f"{block_id}:{renamed}",
+                f"behaviour id {quote(beh_id)} is used twice; the second <{local_name(el.tag)}> "
+                f"is called {quote(renamed)} (in the BML 1.0 namespace it would be dropped)",
+            )
+            beh_id = renamed
         seen.add(beh_id)
         before = len(warnings.items)
-        draft = read_behaviour(el, beh_id, words_per_minute=wpm, warn=warnings.bound(beh_id))
+        draft = read_behaviour(
+            el, beh_id, words_per_minute=wpm, warn=warnings.bound(beh_id), standard=standard
+        )
         if draft is None:
             if required:
                 reasons = "; ".join(w.text for w in warnings.items[before:]) or "it is invalid"

@@ -40,14 +40,17 @@ class _Frozen(BaseModel):
 
 
 class TargetSpec(_Frozen):
-    """What to look at: a named pawn or character (`name`), one of its joints (`joint`), or a
-    world point in meters (`position`). `offset` (meters) moves a named target's point in its
-    own frame (the joint's; the head's for a character's eyes; the pawn's), so it turns with it."""
+    """What to look at: a named pawn or character (`name`), one of its joints (`joint`), a
+    world point in meters (`position`), or (`ahead`) straight ahead in the gazing character's
+    own frame, the direction a targetless gaze's offset turns away from (Greta's gaze without a
+    target). `offset` (meters) moves a named target's point in its own frame (the joint's; the
+    head's for a character's eyes; the pawn's), so it turns with it."""
 
     name: str | None = None
     joint: str | None = None
     position: tuple[float, float, float] | None = None
     offset: tuple[float, float, float] | None = None
+    ahead: bool = False
 
     @property
     def text(self) -> str | None:

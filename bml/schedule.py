@@ -135,7 +135,11 @@ def resolve_sync(draft: Draft, name: str, stroke: int | None) -> str | None:
     """The sync point of `draft` a reference names, or None (see `sync_named`)."""
     if stroke is not None and stroke > 1:
         name = f"{name}:{stroke}"
-    return sync_named(draft.syncs, name)
+    found = sync_named(draft.syncs, name)
+    if found is None and draft.kind == "face" and _fold(name) == "ready":
+        # SmartBody's face has a ready where BML 1.0's has attackPeak (NVBG chains on it).
+        return "attackPeak"
+    return found
 
 
 def sync_named(syncs: tuple[str, ...], name: str) -> str | None:

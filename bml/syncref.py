@@ -54,11 +54,18 @@ def parse_number(text: str, what: str) -> float:
     return value
 
 
-def parse_syncref(text: str) -> SyncRef:
-    """Parse one sync reference; SyncRefError saying what is wrong and what was expected."""
+def parse_syncref(text: str, *, negative: bool = False) -> SyncRef:
+    """Parse one sync reference; SyncRefError saying what is wrong and what was expected.
+
+    `negative` lets a bare negative number through (as a negative offset from the block start)
+    for the caller to deal with; otherwise it is an error."""
     stripped = text.strip()
     if stripped == "":
         return SyncRef(None, None, 0.0)
+    if negative and _NUMBER_RE.match(stripped) and stripped.startswith("-"):
+        value = float(stripped)
+        if math.isfinite(value):
+            return SyncRef(None, None, value)
     if _NUMBER_RE.match(stripped):
         return SyncRef(None, None, _absolute(stripped, text))
     block_time = _BLOCK_TIME_RE.match(stripped)

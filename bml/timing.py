@@ -73,7 +73,7 @@ def head_syncs(repetition: int) -> tuple[str, ...]:
     return ("start", "ready", "strokeStart", "stroke", *strokes, "strokeEnd", "relax", "end")
 
 
-def head_segments(lexeme: str, repetition: int) -> list[Segment]:
+def head_segments(lexeme: str, repetition: int, cycle: float | None = None) -> list[Segment]:
     """Segments of a head movement of `repetition` cycles (start, ready, strokeStart, stroke,
     stroke:2.., strokeEnd, relax, end).
 
@@ -82,9 +82,10 @@ def head_segments(lexeme: str, repetition: int) -> list[Segment]:
     points are where the realizer's motion is. A head starts and ends at rest, so it needs no
     preparation or retraction: ready is strokeStart and relax strokeEnd unless the block says
     otherwise. The waits before and after are elastic and empty, so a longer span puts the
-    movement in its middle rather than slowing it down.
+    movement in its middle rather than slowing it down. `cycle` (s) replaces the lexeme's
+    pace (SmartBody's head `velocity` and fractional `repeats`).
     """
-    cycle = HEAD_CYCLE_S[lexeme]
+    cycle = HEAD_CYCLE_S[lexeme] if cycle is None else cycle
     wait, hold = Segment(0.0), Segment(0.0, elastic=False)
     half = Segment(0.5 * cycle, elastic=False)
     strokes = [Segment(cycle, elastic=False) for _ in range(repetition - 1)]

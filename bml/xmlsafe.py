@@ -94,8 +94,12 @@ def _decode_bytes(data: bytes) -> str:
         ) from None
 
 
-def load(text: str) -> etree._Element:
-    """Parse decoded text into its root element; BMLError with line and column on failure."""
+def load(text: str, *, fragments: bool = False) -> etree._Element:
+    """Parse decoded text into its root element; BMLError with line and column on failure.
+
+    With `fragments`, several behaviour elements side by side (`<gaze/><head/>`, what
+    SmartBody's `bml.execBML` takes) are read the way SmartBody reads them: wrapped in
+    `<act><bml>...</bml></act>`."""
     text = _DECL_TEXT.sub(lambda m: " " * len(m.group(0)), text, count=1)
     if _PROLOG_DOCTYPE.match(text):
         raise BMLError(
@@ -106,20 +110,20 @@ def load(text: str) -> etree._Element:
     if text.strip() == "":
         raise BMLError(PARSING_FAILURE, "the document is empty; expected a <bml> element")
     wrapped = bool(_SBM_PREFIX.search(text)) and not _SBM_DECLARED.search(text)
-    source = f"{_WRAPPER}{text}</sbm-wrapper>" if wrapped else text
-    parser = _make_parser()
     try:
-        root = etree.fromstring(source, parser)
-    except etree.XMLSyntaxError as exc:
-        raise _syntax_error(parser, exc, len(_WRAPPER) if wrapped else 0) from None
-    except ValueError as exc:
-        raise BMLError(PARSING_FAILURE, f"the document cannot be parsed: {exc}") from None
+        root = _parse(text, wrapped)
+    except BMLError as exc:
+        # libxml2's words for a second root element: read again with the wrapper to take them.
+        if wrapped or not fragments or "Extra content at the end" not in exc.message:
+            raise
+        wrapped = True
+        root = _parse(text, wrapped)
     if root.getroottree().docinfo.doctype:
         raise BMLError(PARSING_FAILURE, "DOCTYPE declarations are not allowed in BML")
     if not wrapped:
         return root
     children = [c for c in root if isinstance(c.tag, str)]
-    if len(children) != 1:
+    if len(children) != 1 and not (fragments and children):
         raise BMLError(
             PARSING_FAILURE,
             f"expected one root element, found {len(children)}",
@@ -132,7 +136,25 @@ def load(text: str) -> etree._Element:
             "not well-formed XML: text outside the root element; expected only the <bml> "
             "element (and comments) in the document",
         )
-    return children[0]
+    if len(children) == 1:
+        return children[0]
+    act = etree.Element("act")
+    block = etree.SubElement(act, "bml")
+    for child in children:
+        child.tail = None
+        block.append(child)
+    return block.getparent()
+
+
+def _parse(text: str, wrapped: bool) -> etree._Element:
+    source = f"{_WRAPPER}{text}</sbm-wrapper>" if wrapped else text
+    parser = _make_parser()
+    try:
+        return etree.fromstring(source, parser)
+    except etree.XMLSyntaxError as exc:
+        raise _syntax_error(parser, exc, len(_WRAPPER) if wrapped else 0) from None
+    except ValueError as exc:
+        raise BMLError(PARSING_FAILURE, f"the document cannot be parsed: {exc}") from None
 
 
 def _syntax_error(parser: etree.XMLParser, exc: etree.XMLSyntaxError, shift: int) -> BMLError:

@@ -413,9 +413,9 @@ def test_missing_behaviour_id() -> None:
     assert block.warnings[0].type == PARSING_FAILURE and "head2" in block.warnings[0].text
 
 
-def test_duplicate_behaviour_id() -> None:
+def test_duplicate_behaviour_id_in_bml_1_0_drops_the_second() -> None:
     block = parse_block(
-        '<bml id="b"><head id="h" lexeme="NOD"/><head id="h" lexeme="SHAKE"/></bml>'
+        f'<bml {NS} id="b"><head id="h" lexeme="NOD"/><head id="h" lexeme="SHAKE"/></bml>'
     )
     assert [b.head.lexeme for b in block.behaviours] == ["NOD"]
     assert "twice" in block.warnings[0].text

@@ -83,7 +83,8 @@ def test_deep_nesting_is_an_error_not_a_crash() -> None:
 
 
 def test_two_roots() -> None:
-    assert "Extra content" in error('<bml id="a"/><bml id="b"/>').message
+    # Side by side, behaviours are SmartBody's execBML fragments; blocks are not.
+    assert "one block per message" in error('<bml id="a"/><bml id="b"/>').message
 
 
 def test_undeclared_foreign_prefix() -> None:
@@ -137,7 +138,8 @@ def test_wrong_type() -> None:
 
 def test_bad_block_ids() -> None:
     assert "not usable" in error('<bml id="a:b"/>').message
-    assert "not usable" in error('<bml id="  "/>').message
+    ns = 'xmlns="http://www.bml-initiative.org/bml/bml-1.0"'
+    assert "not usable" in error(f'<bml {ns} id="  "/>').message
 
 
 def test_bad_speech_rate_is_a_value_error() -> None:
