@@ -73,7 +73,7 @@ class Behaviours:
         spec, sync = behaviour.gaze, behaviour.sync
         if behaviour.kind != "gaze" or spec is None or not predict.predictable(spec):
             return {}
-        target, _ = self._resolve(spec.target)
+        target, _ = self._target(char, spec.target)
         if target is None:
             return {}  # its start will say NO_SUCH_TARGET
         try:
@@ -88,6 +88,13 @@ class Behaviours:
         start = sync.get("start", 0.0)
         # Reported at relax at the latest (blocks.Director._sync).
         return {"ready": min(start + seconds, sync.get("relax", math.inf))}
+
+    def _target(self, char: Character, spec: TargetSpec) -> tuple[Target | None, str]:
+        """The slot target of a BML target: straight ahead in `char`'s own frame for a gaze
+        without a target (its offset turns it away from there), else the world's resolver's."""
+        if spec.ahead:
+            return ahead(char), ""
+        return self._resolve(spec)
 
     def begin(self, char: Character, brun: BehaviourRun, out: list[Feedback]) -> bool:
         """The behaviour's start: False (with a warning in `out`) when it had to be dropped."""
@@ -209,7 +216,7 @@ class Behaviours:
         slot = char.handles.get(spec.handle) if spec.handle else None
         target = None
         if spec.target is not None:
-            target, problem = self._resolve(spec.target)
+            target, problem = self._target(char, spec.target)
             if target is None:
                 _warn_dropped(char, brun, "NO_SUCH_TARGET", problem, out)
                 return False
@@ -399,18 +406,21 @@ def look_back(char: Character, slot: Slot) -> None:
         for table in (group.kind, group.point, *group.target_refs):
             table[row, slot.layer] = table[row, under]
         return
-    # Held in the character's own frame, so that it stays ahead while the character turns.
-    root, local = group.ahead
-    aim(
-        char,
-        slot.layer,
-        Target(targets.REFERENCE, None, group.source, row, root, root, root, local),
-    )
+    aim(char, slot.layer, ahead(char))
     if profiles.profile(slot.params.profile).human:
         # Back to rest is back to the neutral posture: head and torso align with the body
         # again (the amplitude laws alone would leave them where a small return finds them).
         slot.params = dataclasses.replace(slot.params, head_align=1.0, torso_align=1.0)
         group.rig.update(row, slot.layer, slot.params)
+
+
+def ahead(char: Character) -> Target:
+    """Straight ahead of `char`'s body at rest, held in the frame of its skeleton's root, so
+    that it stays ahead while the character turns or moves (and the spine's turn does not
+    carry it along)."""
+    group = char.group
+    root, local = group.ahead
+    return Target(targets.REFERENCE, None, group.source, char.row, root, root, root, local)
 
 
 def aimed(char: Character, layer: int) -> Target:
