@@ -34,11 +34,15 @@ def angle(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
 
 
+PROFILES = pytest.mark.parametrize("profile", ["human", "smartbody-2009"])
+
+
+@PROFILES
 @pytest.mark.parametrize("turn_deg", [0.0, 90.0])
 def test_a_greta_gaze_without_a_target_turns_away_from_straight_ahead_and_back(
-    turn_deg: float,
+    turn_deg: float, profile: str
 ) -> None:
-    w = World(profile="smartbody-2009")
+    w = World(profile=profile)
     turn = quat.from_axis_angle([0.0, 1.0, 0.0], np.radians(turn_deg))
     w.add_character("Camille", rotation=turn)
     ahead = quat.rotate(turn, np.array([0.0, 0.0, 1.0]))
@@ -56,8 +60,9 @@ def test_a_greta_gaze_without_a_target_turns_away_from_straight_ahead_and_back(
     assert angle(eye_direction(w, "Camille"), ahead) < 1.5
 
 
-def test_a_targetless_gaze_shift_keeps_its_offset_as_the_rest_gaze() -> None:
-    w = World(profile="smartbody-2009")
+@PROFILES
+def test_a_targetless_gaze_shift_keeps_its_offset_as_the_rest_gaze(profile: str) -> None:
+    w = World(profile=profile)
     w.add_character("Camille")
     w.submit_bml(
         '<bml id="b1" character="Camille"><gazeShift id="g" influence="HEAD" '
@@ -69,8 +74,9 @@ def test_a_targetless_gaze_shift_keeps_its_offset_as_the_rest_gaze() -> None:
     assert looks[0] > 0.2  # her left is +X
 
 
-def test_joints_of_the_full_body_preset_are_gaze_targets() -> None:
-    w = World(profile="smartbody-2009")
+@PROFILES
+def test_joints_of_the_full_body_preset_are_gaze_targets(profile: str) -> None:
+    w = World(profile=profile)
     w.add_character("Brad", skeleton="smartbody-full")
     w.add_character(
         "Rachel", position=(0.0, 0.0, 2.0), rotation=(0.0, 1.0, 0.0, 0.0), skeleton="smartbody"
