@@ -60,7 +60,7 @@ _CATCH_UP_CHORD2 = _chord2(laws.CATCH_UP_DEG)
 
 
 def _norm(v: np.ndarray) -> np.ndarray:
-    return np.sqrt(np.einsum("...i,...i->...", v, v))
+    return np.sqrt(quat.einsum("...i,...i->...", v, v))
 
 
 def unit(v: np.ndarray) -> np.ndarray:
@@ -71,7 +71,7 @@ def unit(v: np.ndarray) -> np.ndarray:
 
 def cosines(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a.b `(...)` of unit vectors `(..., 3)`, clipped to [-1, 1] against rounding."""
-    return np.clip(np.einsum("...i,...i->...", a, b), -1.0, 1.0)
+    return np.minimum(np.maximum(quat.einsum("...i,...i->...", a, b), -1.0), 1.0)
 
 
 def angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -125,12 +125,12 @@ def side_of(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     to `b` leaves: for opposite directions, which have no great circle of their own, the way
     round the vertical (about +X for a vertical `a`), as the engine turns exactly-behind
     targets."""
-    cos = np.einsum("...i,...i->...", a, b)
+    cos = quat.einsum("...i,...i->...", a, b)
     perp = b - cos[..., None] * a
     length = _norm(perp)[..., None]
     out = perp / np.maximum(length, 1e-300)
     lost = (length <= 1e-9)[..., 0]
-    if np.any(lost):
+    if quat.some(lost):
         a_lost = a[lost]
         spare = np.cross(np.array([0.0, 1.0, 0.0]), a_lost)
         level = (_norm(spare) > 1e-6)[..., None]
@@ -162,21 +162,21 @@ def slerp_dir(
     # a turned by f theta toward b: a cos(f theta) + n sin(f theta), n the unit part of b
     # across a (a zero n for b = a, where f theta is 0 too)
     perp = b - cos[..., None] * a
-    across = np.einsum("...i,...i->...", perp, perp)
+    across = quat.einsum("...i,...i->...", perp, perp)
     turn = np.arccos(cos) * f
     scale = np.sin(turn) / np.sqrt(np.maximum(across, 1e-300))
     out = a * np.cos(turn)[..., None]
     out += perp * scale[..., None]
     back = cos < _BEHIND_COS
-    if np.any(back):  # far round: along the great circle toward `side` (or b's own way)
+    if quat.some(back):  # far round: along the great circle toward `side` (or b's own way)
         ab, bb, cb = a[back], b[back], cos[back]
         perp = bb - cb[..., None] * ab
-        length = np.sqrt(np.einsum("...i,...i->...", perp, perp))[..., None]
+        length = np.sqrt(quat.einsum("...i,...i->...", perp, perp))[..., None]
         spare = side_of(ab, bb) if side is None else side[back]
         n = np.where(length > 1e-9, perp / np.maximum(length, 1e-300), spare)
         theta = np.arccos(cb)
         if side is not None:
-            flip = np.einsum("...i,...i->...", n, side[back]) < 0.0
+            flip = quat.einsum("...i,...i->...", n, side[back]) < 0.0
             theta = np.where(flip, 2.0 * np.pi - theta, theta)
             n = np.where(flip[..., None], side[back], n)
         theta = theta * np.broadcast_to(f, cos.shape)[back]
@@ -188,7 +188,7 @@ def toward(a: np.ndarray, b: np.ndarray, max_rad: float) -> np.ndarray:
     """`a` turned toward `b` by about `max_rad` at most, or `b` itself when nearer (by the
     chord, which is the angle to within 1 % up to 28 degrees: pursuit's steps are small)."""
     gap = b - a
-    chord = np.sqrt(np.einsum("...i,...i->...", gap, gap))
+    chord = np.sqrt(quat.einsum("...i,...i->...", gap, gap))
     f = np.minimum(max_rad / np.maximum(chord, 1e-12), 1.0)
     return unit(a + gap * f[..., None])
 
@@ -197,8 +197,8 @@ def vertical_share(a: np.ndarray, b: np.ndarray, up: np.ndarray) -> np.ndarray:
     """How vertical (sin^2 of the elevation, 0..1) the movement from `a` to `b` is, with `up`
     the vertical of the frame it is judged in (`(..., 3)` each)."""
     move = b - a
-    n2 = np.einsum("...i,...i->...", move, move)
-    along = np.einsum("...i,...i->...", move, up)
+    n2 = quat.einsum("...i,...i->...", move, move)
+    along = quat.einsum("...i,...i->...", move, up)
     return np.where(n2 > 1e-18, along * along / np.maximum(n2, 1e-300), 0.0)
 
 
@@ -342,12 +342,12 @@ def shifted(state: dict[str, np.ndarray], target_dir: np.ndarray, dt: float) -> 
     t, clock = state["t"], state["clock"]
     due = np.floor((clock + dt) * (1.0 / REPLAN_PERIOD)) != np.floor(clock * (1.0 / REPLAN_PERIOD))
     state["clock"] = clock + dt
-    if not np.any(due):
+    if not quat.some(due):
         return due
     step = state["prev_dir"] - target_dir
-    jump = np.einsum("...i,...i->...", step, step) > _JUMP_CHORD2
+    jump = quat.einsum("...i,...i->...", step, step) > _JUMP_CHORD2
     away = state["plan_dir"] - target_dir
-    far = np.einsum("...i,...i->...", away, away) > _REPLAN_CHORD2
+    far = quat.einsum("...i,...i->...", away, away) > _REPLAN_CHORD2
     state["prev_dir"] = np.where(due[:, None], target_dir, state["prev_dir"])
     return due & (jump | (far & (t >= state["done_t"])))
 
@@ -363,14 +363,14 @@ def eye_directions(
     moving = tau < 1.0
     p = np.ones(len(tau))
     out = toward(state["eye_dir"], target_dir, float(np.radians(laws.PURSUIT_DEG_PER_S) * dt))
-    if np.any(moving):  # the saccades under way (most eyes, most ticks, are pursuing)
+    if quat.some(moving):  # the saccades under way (most eyes, most ticks, are pursuing)
         p[moving] = laws.profile(tau[moving], state["eye_peak"][moving], state["eye_k"][moving])
         out[moving] = slerp_dir(
             state["eye_start"][moving], target_dir[moving], p[moving], state["eye_side"][moving]
         )
     gap = out - target_dir
-    behind = ~moving & (np.einsum("...i,...i->...", gap, gap) > _CATCH_UP_CHORD2)
-    if np.any(behind):
+    behind = ~moving & (quat.einsum("...i,...i->...", gap, gap) > _CATCH_UP_CHORD2)
+    if quat.some(behind):
         amp = np.degrees(angle(out[behind], target_dir[behind]))
         ratio = laws.saccade_peak_ratio(amp)
         state["eye_start"][behind] = out[behind]
