@@ -6,8 +6,20 @@ from collections import Counter
 
 import numpy as np
 import pytest
-from test_realizer_support import block, eye_errors, gaze, nod, run, syncs, world, world_joints
+from lxml import etree
+from test_realizer_support import (
+    active_controllers,
+    block,
+    eye_errors,
+    gaze,
+    nod,
+    run,
+    syncs,
+    world,
+    world_joints,
+)
 
+from bml.plan import Behaviour, Block, GazeSpec, TargetSpec
 from gaze import quat
 
 TICK = 1.0 / 60.0
@@ -197,3 +209,50 @@ def test_a_prediction_follows_each_block_start():
     feedback = run(w, 0.1)
     assert [p.tag for p in feedback][:2] == ["blockProgress", "predictionFeedback"]
     assert feedback[1].id == "b1"
+
+
+def test_a_block_end_stops_a_hand_built_gaze_that_names_no_end():
+    # A hand-built plan may name only some sync points; a gaze without relax and end has
+    # nothing to stop it but its block's end, which finishes every behaviour still running.
+    looking = Behaviour(
+        id="g1",
+        kind="gaze",
+        sync={"start": 0.0, "ready": 0.0},
+        gaze=GazeSpec(target=TargetSpec(name="bluebox")),
+    )
+    w = world()
+    w.submit_block(Block(id="b1", behaviours=[looking], end=1.0), "Brad")
+    run(w, 0.5)
+    assert active_controllers(w, "Brad") == 1
+    feedback = run(w, 1.0)
+    assert [(p.id, p.status) for p in feedback if p.tag == "blockProgress"] == [
+        ("b1:end", "complete")
+    ]
+    assert active_controllers(w, "Brad") == 0
+
+
+def test_a_hand_built_gaze_without_relax_reports_ready_by_its_end():
+    # Straight behind Brad: neither acquired nor stopped short within the 0.1 s it runs.
+    w = world()
+    w.set_pawn("behind", (0.0, 1.6, -3.0))
+    looking = Behaviour(
+        id="g1",
+        kind="gaze",
+        sync={"start": 0.0, "ready": 0.0, "end": 0.1},
+        gaze=GazeSpec(target=TargetSpec(name="behind")),
+    )
+    w.submit_block(Block(id="b1", behaviours=[looking], end=0.1), "Brad")
+    names = syncs(run(w, 0.5), "b1:g1")
+    assert [s for s, _ in names] == ["start", "ready", "end"]
+    assert dict(names)["ready"] == pytest.approx(0.1, abs=TICK)
+
+
+def test_every_feedback_of_a_block_names_its_character():
+    # The server routes feedback by the record's character, clients read the XML's.
+    w = world()
+    w.submit_block(block("b1", gaze("g1", 0.0, 0.5, target="Brad"), nod("n1", 0.0, 0.5)), "Rachel")
+    items = [f for _ in range(round(1.0 * w.rate)) for f in w.tick()]
+    assert {f.kind for f in items} == {"block_start", "prediction", "sync", "block_end"}
+    for item in items:
+        assert item.character == "Rachel"
+        assert etree.fromstring(item.xml.encode()).get("characterId") == "Rachel"
