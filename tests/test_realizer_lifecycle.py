@@ -231,20 +231,27 @@ def test_a_block_end_stops_a_hand_built_gaze_that_names_no_end():
     assert active_controllers(w, "Brad") == 0
 
 
-def test_a_hand_built_gaze_without_relax_reports_ready_by_its_end():
-    # Straight behind Brad: neither acquired nor stopped short within the 0.1 s it runs.
+@pytest.mark.parametrize(
+    "sync",
+    [
+        {"start": 0.0, "ready": 0.0, "relax": 0.1, "end": 0.2},
+        # A hand-built plan without relax: reported at end then.
+        {"start": 0.0, "ready": 0.0, "end": 0.1},
+    ],
+    ids=["relax", "no-relax"],
+)
+def test_a_gaze_not_yet_on_its_target_reports_ready_at_relax_or_end(sync: dict[str, float]):
+    # Straight behind Brad: neither acquired nor stopped short within the 0.2 s it runs.
     w = world()
     w.set_pawn("behind", (0.0, 1.6, -3.0))
     looking = Behaviour(
-        id="g1",
-        kind="gaze",
-        sync={"start": 0.0, "ready": 0.0, "end": 0.1},
-        gaze=GazeSpec(target=TargetSpec(name="behind")),
+        id="g1", kind="gaze", sync=sync, gaze=GazeSpec(target=TargetSpec(name="behind"))
     )
-    w.submit_block(Block(id="b1", behaviours=[looking], end=0.1), "Brad")
+    w.submit_block(Block(id="b1", behaviours=[looking], end=0.2), "Brad")
     names = syncs(run(w, 0.5), "b1:g1")
-    assert [s for s, _ in names] == ["start", "ready", "end"]
-    assert dict(names)["ready"] == pytest.approx(0.1, abs=TICK)
+    assert [s for s, _ in names] == list(sync)
+    at = sync.get("relax", sync["end"])
+    assert dict(names)["ready"] == pytest.approx(at, abs=TICK)
 
 
 def test_every_feedback_of_a_block_names_its_character():
