@@ -263,3 +263,14 @@ def test_every_feedback_of_a_block_names_its_character():
     for item in items:
         assert item.character == "Rachel"
         assert etree.fromstring(item.xml.encode()).get("characterId") == "Rachel"
+
+
+def test_a_gaze_that_ends_before_its_block_stops_at_its_own_end():
+    w = world()
+    w.submit_block(block("b1", gaze("g1", 0.0, 0.5), nod("n1", 0.0, 2.0)), "Brad")
+    run(w, 0.25)
+    assert active_controllers(w, "Brad") == 1
+    feedback = run(w, 0.5)
+    assert [s for s, _ in syncs(feedback, "b1:g1")][-1] == "end"
+    assert "b1:end" not in _ids(feedback)
+    assert active_controllers(w, "Brad") == 0
