@@ -49,6 +49,11 @@ def test_valid_references(text: str, expected: SyncRef) -> None:
         ("g1:stroke:0", "count from 1"),
         ("a:b:c:x", "stroke number"),
         ("bml1:2+1", "no offset"),
+        ("g1:ready 0.5", "whitespace inside a name"),
+        # Within the grammar, but beyond a float: refused rather than read as infinity.
+        ("1e999", "not a finite time"),
+        ("bml1:1e999", "not a finite time"),
+        ("g1:end+1e999", "offset that is not finite"),
     ],
 )
 def test_invalid_references_say_what_is_wrong(text: str, fragment: str) -> None:
@@ -58,10 +63,11 @@ def test_invalid_references_say_what_is_wrong(text: str, fragment: str) -> None:
     assert repr(text) in str(info.value)
 
 
-@pytest.mark.parametrize("text", ["nan", "inf", "1_000", "0x10", "", "1.2.3", "- 1"])
+@pytest.mark.parametrize("text", ["nan", "inf", "1_000", "0x10", "", "1.2.3", "- 1", "1e999"])
 def test_parse_number_refuses_non_decimal(text: str) -> None:
-    with pytest.raises(ValueError, match="offsetAngle"):
+    with pytest.raises(ValueError, match="offsetAngle") as info:
         parse_number(text, "offsetAngle")
+    assert repr(text) in str(info.value)
 
 
 def test_parse_number_reads_signed_decimals() -> None:
@@ -76,6 +82,7 @@ def test_parse_number_reads_signed_decimals() -> None:
         ("g1 : ready", SyncRef("g1", "ready", 0.0)),
         ("bml1 : g1 : end + 1", SyncRef("g1", "end", 1.0, block="bml1")),
         ("beat1 : stroke : 2", SyncRef("beat1", "stroke", 0.0, stroke=2)),
+        ("bml1 : 3", SyncRef(None, None, 3.0, block="bml1")),
     ],
 )
 def test_whitespace_around_a_colon_is_dropped(text: str, expected: SyncRef) -> None:
