@@ -46,6 +46,7 @@ def test_valid_references(text: str, expected: SyncRef) -> None:
         ("gaze1", "names no sync point"),
         ("-2", "before the block start"),
         ("bml1:-1", "before the block start"),
+        ("bml1 :1e999", "not a finite time"),
         ("g1:stroke:0", "count from 1"),
         ("a:b:c:x", "stroke number"),
         ("bml1:2+1", "no offset"),
