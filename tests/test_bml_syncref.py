@@ -43,6 +43,7 @@ def test_valid_references(text: str, expected: SyncRef) -> None:
         ("g1::end", "empty part"),
         ("a:b:c:d:e", "more than 4"),
         ("nod1:relax:2", "only 'stroke'"),
+        ("bml1:nod1:relax:2", "only 'stroke'"),
         ("gaze1", "names no sync point"),
         ("-2", "before the block start"),
         ("bml1:-1", "before the block start"),
