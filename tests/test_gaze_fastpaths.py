@@ -298,6 +298,25 @@ def test_a_joint_of_weight_one_takes_the_aim_itself_in_any_batch() -> None:
     np.testing.assert_array_equal(got[~full], alone_part[~full])
 
 
+def test_an_averted_aim_takes_its_share_as_the_same_rotation_given_as_the_aim() -> None:
+    # The offset turns the aim, and the product is brought back to w >= 0 (the shortest arc)
+    # before the share is taken: a share of -q would go the long way round.
+    from gaze.motion import weighted_goal
+
+    rng = np.random.default_rng(43)
+    ray = _random_quats(rng, (400,), 0.6)
+    ray *= np.copysign(1.0, ray[..., 3:4])  # aims are shortest arcs
+    offset = _random_quats(rng, (400,), 1.5)
+    averted = quat.mul(ray, offset)
+    assert np.any(averted[..., 3] < 0.0)  # some products leave the aim's hemisphere
+    averted *= np.copysign(1.0, averted[..., 3:4])
+    limits = np.broadcast_to(np.radians([20.0, 20.0, 45.0, 15.0]), (400, 4))
+    weight = rng.uniform(0.2, 0.9, 400)
+    got = weighted_goal(ray, offset, weight, None, limits)
+    np.testing.assert_allclose(got, weighted_goal(averted, None, weight, None, limits), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(got, axis=-1), 1.0, atol=1e-12)
+
+
 def test_characters_of_other_priorities_and_weights_in_one_crowd_move_as_alone() -> None:
     # A priority joint in the body has weight 1 (its phase mixes weights) and a ray that
     # starts off its centre (the measure turns two vectors): neither may change a neighbour.
