@@ -43,6 +43,17 @@ def test_speed_step_equals_a_slerp_by_the_allowed_angle() -> None:
     np.testing.assert_array_equal(np.abs(got[within]), np.abs(b[within]))  # b itself, exactly
 
 
+def test_without_a_smoothing_fraction_the_output_is_the_speed_limited_state() -> None:
+    # An output state `y` with no fraction `s` to smooth it by is no smoothing, as none at all.
+    rng = np.random.default_rng(13)
+    goal, m, y = (_random_quats(rng, (200,), 0.7) for _ in range(3))
+    bound = step_bound(rng.uniform(0.5, 10.0, 200), 1.0 / 60.0)
+    alone, _ = pursue(goal, m, None, bound, None)
+    m_next, y_next = pursue(goal, m, y, bound, None)
+    np.testing.assert_array_equal(m_next, alone)
+    assert y_next is m_next
+
+
 def test_results_agree_across_memory_layouts() -> None:
     # quat.dot's einsum sums in an order that follows the memory layout, so layouts agree to
     # rounding; within the engine's one layout results are exact (the batch-of-one tests).
