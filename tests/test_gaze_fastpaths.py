@@ -275,6 +275,20 @@ def test_the_smoothed_output_skips_its_speed_step_only_where_it_would_change_not
         assert np.array_equal(got, y_next) is skipped  # slow joints are held to their step
 
 
+def test_a_joint_without_smoothing_outputs_its_state_in_a_batch_with_smoothed_ones() -> None:
+    # s = 1 is no smoothing: bit for bit the state, as in a batch that smooths nothing, so a
+    # joint's motion does not depend on the others in its batch.
+    rng = np.random.default_rng(37)
+    goal, m, y = (quat.component_major(_random_quats(rng, (300, 6), 0.7)) for _ in range(3))
+    bound = np.asfortranarray(step_bound(rng.uniform(0.5, 10.0, (300, 6)), 1.0 / 60.0))
+    smooth = np.where(rng.random((300, 6)) < 0.5, 1.0, rng.uniform(0.1, 0.9, (300, 6)))
+    m_next, y_next = pursue(goal, m, y, bound, np.asfortranarray(smooth))
+    alone, _ = pursue(goal, m, None, bound, None)
+    unsmoothed = smooth == 1.0
+    np.testing.assert_array_equal(y_next[unsmoothed], alone[unsmoothed])
+    np.testing.assert_array_equal(m_next, alone)
+
+
 def test_a_run_of_rows_is_found_only_when_each_row_comes_once() -> None:
     from gaze.engine import _row_run
 
