@@ -287,6 +287,9 @@ def test_a_joint_without_smoothing_outputs_its_state_in_a_batch_with_smoothed_on
     unsmoothed = smooth == 1.0
     np.testing.assert_array_equal(y_next[unsmoothed], alone[unsmoothed])
     np.testing.assert_array_equal(m_next, alone)
+    # and the smoothed ones as in a batch where every joint smooths
+    _, smoothed = pursue(goal, m, y, bound, np.asfortranarray(np.where(unsmoothed, 0.5, smooth)))
+    np.testing.assert_array_equal(y_next[~unsmoothed], smoothed[~unsmoothed])
 
 
 def test_a_run_of_rows_is_found_only_when_each_row_comes_once() -> None:
