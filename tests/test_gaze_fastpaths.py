@@ -43,6 +43,17 @@ def test_speed_step_equals_a_slerp_by_the_allowed_angle() -> None:
     np.testing.assert_array_equal(np.abs(got[within]), np.abs(b[within]))  # b itself, exactly
 
 
+def test_without_a_smoothing_fraction_the_output_is_the_speed_limited_state() -> None:
+    # An output state `y` with no fraction `s` to smooth it by is no smoothing, as none at all.
+    rng = np.random.default_rng(13)
+    goal, m, y = (_random_quats(rng, (200,), 0.7) for _ in range(3))
+    bound = step_bound(rng.uniform(0.5, 10.0, 200), 1.0 / 60.0)
+    alone, _ = pursue(goal, m, None, bound, None)
+    m_next, y_next = pursue(goal, m, y, bound, None)
+    np.testing.assert_array_equal(m_next, alone)
+    assert y_next is m_next
+
+
 def test_results_agree_across_memory_layouts() -> None:
     # quat.dot's einsum sums in an order that follows the memory layout, so layouts agree to
     # rounding; within the engine's one layout results are exact (the batch-of-one tests).
@@ -264,6 +275,23 @@ def test_the_smoothed_output_skips_its_speed_step_only_where_it_would_change_not
         assert np.array_equal(got, y_next) is skipped  # slow joints are held to their step
 
 
+def test_a_joint_without_smoothing_outputs_its_state_in_a_batch_with_smoothed_ones() -> None:
+    # s = 1 is no smoothing: bit for bit the state, as in a batch that smooths nothing, so a
+    # joint's motion does not depend on the others in its batch.
+    rng = np.random.default_rng(37)
+    goal, m, y = (quat.component_major(_random_quats(rng, (300, 6), 0.7)) for _ in range(3))
+    bound = np.asfortranarray(step_bound(rng.uniform(0.5, 10.0, (300, 6)), 1.0 / 60.0))
+    smooth = np.where(rng.random((300, 6)) < 0.5, 1.0, rng.uniform(0.1, 0.9, (300, 6)))
+    m_next, y_next = pursue(goal, m, y, bound, np.asfortranarray(smooth))
+    alone, _ = pursue(goal, m, None, bound, None)
+    unsmoothed = smooth == 1.0
+    np.testing.assert_array_equal(y_next[unsmoothed], alone[unsmoothed])
+    np.testing.assert_array_equal(m_next, alone)
+    # and the smoothed ones as in a batch where every joint smooths
+    _, smoothed = pursue(goal, m, y, bound, np.asfortranarray(np.where(unsmoothed, 0.5, smooth)))
+    np.testing.assert_array_equal(y_next[~unsmoothed], smoothed[~unsmoothed])
+
+
 def test_a_run_of_rows_is_found_only_when_each_row_comes_once() -> None:
     from gaze.engine import _row_run
 
@@ -296,6 +324,25 @@ def test_a_joint_of_weight_one_takes_the_aim_itself_in_any_batch() -> None:
     alone_part = weighted_goal(ray, None, np.full_like(mixed, 0.4), None, limits, whole=False)
     np.testing.assert_array_equal(got[full], alone_whole[full])
     np.testing.assert_array_equal(got[~full], alone_part[~full])
+
+
+def test_an_averted_aim_takes_its_share_as_the_same_rotation_given_as_the_aim() -> None:
+    # The offset turns the aim, and the product is brought back to w >= 0 (the shortest arc)
+    # before the share is taken: a share of -q would go the long way round.
+    from gaze.motion import weighted_goal
+
+    rng = np.random.default_rng(43)
+    ray = _random_quats(rng, (400,), 0.6)
+    ray *= np.copysign(1.0, ray[..., 3:4])  # aims are shortest arcs
+    offset = _random_quats(rng, (400,), 1.5)
+    averted = quat.mul(ray, offset)
+    assert np.any(averted[..., 3] < 0.0)  # some products leave the aim's hemisphere
+    averted *= np.copysign(1.0, averted[..., 3:4])
+    limits = np.broadcast_to(np.radians([20.0, 20.0, 45.0, 15.0]), (400, 4))
+    weight = rng.uniform(0.2, 0.9, 400)
+    got = weighted_goal(ray, offset, weight, None, limits)
+    np.testing.assert_allclose(got, weighted_goal(averted, None, weight, None, limits), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(got, axis=-1), 1.0, atol=1e-12)
 
 
 def test_characters_of_other_priorities_and_weights_in_one_crowd_move_as_alone() -> None:
