@@ -1040,15 +1040,15 @@ class GazeRig:
         along a world direction, which would otherwise undo its parents' bias) as far as the
         joint is not to reach the target itself: a joint taking the whole shift (its share
         1, as a priority key's) aims at the target whatever its parents' posture, as the
-        paper's priority joint does; `rot` the body joints' aligned rotations `(H, B, 4)` in
-        the frame of `dirs` (the root's)."""
+        paper's priority joint does; `rot` the body joints' aligned world rotations
+        `(H, B, 4)`."""
         hs = b.hsel
         off = b.off if b.off_tick is None else b.off_tick
         bias = b.bias if b.bias_tick is None else b.bias_tick
         post = quat.mul(off[hs, : self._nb], bias[hs, : self._nb]).astype(np.float64)
         moving = (b.hparams["group"] != human.NONE)[..., None]
         post = np.where(moving, post, quat.identity())
-        # Each joint's posture as a rotation of the root frame: W P W^-1.
+        # Each joint's posture as a rotation of the world: W P W^-1.
         world = quat.mul(quat.mul(rot, post), quat.conj(rot))
         group = b.hparams["group"]
         carried = quat.identity(len(hs))
@@ -1127,8 +1127,8 @@ class GazeRig:
         to_joint: np.ndarray,
         body_rot: np.ndarray,
     ) -> None:
-        """Begin a shift for the human slots `k` (positions in `b.hsel`) from last tick's
-        pose: where each joint points now, its aim with offset and bias taken off; the
+        """Begin a shift for the human slots `k` (positions in `b.hsel`): from where each
+        joint aimed last (a slot shifting again) or points in last tick's pose (a new one); the
         directions to the target from the mid-eye point `to_target` `(H, 3)` and from each
         body joint's ray `to_joint` `(H, B, 3)`; `body_rot` the body joints' aligned world
         rotations `(H, B, 4)`."""

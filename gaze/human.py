@@ -223,12 +223,13 @@ def plan(
 ) -> dict[str, np.ndarray]:
     """A new shift for H slots: the state `eye_directions` and `body_directions` carry on.
 
-    `eye_dir` `(H, 3)` where the eyes look, `body_dir` `(H, B, 3)` where each body joint points
-    (offset and bias taken off), `target_dir` `(H, 3)` toward the target from the eyes and
-    `joint_dir` `(H, B, 3)` from each joint's ray, `up` `(H, 3)` the head's vertical; per
-    joint `group` (NONE, TORSO, HEAD) and its share of the torso's and the head's turn
-    `share_torso`, `share_head` `(H, B)`; `top` and `torso_top` `(H,)` the
-    body index of the top joint of the head group and of the torso (-1: none moves);
+    `eye_dir` `(H, 3)` where the eyes look, `body_dir` `(H, B, 3)` where each body joint
+    aims (the slot's last aims, or the pose's forwards for a new slot), `target_dir`
+    `(H, 3)` toward the target from the eyes and `joint_dir` `(H, B, 3)` from each joint's
+    ray, `up` `(H, 3)` the head's vertical; per joint `group` (NONE, TORSO, HEAD) and its
+    share of the torso's and the head's turn `share_torso`, `share_head` `(H, B)`; `top` and
+    `torso_top` `(H,)` the body index of the top joint of the head group and of the torso
+    (-1: none moves);
     `head_align`, `torso_align` in [0, 1]; `head_speed`, `eye_speed` (deg/s) and
     `time_hint` (s) `(H,)` where a parameter gives them, NaN where not; `extra` the degrees
     `(H,)` the eyes, head and torso turn besides (a posture or an aversion that changes with
@@ -242,7 +243,7 @@ def plan(
     eye_extra, head_extra, torso_extra = (np.zeros(h),) * 3 if extra is None else extra
     gaze_amp = np.degrees(angle(eye_dir, target_dir))
     vertical = vertical_share(eye_dir, target_dir, up)
-    # The eyes: a main-sequence saccade, or one at the peak velocity a parameter asks for.
+    # The eyes: a main-sequence saccade, faster or slower by a speed a parameter gives.
     eye_move = gaze_amp + eye_extra
     ratio = laws.saccade_peak_ratio(eye_move)
     eye_factor = np.where(np.isfinite(eye_speed), eye_speed / REFERENCE_EYE_SPEED, 1.0)

@@ -137,9 +137,9 @@ def measure(rec: Recording) -> dict[str, float]:
     """The kinematic measures of one recording (degrees, seconds, deg/s); NaN where a measure
     does not apply (no head movement to time, say)."""
     dt = rec.t[1] - rec.t[0]
-    gaze_speed = _speed(np.vstack((Z, rec.gaze)), dt)
-    head_speed = _speed(np.vstack((Z, rec.head)), dt)
-    torso_speed = _speed(np.vstack((Z, rec.torso)), dt)
+    gaze_speed = angular_speed(np.vstack((Z, rec.gaze)), dt)
+    head_speed = angular_speed(np.vstack((Z, rec.head)), dt)
+    torso_speed = angular_speed(np.vstack((Z, rec.torso)), dt)
     amplitude = rec.shift.amplitude
     out: dict[str, float] = {"amplitude": amplitude}
     moving = np.flatnonzero(gaze_speed > EYE_THRESHOLD)
@@ -465,7 +465,7 @@ def _angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.sum(a * b, axis=-1))
 
 
-def _speed(dirs: np.ndarray, dt: float) -> np.ndarray:
+def angular_speed(dirs: np.ndarray, dt: float) -> np.ndarray:
     """Angular speed (deg/s) `(T,)` between successive directions `(T + 1, 3)`."""
     return np.degrees(_angle(dirs[:-1], dirs[1:])) / dt
 

@@ -133,7 +133,7 @@ def _velocity_plot(path: Path, recordings: dict[str, list[kinematics.Recording]]
             ):
                 continue
             dt = rec.t[1] - rec.t[0]
-            speed = np.degrees(kinematics._angle(rec.gaze[:-1], rec.gaze[1:])) / dt
+            speed = kinematics.angular_speed(rec.gaze, dt)
             ax.plot(1000 * rec.t[1:150], speed[:149], label=f"{rec.shift.heading:g} deg")
             peak = float(laws.itti_peak_velocity(rec.shift.heading))
             ax.axhline(peak, color="grey", linewidth=0.5, linestyle=":")
