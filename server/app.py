@@ -28,6 +28,8 @@ from realizer.scene import DEMO_SCENE, populate
 from realizer.world import World
 from server import health, metrics, protocol, selector
 from server.avatars import AvatarFiles
+from server.cluster.link import Link
+from server.cluster.node import ClusterNode
 from server.collector import Collector
 from server.config import ServerConfig, add_arguments, config_from_args
 from server.connections import Connections
@@ -44,6 +46,10 @@ from server.vmc import vmc_sender
 __all__ = ["RealizerServer", "ServerConfig", "add_arguments", "config_from_args", "run"]
 
 log = logging.getLogger("gaze_realizer.server")
+
+# In a cluster, how long (as a share of the tick period) a node's frame waits for the other
+# nodes' ticks of the same slot before it goes out with the latest it has.
+PEER_WAIT = 0.4
 
 
 class RealizerServer:
@@ -83,7 +89,7 @@ class RealizerServer:
         self.connections = Connections(
             config, self.clients, self.router, endpoints, self.metrics, self._latency
         )
-        submission = Submission(
+        self.submission = submission = Submission(
             self.world,
             self.router,
             self.metrics,
@@ -101,8 +107,25 @@ class RealizerServer:
             nvbg,
             AvatarFiles(config.avatars),
         )
-        if config.demo:
+        self.cluster: ClusterNode | None = None
+        if config.nats is not None:
+            self.cluster = self._join(config.nats)
+        elif config.demo:
             populate(self.world, DEMO_SCENE)
+
+    def _join(self, url: str) -> ClusterNode:
+        """This server as a node of the cluster at `url`: its parts routed through the node."""
+        config = self.config
+        link = Link(url, config.cluster, config.node)
+        node = ClusterNode(link, self.world, self.clients, config.rate * config.time_scale)
+        node.router = self.router
+        node.handle_text = self.dispatcher.handle_text
+        node.submit = self.submission.submit
+        self.router.cluster = node
+        self.router.snapshot = lambda: node.snapshot(self.world.snapshot())
+        self.dispatcher.cluster = node
+        self.submission.cluster = node
+        return node
 
     @property
     def dropped_clients(self) -> int:
@@ -113,6 +136,8 @@ class RealizerServer:
 
     async def start(self) -> None:
         """Binds the socket (port 0 picks a free one, see `port`) and starts the tick."""
+        if self.cluster is not None:
+            await self.cluster.start()
         self._server = await serve(
             self._serve_connection,
             self.config.host,
@@ -129,7 +154,12 @@ class RealizerServer:
         )
         self.port = self._server.sockets[0].getsockname()[1]
         loop = asyncio.get_running_loop()
-        self._schedule = TickSchedule(self.config.rate * self.config.time_scale, loop.time())
+        frequency = self.config.rate * self.config.time_scale
+        t0 = loop.time()
+        if self.cluster is not None:
+            # Every node ticks at the same wall-clock instants, the slots of ClusterNode.slot.
+            t0 += -time.time() % (1.0 / frequency)
+        self._schedule = TickSchedule(frequency, t0)
         self._collector.start()
         self._health = health.HealthWindow(loop.time())
         self._tick_task = asyncio.create_task(self._tick_loop(), name="tick")
@@ -160,7 +190,11 @@ class RealizerServer:
                 await self._tick_task
             self._tick_task = None
         self._collector.stop()
+        if self.cluster is not None:
+            await self.cluster.leave()
         self.router.route(self.world.shutdown())
+        if self.cluster is not None:
+            await self.cluster.stop()
         self.world.close()
         clients = list(self.clients.values())
         if clients:
@@ -188,23 +222,48 @@ class RealizerServer:
             late = now - schedule.due_time(schedule.next_index)
             if late >= 0.0:  # how late the loop woke for the tick (server.selector)
                 self._late_ms.append(late * 1000.0)
-            self.run_ticks(schedule.take(now))
+            count = schedule.take(now)
+            if self.cluster is None:
+                self.run_ticks(count)
+            elif count:
+                await self._cluster_ticks(count, self.cluster, 1.0 / schedule.rate)
             if self._health is not None and self._health.due(now):
                 self._health.sample(
                     now, self.world.tick_index, schedule.overruns, health.own_rss_bytes()
                 )
                 self.metrics.take_gc_pauses()  # so that they never pile up unscraped
 
-    def run_ticks(self, count: int) -> None:
+    async def _cluster_ticks(self, count: int, cluster: ClusterNode, period: float) -> None:
+        """A node's due ticks, then its frame once the other nodes' ticks of the same slot are
+        in (or `PEER_WAIT` of a period has passed)."""
+        self.run_ticks(count, frames=False)
+        if not self._frames_wanted():
+            return
+        await cluster.wait_peers(cluster.slot(), PEER_WAIT * period)
+        started = time.perf_counter()
+        try:
+            self.router.stream(self.clients.values(), (), True)
+        except Exception:
+            log.exception("frames of tick %d failed", self.world.tick_index)
+        self._stream_ms.append((time.perf_counter() - started) * 1000.0)
+
+    def _frames_wanted(self) -> bool:
+        return any(
+            c.subscription is not None and c.subscription.frames != "none"
+            for c in self.clients.values()
+        )
+
+    def run_ticks(self, count: int, frames: bool = True) -> None:
         """Runs `count` due ticks back to back (more than one: catching up after a stall).
 
-        Every tick routes its feedback, but only the last one encodes a frame: nothing is sent
-        between the ticks of a burst, so each sender would replace the earlier frames unsent.
+        Every tick routes its feedback, but only the last one encodes a frame (if `frames`):
+        nothing is sent between the ticks of a burst, so each sender would replace the earlier
+        frames unsent.
         """
         for k in range(count):
             started = time.perf_counter()
             try:
-                self.tick(frames=k == count - 1)
+                self.tick(frames=frames and k == count - 1)
             except Exception:
                 log.exception("tick %d failed", self.world.tick_index)
             seconds = time.perf_counter() - started
@@ -217,7 +276,11 @@ class RealizerServer:
         latency = self._latency
         tick_started = time.monotonic()
         started = time.perf_counter()
+        if self.cluster is not None:
+            self.cluster.before_tick()
         feedback = self.world.tick()
+        if self.cluster is not None:
+            self.cluster.after_tick(self._frames_wanted())
         world_done = time.perf_counter()
         self._world_ms.append((world_done - started) * 1000.0)
         if latency is not None:
@@ -271,6 +334,8 @@ class RealizerServer:
         }
         if self._latency is not None:
             body["latency"] = self._latency.summary()
+        if self.cluster is not None:
+            body["cluster"] = self.cluster.health()
         return body
 
     def _metrics_snapshot(self) -> metrics.Snapshot:

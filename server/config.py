@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import re
+import socket
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -51,6 +53,10 @@ class ServerConfig:
     max_reply_bytes_per_second: int = 2**21
     vmc: str | None = None  # HOST:PORT[,CHARACTER]: send that character as VMC (server.vmc)
     vmc_allow_remote: bool = False  # --vmc to a host that is not a loopback address
+    # A cluster node (docs/cluster.md): the NATS server, this node's name, the cluster's name.
+    nats: str | None = None
+    node: str = ""
+    cluster: str = "gaze"
     avatars: str | None = None  # directory of model files character.create may name
     viewer: bool = True  # answer GET / with the browser viewer (server.viewer)
 
@@ -226,6 +232,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="DIR",
         help='model files (.glb, .gltf, .vrm) that character.create may name as "avatar"',
     )
+    parser.add_argument(
+        "--nats",
+        metavar="URL",
+        help="join a cluster over this NATS server (nats://HOST:PORT, with JetStream): this "
+        "node owns a share of the characters and serves all of them (docs/cluster.md)",
+    )
+    parser.add_argument(
+        "--node",
+        default="",
+        help="this node's name in the cluster (letters, digits, - and _; default: host-pid)",
+    )
+    parser.add_argument(
+        "--cluster", default="gaze", help="the cluster's name: its subjects and buckets"
+    )
     parser.add_argument("--log-level", default="INFO", help="DEBUG, INFO, WARNING, ERROR")
 
 
@@ -250,6 +270,16 @@ def config_from_args(args: argparse.Namespace) -> ServerConfig:
 
         parse_target(vmc, args.vmc_allow_remote)  # a VMCError (ValueError) says what is wrong
     Tokens(args.token or None, args.watch_token or None).check()
+    nats_url = getattr(args, "nats", None)
+    node = getattr(args, "node", "") or f"{socket.gethostname()}-{os.getpid()}"
+    node = re.sub(r"[^A-Za-z0-9_-]", "-", node) if not getattr(args, "node", "") else node
+    cluster = getattr(args, "cluster", "gaze")
+    for what, value in (("--node", node), ("--cluster", cluster)):
+        if not re.fullmatch(r"[A-Za-z0-9_-]{1,64}", value):
+            raise ValueError(
+                f"{what} must be 1 to 64 letters, digits, - or _ (a NATS subject token), "
+                f"got {value!r}"
+            )
     return ServerConfig(
         host=args.host,
         port=args.port,
@@ -275,4 +305,7 @@ def config_from_args(args: argparse.Namespace) -> ServerConfig:
         vmc_allow_remote=getattr(args, "vmc_allow_remote", False),
         avatars=avatars,
         viewer=not args.no_viewer,
+        nats=nats_url,
+        node=node,
+        cluster=cluster,
     )

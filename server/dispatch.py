@@ -15,7 +15,7 @@ import json
 import logging
 import time
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -34,6 +34,9 @@ from server.nvbg_requests import NVBGRequests
 from server.routing import Router, message_time
 from server.session import Client, Origin, Subscription
 from server.submission import Submission, only_character
+
+if TYPE_CHECKING:
+    from server.cluster.node import ClusterNode
 
 log = logging.getLogger("gaze_realizer.server")
 
@@ -62,11 +65,15 @@ class Dispatcher:
         self._avatars = avatars
         # When the message being handled arrived (handle_text never awaits, so it is that one's).
         self._arrived = 0.0
+        self._text = ""
+        # In a cluster: where messages about other nodes' characters go (server.cluster.node).
+        self.cluster: ClusterNode | None = None
 
     def handle_text(self, client: Client, text: str, arrived: float | None = None) -> None:
         """Answers one text frame (received at `arrived`, time.monotonic(), default now); every
         failure is an error reply to this client only."""
         self._arrived = time.monotonic() if arrived is None else arrived
+        self._text = text
         if not self._admit(client):
             return
         request_id = None
@@ -137,6 +144,12 @@ class Dispatcher:
 
     def _dispatch(self, client: Client, msg: Any) -> None:
         rid = msg.id
+        cluster = self.cluster
+        if cluster is not None:
+            owner = cluster.owner_for(client, msg)
+            if owner is not None:
+                cluster.forward_message(client, self._text, owner)
+                return
         try:
             reply = self._answer(client, msg)
         except protocol.ProtocolError:
@@ -176,11 +189,15 @@ class Dispatcher:
                     _quat_in(msg.coords, msg.rotation),
                     msg.profile,
                 )
+                if self.cluster is not None:
+                    self.cluster.record_character(msg.name, msg.node)
                 created = protocol.character_created(msg.name, message_time(world))
                 self._router.tell_named(self._clients.values(), msg.name, created)
                 return {"character": msg.name}
             case protocol.CharacterRemove():
                 self._router.route(world.remove_character(msg.name))
+                if self.cluster is not None:
+                    self.cluster.character_removed(msg.name)
                 removed = protocol.character_removed(msg.name, message_time(world))
                 self._router.tell_named(self._clients.values(), msg.name, removed)
                 return {"character": msg.name}
@@ -190,6 +207,8 @@ class Dispatcher:
                     None if msg.position is None else _position_in(msg.coords, msg.position),
                     None if msg.rotation is None else _quat_in(msg.coords, msg.rotation),
                 )
+                if self.cluster is not None:
+                    self.cluster.character_moved(msg.name)
                 return {}
             case protocol.PawnSet():
                 world.set_pawn(
@@ -197,9 +216,13 @@ class Dispatcher:
                     _position_in(msg.coords, msg.position),
                     _quat_in(msg.coords, msg.rotation),
                 )
+                if self.cluster is not None:
+                    self.cluster.pawn_changed(msg.name)
                 return {"pawn": msg.name}
             case protocol.PawnRemove():
                 world.remove_pawn(msg.name)
+                if self.cluster is not None:
+                    self.cluster.pawn_changed(msg.name)
                 return {"pawn": msg.name}
             case protocol.PoseSet():
                 count = len(world.skeleton(msg.character).names)
@@ -238,7 +261,7 @@ class Dispatcher:
     def _subscribe(self, client: Client, msg: protocol.Subscribe) -> None:
         names = None if msg.characters == "*" else frozenset(msg.characters)
         if names is not None:
-            known = set(self._world.characters)
+            known = set(self._world.characters) if self.cluster is None else self.cluster.known()
             unknown = sorted(names - known)
             if unknown:
                 raise protocol.ProtocolError(
@@ -291,6 +314,8 @@ class Dispatcher:
     def _scene(self, coords_name: str) -> dict[str, Any]:
         # In the client's coords, as it gave them in character.create, move and pawn.set.
         scene = self._world.scene()
+        if self.cluster is not None:
+            scene["characters"].extend(self.cluster.remote_scene())
         for item in itertools.chain(scene["characters"], scene["pawns"]):
             item["position"] = coords.position_to(coords_name, item["position"]).tolist()
             item["rotation"] = coords.quat_to(coords_name, item["rotation"]).tolist()
@@ -298,7 +323,9 @@ class Dispatcher:
 
     def _nvbg_request(self, client: Client, msg: protocol.Nvbg) -> None:
         self._reply_room(client, "nvbg", msg.id)
-        character, bml = self._nvbg.expand(msg, only_character(self._world))
+        cluster = self.cluster
+        only = only_character(self._world) if cluster is None else cluster.only_character()
+        character, bml = self._nvbg.expand(msg, only)
         self._bulk(client, {"type": "nvbg", "id": msg.id, "character": character, "bml": bml})
         if msg.run:
             origin = Origin(client, "json", msg.id)

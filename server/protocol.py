@@ -87,6 +87,12 @@ class CharacterCreate(_Message):
         description="convention of position, rotation and a skeleton object's offsets and "
         "rotations",
     )
+    node: str | None = Field(
+        None,
+        max_length=64,
+        description="in a cluster (serve --nats), the node it lives on while that node is up "
+        "(docs/cluster.md); default: placed by its name",
+    )
 
 
 class CharacterRemove(_Message):

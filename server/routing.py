@@ -12,14 +12,18 @@ from __future__ import annotations
 import functools
 import itertools
 import json
-from collections.abc import Iterable, Sequence
-from typing import Any
+from collections.abc import Callable, Iterable, Sequence
+from typing import TYPE_CHECKING, Any
 
 from realizer.feedback import Feedback
 from realizer.world import World
 from server import compact, interest, metrics, streams, vh_lines
 from server.latency import LatencyStats
 from server.session import Client, Origin, Subscription
+
+if TYPE_CHECKING:
+    from realizer.snapshot import Snapshot
+    from server.cluster.node import ClusterNode
 
 
 def _compact_key(sub: Subscription) -> tuple[Any, ...]:
@@ -52,6 +56,10 @@ class Router:
         # The last tick's quaternions and codes per coords, so that a tick quantizes only
         # what moved (server.compact.QuantizeCache).
         self._quantize_caches: dict[str, compact.QuantizeCache] = {}
+        # In a cluster (server.cluster.node): the frame merges every node's characters, the
+        # feedback goes to every node's subscribers and running blocks are recorded.
+        self.cluster: ClusterNode | None = None
+        self.snapshot: Callable[[], Snapshot] = world.snapshot
 
     def stream(self, clients: Iterable[Client], feedback: Sequence[Feedback], frames: bool) -> None:
         """A tick's frame to every subscriber among `clients` (if `frames`), then its feedback.
@@ -100,7 +108,7 @@ class Router:
             del self._quantize_caches[coords]
         if not due:
             return
-        snapshot = self._world.snapshot()
+        snapshot = self.snapshot()
         self._schema.update(snapshot)
         schema = self._schema.current
         messages: dict[bool, str] = {}
@@ -139,6 +147,8 @@ class Router:
         """Sends each feedback to its subscribers and to whoever submitted its block:
         `submitter` when given (a block's immediate feedback, before or without `expect`)."""
         self._metrics.blocks_ended(fb.status for fb in feedback if fb.kind == "block_end")
+        cluster = self.cluster
+        published: list[tuple[str, str]] = []
         for fb in feedback:
             message = json.dumps(
                 {
@@ -154,6 +164,10 @@ class Router:
             )
             key = (fb.character, fb.block_id or "")
             origin = submitter or self._origins.get(key)
+            if cluster is not None:
+                published.append((fb.character, message))
+                if fb.kind == "block_end":
+                    cluster.block_ended(*key)
             followers = self._followers.get(fb.character, {})
             for client in itertools.chain(self._followers_of_all.values(), followers.values()):
                 client.outbox.send(message)
@@ -168,11 +182,26 @@ class Router:
                 vh_lines.tell(origin, fb)
             if fb.kind == "block_end":
                 self._origins.pop(key, None)
+        if published and cluster is not None:
+            cluster.feedback_out(published)
+
+    def deliver(self, character: str, message: str) -> None:
+        """Another node's feedback `message` about its `character`, to our subscribers."""
+        followers = self._followers.get(character, {})
+        for client in itertools.chain(self._followers_of_all.values(), followers.values()):
+            client.outbox.send(message)
+
+    def follows(self, client: Client, character: str) -> bool:
+        """Whether `client` gets the feedback of `character` as a subscriber."""
+        number = client.number
+        return number in self._followers_of_all or number in self._followers.get(character, {})
 
     def expect(self, character: str, block_id: str, origin: Origin) -> None:
         """Registers `origin` as the submitter of an accepted block: its later feedback is
         routed to it until the block ends."""
         self._origins[(character, block_id)] = origin
+        if self.cluster is not None:
+            self.cluster.block_accepted(character, block_id, origin)
 
     def set_subscription(self, client: Client, subscription: Subscription | None) -> None:
         """Replaces `client`'s subscription (None: none), and its place among the followers."""
@@ -196,6 +225,8 @@ class Router:
         self.set_subscription(client, None)
         for key in [k for k, o in self._origins.items() if o.client is client]:
             del self._origins[key]
+        if self.cluster is not None and client.number >= 0:  # a client of ours, not a proxy
+            self.cluster.client_gone(client)
 
     @staticmethod
     def tell_named(clients: Iterable[Client], name: str, change: dict[str, Any]) -> None:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from typing import NoReturn
+from typing import TYPE_CHECKING, NoReturn
 
 from bml.errors import BMLError
 from realizer.errors import WorldError
@@ -20,6 +20,9 @@ from server.latency import LatencyStats
 from server.routing import Router
 from server.session import Client, Origin
 from server.vh_lines import warning_text
+
+if TYPE_CHECKING:
+    from server.cluster.node import ClusterNode
 
 
 def only_character(world: World) -> str | None:
@@ -47,6 +50,22 @@ class Submission:
         self._max_bml_bytes = max_bml_bytes
         # Whether the server has stopped ticking (server.app's stop has begun).
         self._stopped = stopped
+        # In a cluster: blocks for other nodes' characters go there (server.cluster.node).
+        self.cluster: ClusterNode | None = None
+
+    def _only_character(self) -> str | None:
+        if self.cluster is None:
+            return only_character(self._world)
+        return self.cluster.only_character()
+
+    def _forwarded(self, client: Client, text: str, name: str | None, origin: Origin) -> bool:
+        """Whether the block is for another node's character, and so was sent there."""
+        owner = None if self.cluster is None else self.cluster.remote_owner(name)
+        if owner is None or name is None:
+            return False
+        assert self.cluster is not None
+        self.cluster.forward_submit(client, text, name, origin, owner)
+        return True
 
     def submit(
         self, client: Client, text: str, character: str | None, origin: Origin, arrived: float
@@ -68,10 +87,15 @@ class Submission:
             block = world.parse_bml(text, max_bytes=self._max_bml_bytes)
         except BMLError as err:
             self._metrics.parsed(time.perf_counter() - parse_started)
+            target = character or self._only_character()
+            if self._forwarded(client, text, target, origin):
+                return  # its owner reports what is wrong with it, as for any block of its own
             self._metrics.block_refused()
-            self._reject(err, character or only_character(world), origin)
+            self._reject(err, target, origin)
         self._metrics.parsed(time.perf_counter() - parse_started)
-        name = character or block.character or only_character(world)
+        name = character or block.character or self._only_character()
+        if self._forwarded(client, text, name, origin):
+            return
         if name is None:
             raise protocol.ProtocolError(
                 "unknown_character",

@@ -1,0 +1,1 @@
+"""The cluster: realizer nodes that share characters, pawns and blocks over NATS."""

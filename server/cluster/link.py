@@ -1,0 +1,236 @@
+"""A node's connection to NATS: its subjects, and publishing from code that never awaits.
+
+The tick, the dispatcher and the router are synchronous: what they publish is queued here, in
+order, and sent by one task per queue, so that a forwarded `character.create` always reaches
+the owner before the `bml` sent after it. Plain messages (commands, relays, feedback, ticks)
+and key-value writes go through separate queues: a JetStream write waits for its
+acknowledgement, and a tick's frames must not wait behind it. While NATS is away, plain
+messages stay in nats-py's reconnect buffer and key-value writes are retried in order until
+they land; the tick goes on meanwhile.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import re
+from collections.abc import Awaitable, Callable
+from typing import Any
+
+import nats
+from nats.aio.client import Client as NATS
+from nats.aio.msg import Msg
+from nats.js.api import KeyValueConfig, StorageType
+from nats.js.errors import BucketNotFoundError, KeyNotFoundError, NoKeysError
+from nats.js.kv import KeyValue
+
+from server.cluster import state
+
+log = logging.getLogger("gaze_realizer.cluster")
+
+NODE_NAME = re.compile(r"[A-Za-z0-9_-]{1,64}")
+# A key-value write that fails (NATS away) is tried again after this long.
+RETRY_S = 0.25
+MAX_ATTEMPTS = 8
+
+
+class Subjects:
+    """The NATS subjects of one cluster (`gr.<cluster>.…`); node names are subject tokens."""
+
+    def __init__(self, cluster: str) -> None:
+        self.prefix = f"gr.{cluster}"
+
+    def command(self, node: str) -> str:
+        """Messages for the characters `node` owns, forwarded by a gateway."""
+        return f"{self.prefix}.cmd.{node}"
+
+    def relay(self, node: str) -> str:
+        """Replies and feedback for the clients connected to `node`."""
+        return f"{self.prefix}.to.{node}"
+
+    def feedback(self, node: str) -> str:
+        """Every feedback of the characters `node` owns, for subscribers anywhere."""
+        return f"{self.prefix}.fb.{node}"
+
+    def tick(self, node: str) -> str:
+        """`node`'s tick: its characters' frame and the points others' gazes want."""
+        return f"{self.prefix}.tick.{node}"
+
+    def layout(self, node: str) -> str:
+        """The names that decode `node`'s ticks (server.cluster.wire)."""
+        return f"{self.prefix}.layout.{node}"
+
+    @property
+    def wants(self) -> str:
+        """What each node wants of the others' ticks (frames, target points)."""
+        return f"{self.prefix}.want"
+
+    @property
+    def pawns(self) -> str:
+        """Pawn changes, for every node."""
+        return f"{self.prefix}.pawn"
+
+    def all_of(self, kind: str) -> str:
+        """Every node's subject of `kind` ("fb", "tick", "layout")."""
+        return f"{self.prefix}.{kind}.*"
+
+
+KVWrite = Callable[[], Awaitable[Any]]
+
+
+class Link:
+    """The NATS connection, the cluster's four buckets, and the two send queues."""
+
+    def __init__(self, url: str, cluster: str, node: str) -> None:
+        self.url = url
+        self.cluster = cluster
+        self.node = node
+        self.subjects = Subjects(cluster)
+        self.nc: NATS | None = None
+        self.buckets: dict[str, KeyValue] = {}
+        self._plain: asyncio.Queue[tuple[str, bytes]] = asyncio.Queue()
+        self._writes: asyncio.Queue[KVWrite] = asyncio.Queue()
+        self._tasks: list[asyncio.Task[None]] = []
+        self.dropped = 0  # plain messages NATS's reconnect buffer had no room for
+        self.on_reconnected: Callable[[], None] = lambda: None
+
+    async def connect(self) -> None:
+        """Connects (retrying for ever once connected) and opens or creates the buckets."""
+
+        async def reconnected() -> None:
+            log.info("NATS: reconnected to %s", self.url)
+            self.on_reconnected()
+
+        async def disconnected() -> None:
+            log.warning("NATS: disconnected from %s", self.url)
+
+        async def error(exc: Exception) -> None:
+            log.warning("NATS: %s", exc)
+
+        self.nc = await nats.connect(
+            self.url,
+            name=f"gaze-realizer {self.node}",
+            max_reconnect_attempts=-1,
+            reconnect_time_wait=0.25,
+            connect_timeout=5,
+            reconnected_cb=reconnected,
+            disconnected_cb=disconnected,
+            error_cb=error,
+            pending_size=64 * 1024 * 1024,
+        )
+        js = self.nc.jetstream()
+        for kind in ("characters", "pawns", "blocks", "nodes"):
+            name = state.bucket(self.cluster, kind)
+            ttl = state.NODE_TTL_S if kind == "nodes" else None
+            try:
+                self.buckets[kind] = await js.key_value(name)
+            except BucketNotFoundError:
+                self.buckets[kind] = await js.create_key_value(
+                    KeyValueConfig(bucket=name, ttl=ttl, storage=StorageType.FILE, history=1)
+                )
+        self._tasks = [
+            asyncio.create_task(self._send_plain(), name="nats-plain"),
+            asyncio.create_task(self._send_writes(), name="nats-kv"),
+        ]
+
+    @property
+    def max_payload(self) -> int:
+        """The largest message the NATS server takes (bytes)."""
+        assert self.nc is not None
+        return self.nc.max_payload
+
+    async def subscribe(self, subject: str, handler: Callable[[Msg], None]) -> None:
+        """Calls `handler` for every message on `subject`; what it raises is logged."""
+        assert self.nc is not None
+
+        async def callback(msg: Msg) -> None:
+            try:
+                handler(msg)
+            except Exception:
+                log.exception("cluster message on %s failed", msg.subject)
+
+        await self.nc.subscribe(subject, cb=callback)
+
+    def publish(self, subject: str, payload: bytes) -> None:
+        """Queues a plain message; sent in order."""
+        self._plain.put_nowait((subject, payload))
+
+    def write(self, operation: KVWrite) -> None:
+        """Queues a key-value write (a coroutine function); run in order, retried until done."""
+        self._writes.put_nowait(operation)
+
+    def put(self, kind: str, key: str, value: bytes) -> None:
+        """Queues the write of `value` at `key` of bucket `kind`."""
+        self.write(lambda: self.buckets[kind].put(key, value))
+
+    def delete(self, kind: str, key: str) -> None:
+        """Queues the deletion of `key` from bucket `kind` (nothing if it is not there)."""
+
+        async def delete() -> None:
+            with contextlib.suppress(KeyNotFoundError):
+                await self.buckets[kind].delete(key)
+
+        self.write(delete)
+
+    async def keys(self, kind: str, filters: list[str] | None = None) -> list[str]:
+        """The keys of bucket `kind` (those matching `filters`, when given)."""
+        try:
+            return await self.buckets[kind].keys(filters=filters)
+        except NoKeysError:
+            return []
+
+    async def drain(self) -> None:
+        """Waits until both queues are empty (tests; a clean stop)."""
+        await self._plain.join()
+        await self._writes.join()
+        if self.nc is not None and self.nc.is_connected:
+            await self.nc.flush()
+
+    async def close(self) -> None:
+        """Sends what is queued (briefly), then closes the connection."""
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(2):
+                await self.drain()
+        for task in self._tasks:
+            task.cancel()
+        for task in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+        if self.nc is not None:
+            with contextlib.suppress(Exception):
+                await self.nc.close()
+
+    async def _send_plain(self) -> None:
+        assert self.nc is not None
+        while True:
+            subject, payload = await self._plain.get()
+            try:
+                await self.nc.publish(subject, payload)
+            except Exception as exc:  # the reconnect buffer is full, or the link is closed
+                self.dropped += 1
+                if self.dropped == 1 or self.dropped % 1000 == 0:
+                    log.warning("NATS: %d messages dropped (%s)", self.dropped, exc)
+            finally:
+                self._plain.task_done()
+
+    async def _send_writes(self) -> None:
+        while True:
+            operation = await self._writes.get()
+            attempts = 0
+            while True:
+                try:
+                    await operation()
+                    break
+                except asyncio.CancelledError:
+                    raise
+                except Exception as exc:
+                    attempts += 1
+                    # While NATS is away a write waits for it; a write NATS refuses while
+                    # connected (too large, say) is given up after a few tries.
+                    connected = self.nc is not None and self.nc.is_connected
+                    if connected and attempts >= MAX_ATTEMPTS:
+                        log.error("NATS: key-value write given up: %s", exc)
+                        break
+                    await asyncio.sleep(RETRY_S)
+            self._writes.task_done()
