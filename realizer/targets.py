@@ -1,8 +1,9 @@
 """Gaze targets resolved every tick from one joint table by a single gather.
 
 The joint table stacks, each tick, the world transform of every pawn (source 0, one row per
-pawn slot) and of every joint of every character row of every rig (source g + 1 for rig g,
-`capacity * J` rows). A slot's target is a world point, a world direction, or a reference
+pawn slot), the points of characters other realizer nodes own (source 1, one row per point,
+realizer.remote) and of every joint of every character row of every rig (source g + 2 for rig
+g, `capacity * J` rows). A slot's target is a world point, a world direction, or a reference
 (source, row, joint a, joint b): the midpoint of two table rows, so a character's eyes are
 the mid-eye point and a single joint or pawn is a = b. A reference may carry an object offset
 `local` (3,) meters in the frame of table row `frame` of the same source and row (the joint
@@ -19,7 +20,8 @@ import numpy as np
 from gaze import quat
 
 NONE, POINT, DIRECTION, REFERENCE = 0, 1, 2, 3
-PAWN_SOURCE = 0
+PAWN_SOURCE, REMOTE_SOURCE = 0, 1
+FIRST_RIG_SOURCE = 2  # rig g is source FIRST_RIG_SOURCE + g
 
 
 class Target(NamedTuple):
@@ -38,8 +40,9 @@ class Target(NamedTuple):
 
 
 class JointTable:
-    """The world positions `(T, 3)` of pawns and joints, laid out by source, and their world
-    rotations `(T, 4)`, built only when a reference with an object offset asks for them."""
+    """The world positions `(T, 3)` of pawns, remote points and joints, laid out by source,
+    and their world rotations `(T, 4)`, built only when a reference with an object offset asks
+    for them."""
 
     def __init__(
         self,

@@ -33,6 +33,7 @@ from .errors import WorldError
 from .feedback import Feedback
 from .limits import Limits, check_skeleton, check_skeleton_json, refused
 from .pawns import PawnTable
+from .remote import MAX_CACHED_KEYS, RemoteTable
 from .rigs import RigGroup
 from .saccades import seed_of
 from .snapshot import Snapshot
@@ -86,6 +87,10 @@ class World:
         # Characters in creation order with their rig sources and rows, for snapshots.
         self._order_cache: tuple | None = None
         self._pawns = PawnTable()
+        self._remote = RemoteTable()
+        # Bumped when characters come or go: rows are reused, so parsed point keys go stale.
+        self._roster = 0
+        self._point_keys: dict[tuple, tuple[int, tuple[np.ndarray, ...]]] = {}
         self._submitted: list[BlockRun] = []
         events = EventQueue()
         behaviours = Behaviours(
@@ -129,6 +134,7 @@ class World:
             raise WorldError(
                 "duplicate_character", f"{name!r} is a pawn; a character needs a name of its own"
             )
+        self._refuse_remote(name, "character")
         if len(self._chars) >= self.max_characters:
             raise WorldError(
                 "limit", f"the world holds max_characters={self.max_characters} characters already"
@@ -147,6 +153,7 @@ class World:
         self._chars[name] = char
         self._by_row[(group.source, row)] = char
         self._order_cache = None
+        self._roster += 1
 
     def remove_character(self, name: str) -> list[Feedback]:
         """Remove a character; its blocks end (interrupted) and gazes at it keep the last point."""
@@ -158,6 +165,7 @@ class World:
         del self._chars[name]
         del self._by_row[(char.group.source, char.row)]
         self._order_cache = None
+        self._roster += 1
         self._freeze_references(char.group.source, char.row)
         char.group.remove(char.row)
         return out
@@ -188,6 +196,7 @@ class World:
             raise WorldError(
                 "duplicate_character", f"{name!r} is a character; a pawn needs a name of its own"
             )
+        self._refuse_remote(name, "pawn")
         pos = _position(position, f"position of pawn {name}")
         rot = _rotation(rotation, f"rotation of pawn {name}")
         pawns = len(self._pawns.rows)
@@ -205,6 +214,129 @@ class World:
         row = self._pawns.rows[name]
         self._freeze_references(targets.PAWN_SOURCE, row)
         self._pawns.remove(name)
+
+    # ----- characters other nodes own (realizer.remote) ------------------------------
+
+    def declare_remote(self, name: str, joints: Sequence[str], position: Sequence[float]) -> None:
+        """Make `name`, a character another node owns, a gaze target here: `"name"` its mid-eye
+        point, `"name:joint"` one of `joints` (its joint names). Every point is at `position`
+        (3,) meters until update_remote says otherwise. It is not one of `characters` or
+        `pawns`, nor in `scene()`; at most max_characters of them, counted apart from the
+        local ones. WorldError: duplicate_character (a local character, a pawn or a remote
+        already declared by that name), bad_value, limit."""
+        _check_name(name, "character")
+        if name in self._chars or name in self._pawns.rows or name in self._remote.characters:
+            what = "character" if name in self._chars else "pawn"
+            what = "remote character" if name in self._remote.characters else what
+            raise WorldError(
+                "duplicate_character",
+                f"{name!r} is a {what} already; a remote character needs a name of its own",
+            )
+        declared = len(self._remote.characters)
+        if declared >= self.max_characters:
+            raise refused("remote characters", declared + 1, "max_characters", self.max_characters)
+        pos = _position(position, f"position of remote {name}")
+        self._remote.declare(name, joints, pos, self.limits.joints)
+
+    def forget_remote(self, name: str) -> None:
+        """Forget remote character `name`; gazes at it keep looking where it was last."""
+        remote = self._remote.characters.get(name)
+        if remote is None:
+            known = _listing(sorted(self._remote.characters))
+            raise WorldError(
+                "unknown_character",
+                f"no remote character named {name!r}; remote characters: {known}",
+            )
+        self._freeze_references(targets.REMOTE_SOURCE, remote.first)
+        self._remote.forget(name)
+
+    def remote_wanted(self) -> frozenset[str]:
+        """The remote keys (`"Bob"`, `"Bob:head"`) that gaze slots aim at now: the points to
+        ask their owners for before the next tick. One vectorized match per rig group; the
+        set is built again only when the rows it names change. A target a relaxing slot holds
+        to go back to (a handle may resume it) is not in it until it is aimed at again, so
+        that gaze's first tick back uses the point last received."""
+        if not self._remote.characters:
+            return frozenset()
+        rows = [np.zeros(0, dtype=np.int64)]
+        for g in self._groups:
+            if g.members:
+                hit = (g.kind == targets.REFERENCE) & (g.ref_source == targets.REMOTE_SOURCE)
+                rows.append(g.ref_row[hit] + g.ref_a[hit])
+        return self._remote.wanted(np.concatenate(rows))
+
+    def update_remote(self, keys: Sequence[str], positions: np.ndarray) -> None:
+        """Set the latest world positions `(K, 3)` meters of remote keys (`"Bob"`,
+        `"Bob:head"`). Keys naming no declared remote point are ignored, and so are rows that
+        are not finite or lie beyond ±MAX_COORDINATE m: the engine never sees them. Keys are
+        parsed once per key list until remotes come or go. WorldError bad_value: positions not
+        a (K, 3) array of numbers for K keys."""
+        if isinstance(keys, str) or not isinstance(keys, Sequence):
+            raise WorldError("bad_value", f"keys are a list of strings, got {keys!r}")
+        try:
+            array = np.asarray(positions, dtype=float)
+        except (TypeError, ValueError):
+            array = None
+        if array is None or array.shape != (len(keys), 3):
+            shape = None if array is None else array.shape
+            raise WorldError(
+                "bad_value",
+                f"positions for {len(keys)} keys are a ({len(keys)}, 3) array of numbers, "
+                f"got shape {shape}",
+            )
+        self._remote.update(keys, array, MAX_COORDINATE)
+
+    def points(self, keys: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+        """World positions `(K, 3)` after the last tick of local characters' points by key,
+        `"Name"` for its mid-eye point and `"Name:joint"` for a joint (the points gazes at
+        those targets aim at), and `found` `(K,)` bool. A key naming no local character or
+        joint has found False and a row of zeros, never nan: send other nodes only the found
+        rows. Keys are parsed once per key list until characters come or go; the points are
+        one gather over the joint table."""
+        if isinstance(keys, str) or not isinstance(keys, Sequence):
+            raise WorldError("bad_value", f"keys are a list of strings, got {keys!r}")
+        source, row, a, b, found = self._parse_points(keys)
+        zeros = np.zeros(len(source), dtype=np.int64)
+        out = self._joint_table().points(source, row, a, b, zeros, np.zeros((len(source), 3)))
+        out[~found] = 0.0
+        return out, found
+
+    def _parse_points(self, keys: Sequence[str]) -> tuple[np.ndarray, ...]:
+        """The references (source, row, joint a, joint b) `(K,)` of local point keys and
+        which of them name one; a key that names none refers to pawn row 0 (always there)."""
+        key = tuple(keys)
+        cached = self._point_keys.get(key)
+        if cached is not None and cached[0] == self._roster:
+            return cached[1]
+        refs = np.zeros((4, len(key)), dtype=np.int64)
+        found = np.zeros(len(key), dtype=bool)
+        for i, k in enumerate(key):
+            name, sep, joint = k.partition(":") if isinstance(k, str) else ("", "", "")
+            char = self._chars.get(name)
+            if char is None:
+                continue
+            skel = char.group.skeleton
+            if sep:
+                try:
+                    left = right = skel.index(joint)
+                except SkeletonError:
+                    continue
+            else:
+                left, right = skel.eyes
+            refs[:, i] = (char.group.source, char.row, left, right)
+            found[i] = True
+        parsed = (*refs, found)
+        if len(self._point_keys) >= MAX_CACHED_KEYS:
+            self._point_keys.clear()
+        self._point_keys[key] = (self._roster, parsed)
+        return parsed
+
+    def _refuse_remote(self, name: str, what: str) -> None:
+        if name in self._remote.characters:
+            raise WorldError(
+                "duplicate_character",
+                f"{name!r} is a remote character; a {what} needs a name of its own",
+            )
 
     def set_pose(self, name: str, joints: Mapping[str, Sequence[float]]) -> None:
         """Set the underlying pose: local rotations [x, y, z, w] by joint name; joints not named
@@ -530,7 +662,11 @@ class World:
             return targets.Target(
                 targets.REFERENCE, None, targets.PAWN_SOURCE, row, 0, 0, 0, local
             ), ""
-        known = _listing(sorted(self._chars) + sorted(self._pawns.rows))
+        if name in self._remote.characters:
+            return self._remote.target(name, joint, local)
+        known = _listing(
+            sorted(self._chars) + sorted(self._remote.characters) + sorted(self._pawns.rows)
+        )
         return None, f"no character or pawn named {spec.text!r}; known: {known}"
 
     def _point_of(self, target: targets.Target) -> np.ndarray:
@@ -540,8 +676,11 @@ class World:
         if target.source == targets.PAWN_SOURCE:
             positions = self._pawns.positions[target.row : target.row + 1]
             rotations = self._pawns.rotations[target.row : target.row + 1]
+        elif target.source == targets.REMOTE_SOURCE:  # the character's rows from its first
+            positions = self._remote.positions[target.row :]
+            rotations = self._remote.rotations[target.row :]
         else:
-            group = self._groups[target.source - 1]
+            group = self._groups[target.source - targets.FIRST_RIG_SOURCE]
             positions, rotations = group.world_pos[target.row], group.rig.world_rot[target.row]
         a, b = positions[target.joint_a], positions[target.joint_b]
         point = a + 0.5 * (b - a)
@@ -550,17 +689,17 @@ class World:
         return point
 
     def _joint_table(self) -> targets.JointTable:
-        """The world transforms of pawns then of every rig's joints."""
-        groups = self._groups
+        """The world transforms of pawns, then of remote points, then of every rig's joints."""
+        groups, remote = self._groups, self._remote
         positions = np.concatenate(
-            [self._pawns.positions] + [g.world_pos.reshape(-1, 3) for g in groups]
+            [self._pawns.positions, remote.positions] + [g.world_pos.reshape(-1, 3) for g in groups]
         )
-        sizes = np.array([self._pawns.capacity] + [g.capacity for g in groups])
-        widths = np.array([1] + [g.joints for g in groups], dtype=np.int64)
+        sizes = np.array([self._pawns.capacity, remote.capacity] + [g.capacity for g in groups])
+        widths = np.array([1, 1] + [g.joints for g in groups], dtype=np.int64)
 
         def rotations() -> np.ndarray:
             parts = [g.rig.world_rot.reshape(-1, 4).astype(float) for g in groups]
-            return np.concatenate([self._pawns.rotations, *parts])
+            return np.concatenate([self._pawns.rotations, remote.rotations, *parts])
 
         return targets.JointTable(positions, sizes, widths, rotations)
 
@@ -662,7 +801,8 @@ class World:
                     "max_skeletons",
                     self.limits.skeletons,
                 )
-            group = RigGroup(len(self._groups) + 1, skeleton, self.max_controllers, avatar)
+            source = targets.FIRST_RIG_SOURCE + len(self._groups)
+            group = RigGroup(source, skeleton, self.max_controllers, avatar)
             self._groups.append(group)
             self._group_of_key[key] = group
         return group
