@@ -5,9 +5,11 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
+from itertools import chain
 
 import numpy as np
 
+from .errors import WorldError
 from .face import CHANNELS
 
 
@@ -66,3 +68,55 @@ class Snapshot:
     def joints(self) -> tuple[np.ndarray, ...]:
         """Character i's local joint rotations `(J_i, 4)`: views into `stacked`."""
         return tuple(np.split(self.stacked, self.starts[1:-1]))
+
+
+def merge(parts: Sequence[Snapshot], tick: int, time: float) -> Snapshot:
+    """One snapshot of the characters of several (one per realizer node), stamped `tick` and
+    `time`: the first part's characters first, in their order, then the next part's. A name
+    in more than one part keeps its first rows (an adopted character may show in two nodes'
+    ticks for a moment). Arrays are joined by np.concatenate (and, with duplicates, one
+    gather), not character by character. WorldError bad_value when the parts' channel names
+    differ."""
+    if not parts:
+        return Snapshot.from_joints(tick, time, (), np.zeros((0, 3)), np.zeros((0, 4)), [], ())
+    channel_names = parts[0].channel_names
+    if any(p.channel_names != channel_names for p in parts):
+        raise WorldError(
+            "bad_value",
+            "snapshots merge only with the same face channels, got "
+            + " and ".join(sorted({repr(p.channel_names) for p in parts})),
+        )
+    names = tuple(chain.from_iterable(p.characters for p in parts))
+    joint_names = tuple(chain.from_iterable(p.joint_names for p in parts))
+    positions = np.concatenate([p.positions for p in parts])
+    rotations = np.concatenate([p.rotations for p in parts])
+    stacked = np.concatenate([p.stacked for p in parts])
+    channels = np.concatenate([p.channels for p in parts])
+    bases = np.cumsum([0] + [p.stacked.shape[0] for p in parts[:-1]])
+    starts = np.concatenate(
+        [[0]] + [p.starts[1:] + base for p, base in zip(parts, bases, strict=True)]
+    ).astype(np.intp)
+    if len(set(names)) < len(names):
+        _, firsts = np.unique(np.array(names), return_index=True)
+        keep = np.sort(firsts)
+        counts = np.diff(starts)[keep]
+        kept_starts = np.concatenate(([0], np.cumsum(counts))).astype(np.intp)
+        # Joint rows of the kept characters: each one's run, shifted from its old start.
+        joint_rows = np.arange(kept_starts[-1]) + np.repeat(starts[keep] - kept_starts[:-1], counts)
+        picked = keep.tolist()
+        names = tuple(map(names.__getitem__, picked))
+        joint_names = tuple(map(joint_names.__getitem__, picked))
+        positions, rotations = positions[keep], rotations[keep]
+        stacked, channels, starts = stacked[joint_rows], channels[keep], kept_starts
+    return Snapshot(
+        tick,
+        time,
+        names,
+        positions,
+        rotations,
+        stacked,
+        starts,
+        joint_names,
+        channels,
+        channel_names,
+    )
