@@ -84,6 +84,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
             help="measure the service instead: starts a server process of its own on loopback",
         )
         bench_server.add_arguments(parser)
+        from server import bench_cluster
+
+        bench_cluster.add_arguments(parser)
 
 
 def _ticks(warmup: int, seconds: float) -> Iterator[int]:
@@ -208,6 +211,10 @@ def measure_frames(
 def run(args: argparse.Namespace) -> int:
     """Print the table and the final `1000 characters: X ms/tick` line (with --frames, the
     frame table only)."""
+    if getattr(args, "cluster", None) is not None:
+        from server import bench_cluster
+
+        return bench_cluster.run(args)
     if getattr(args, "server", False):
         if args.frames:
             print("error: --frames and --server measure different things: choose one")

@@ -235,12 +235,19 @@ async def _request(ws: ClientConnection, message: dict) -> dict:
             return reply
 
 
-async def _populate(ws: ClientConnection, count: int) -> list[str]:
+async def _populate(
+    ws: ClientConnection, count: int, nodes: list[str] | None = None
+) -> list[str]:
+    """`count` characters and the pawn they gaze at; in a cluster, dealt out to `nodes` in
+    turn (pinned), when given."""
     names = [f"c{k}" for k in range(count)]
     await _request(ws, {"type": "pawn.set", "name": "box", "position": list(BOX)})
     for k, name in enumerate(names):
         position = [2.0 * (k % 40), 0.0, -2.0 * (k // 40)]
-        await _request(ws, {"type": "character.create", "name": name, "position": position})
+        create = {"type": "character.create", "name": name, "position": position}
+        if nodes:
+            create["node"] = nodes[k % len(nodes)]
+        await _request(ws, create)
     return names
 
 
@@ -266,10 +273,13 @@ def _gaze(block: str, seconds: float) -> str:
     )
 
 
-async def measure_latency(port: int, characters: int, subscribers: int) -> LatencyResult:
-    """One sample per character: BML sent at rest -> first frame in which it moved."""
+async def measure_latency(
+    port: int, characters: int, subscribers: int, nodes: list[str] | None = None
+) -> LatencyResult:
+    """One sample per character: BML sent at rest -> first frame in which it moved (in a
+    cluster: the characters pinned to `nodes`, the clients all on the node at `port`)."""
     control = await _session(port)
-    names = await _populate(control, characters)
+    names = await _populate(control, characters, nodes)
     loads = [await _session(port) for _ in range(subscribers - 1)]
     counters = [[0] for _ in loads]
     for ws in loads:
@@ -304,7 +314,7 @@ async def measure_latency(port: int, characters: int, subscribers: int) -> Laten
                     samples.append((time.monotonic() - sent) * 1000.0)
                     break
     health = await _get(port, "/healthz")
-    blocks = (await _get(port, "/latency"))["blocks"]
+    blocks = [] if nodes else (await _get(port, "/latency"))["blocks"]
     _hang_up(tasks, [control, probe, *loads])
     return LatencyResult(samples, sent_at, blocks, health)
 

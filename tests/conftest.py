@@ -68,3 +68,14 @@ def output_dir(request: pytest.FixtureRequest) -> Path:
     path = base / request.module.__name__.rsplit(".", 1)[-1]
     path.mkdir(parents=True, exist_ok=True)
     return path
+
+
+@pytest.fixture(scope="session")
+def nats_url() -> Any:
+    """A NATS server with JetStream on loopback for the whole session (tests/cluster_harness.py);
+    its URL."""
+    from cluster_harness import start_broker
+
+    nats = start_broker()
+    yield nats.url
+    nats.close()

@@ -13,12 +13,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cluster_harness import RoundRobin, running_cluster
 from test_integration_harness import FAST, FeedbackItem, Peer, running_server, url_of
 from test_integration_stream import angle_to_deg, eye_rays
 
 from server.app import RealizerServer
 
 TOLERANCE = 0.1  # s, the tester's
+# A cluster's nodes share this process's one core: simulated time runs 10 times the wall clock.
+CLUSTER_SCALE = 10.0
 DEFAULT_ORDER = {
     "gaze": ("start", "ready", "relax", "end"),
     "gazeShift": ("start", "end"),
@@ -69,10 +72,18 @@ SCENARIOS: dict[str, tuple[list[tuple[str, float]], list[str]]] = {
 _names = iter(range(10_000))
 
 
-@pytest.fixture(scope="module")
-async def server() -> AsyncIterator[RealizerServer]:
-    async with running_server(time_scale=FAST) as srv:
-        yield srv
+@pytest.fixture(scope="module", params=["one server", "three nodes"])
+async def server(request: pytest.FixtureRequest) -> AsyncIterator[RealizerServer | RoundRobin]:
+    """One server, or a cluster of three whose nodes take the cases' connections in turn: a
+    case's character then lives on whichever node its name places it, usually not the one
+    its client talks to."""
+    if request.param == "one server":
+        async with running_server(time_scale=FAST) as srv:
+            yield srv
+        return
+    url = request.getfixturevalue("nats_url")
+    async with running_cluster(url, 3, time_scale=CLUSTER_SCALE) as nodes:
+        yield RoundRobin(nodes)
 
 
 class Case:
@@ -84,7 +95,7 @@ class Case:
         self.replies: list[dict] = []
 
     @classmethod
-    async def open(cls, server: RealizerServer) -> Case:
+    async def open(cls, server: RealizerServer | RoundRobin) -> Case:
         peer = await Peer.connect(url_of(server))
         name = f"tester{next(_names)}"
         await peer.ok(type="character.create", name=name, position=[0.0, 0.0, -3.0])
@@ -157,7 +168,7 @@ class Case:
         await self.peer.close()
 
 
-async def _play(server: RealizerServer, folder: Path, name: str) -> Case:
+async def _play(server: RealizerServer | RoundRobin, folder: Path, name: str) -> Case:
     steps, blocks = SCENARIOS[name]
     case = await Case.open(server)
     for file, delay in steps:
@@ -174,7 +185,7 @@ async def _play(server: RealizerServer, folder: Path, name: str) -> Case:
 
 @pytest.fixture(scope="module")
 async def played(
-    server: RealizerServer, conformance_dir: Path
+    server: RealizerServer | RoundRobin, conformance_dir: Path
 ) -> AsyncIterator[dict[str, asyncio.Task[Case]]]:
     folder = conformance_dir / "core"
     tasks = {name: asyncio.create_task(_play(server, folder, name)) for name in SCENARIOS}

@@ -406,7 +406,11 @@ class ClusterNode:
             snapshot = self.world.snapshot()
             if send_frame:
                 self._send_layout(snapshot, now)
-            points = self.world.points(point_keys) if point_keys else np.zeros((0, 3))
+            points = np.zeros((0, 3))
+            if point_keys:
+                points, found = self.world.points(point_keys)
+                point_keys = [k for k, f in zip(point_keys, found.tolist(), strict=True) if f]
+                points = points[found]
             chunks = wire.encode_tick(
                 self.me,
                 self.slot(),
