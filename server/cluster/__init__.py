@@ -1,0 +1,1 @@
+"""Realizer nodes partitioning the characters of one scene over NATS (docs/cluster.md)."""
