@@ -1,1 +1,1 @@
-"""The cluster: realizer nodes that share characters, pawns and blocks over NATS."""
+"""Realizer nodes partitioning the characters of one scene over NATS (docs/cluster.md)."""
