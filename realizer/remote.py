@@ -99,7 +99,7 @@ class RemoteTable:
     def rows_of(self, keys: Sequence[str]) -> np.ndarray:
         """Rows `(K,)` of keys `"Name"` / `"Name:joint"`, -1 for a key naming no declared
         remote point; parsed once per key list until remotes come or go."""
-        key = tuple(keys)
+        key = hashable(keys)
         rows = self._parsed.get(key)
         if rows is None:
             if len(self._parsed) >= MAX_CACHED_KEYS:
@@ -164,6 +164,16 @@ class RemoteTable:
         self.keys = np.concatenate([self.keys, np.full(grown - old, None, dtype=object)])
         self._free.append((old, grown - old))
         return self._take(count)
+
+
+def hashable(keys: Sequence[str]) -> tuple:
+    """`keys` as a tuple to cache by; WorldError bad_value when one cannot be (a list, say)."""
+    key = tuple(keys)
+    try:
+        hash(key)
+    except TypeError:
+        raise WorldError("bad_value", f"point keys are strings, got {keys!r}") from None
+    return key
 
 
 def _joint_names(name: str, joints: object, max_joints: int) -> tuple[str, ...]:

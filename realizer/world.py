@@ -33,7 +33,7 @@ from .errors import WorldError
 from .feedback import Feedback
 from .limits import Limits, check_skeleton, check_skeleton_json, refused
 from .pawns import PawnTable
-from .remote import MAX_CACHED_KEYS, RemoteTable
+from .remote import MAX_CACHED_KEYS, RemoteTable, hashable
 from .rigs import RigGroup
 from .saccades import seed_of
 from .snapshot import Snapshot
@@ -304,7 +304,7 @@ class World:
     def _parse_points(self, keys: Sequence[str]) -> tuple[np.ndarray, ...]:
         """The references (source, row, joint a, joint b) `(K,)` of local point keys and
         which of them name one; a key that names none refers to pawn row 0 (always there)."""
-        key = tuple(keys)
+        key = hashable(keys)
         cached = self._point_keys.get(key)
         if cached is not None and cached[0] == self._roster:
             return cached[1]

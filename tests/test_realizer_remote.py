@@ -156,6 +156,7 @@ def test_update_remote_skips_unknown_keys_and_rows_that_are_not_finite():
         (["Bob"], np.zeros(3)),
         (["Bob"], [["a", "b", "c"]]),
         ("Bob", np.zeros((3, 3))),
+        ([["Bob"]], np.zeros((1, 3))),
     ],
 )
 def test_update_remote_refuses_positions_that_do_not_fit_the_keys(keys, positions):
@@ -233,8 +234,10 @@ def test_points_are_the_local_mid_eye_and_joint_positions_with_a_found_mask():
     points, found = w.points(keys)
     assert found.tolist() == [False, True, False, False, False, False]
     assert w.points(["Carol"])[1].tolist() == [True]
-    with pytest.raises(WorldError):
-        w.points("Brad")
+    for bad in ("Brad", [["Brad"]]):
+        with pytest.raises(WorldError) as err:
+            w.points(bad)
+        assert err.value.code == "bad_value"
 
 
 def eye_forwards(w: World, name: str) -> np.ndarray:
