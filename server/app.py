@@ -117,10 +117,15 @@ class RealizerServer:
         """This server as a node of the cluster at `url`: its parts routed through the node."""
         config = self.config
         link = Link(url, config.cluster, config.node)
-        node = ClusterNode(link, self.world, self.clients, config.rate * config.time_scale)
-        node.router = self.router
-        node.handle_text = self.dispatcher.handle_text
-        node.submit = self.submission.submit
+        node = ClusterNode(
+            link,
+            self.world,
+            self.clients,
+            config.rate * config.time_scale,
+            self.router,
+            self.dispatcher.handle_text,
+            self.submission.submit,
+        )
         self.router.cluster = node
         self.router.snapshot = lambda: node.snapshot(self.world.snapshot())
         self.dispatcher.cluster = node
@@ -138,6 +143,8 @@ class RealizerServer:
         """Binds the socket (port 0 picks a free one, see `port`) and starts the tick."""
         if self.cluster is not None:
             await self.cluster.start()
+            if self.config.demo:
+                self.cluster.populate(DEMO_SCENE)
         self._server = await serve(
             self._serve_connection,
             self.config.host,

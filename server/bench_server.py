@@ -235,9 +235,7 @@ async def _request(ws: ClientConnection, message: dict) -> dict:
             return reply
 
 
-async def _populate(
-    ws: ClientConnection, count: int, nodes: list[str] | None = None
-) -> list[str]:
+async def _populate(ws: ClientConnection, count: int, nodes: list[str] | None = None) -> list[str]:
     """`count` characters and the pawn they gaze at; in a cluster, dealt out to `nodes` in
     turn (pinned), when given."""
     names = [f"c{k}" for k in range(count)]

@@ -33,7 +33,7 @@ from server.limits import ClientBudget
 from server.nvbg_requests import NVBGRequests
 from server.routing import Router, message_time
 from server.session import Client, Origin, Subscription
-from server.submission import Submission, only_character
+from server.submission import Submission
 
 if TYPE_CHECKING:
     from server.cluster.node import ClusterNode
@@ -146,9 +146,9 @@ class Dispatcher:
         rid = msg.id
         cluster = self.cluster
         if cluster is not None:
-            owner = cluster.owner_for(client, msg)
+            owner = cluster.forwarding.owner_for(client, msg)
             if owner is not None:
-                cluster.forward_message(client, self._text, owner)
+                cluster.forwarding.forward_message(client, self._text, owner)
                 return
         try:
             reply = self._answer(client, msg)
@@ -190,14 +190,14 @@ class Dispatcher:
                     msg.profile,
                 )
                 if self.cluster is not None:
-                    self.cluster.record_character(msg.name, msg.node)
+                    self.cluster.ownership.record_character(msg.name, msg.node)
                 created = protocol.character_created(msg.name, message_time(world))
                 self._router.tell_named(self._clients.values(), msg.name, created)
                 return {"character": msg.name}
             case protocol.CharacterRemove():
                 self._router.route(world.remove_character(msg.name))
                 if self.cluster is not None:
-                    self.cluster.character_removed(msg.name)
+                    self.cluster.ownership.character_removed(msg.name)
                 removed = protocol.character_removed(msg.name, message_time(world))
                 self._router.tell_named(self._clients.values(), msg.name, removed)
                 return {"character": msg.name}
@@ -208,7 +208,7 @@ class Dispatcher:
                     None if msg.rotation is None else _quat_in(msg.coords, msg.rotation),
                 )
                 if self.cluster is not None:
-                    self.cluster.character_moved(msg.name)
+                    self.cluster.ownership.character_moved(msg.name)
                 return {}
             case protocol.PawnSet():
                 world.set_pawn(
@@ -261,7 +261,7 @@ class Dispatcher:
     def _subscribe(self, client: Client, msg: protocol.Subscribe) -> None:
         names = None if msg.characters == "*" else frozenset(msg.characters)
         if names is not None:
-            known = set(self._world.characters) if self.cluster is None else self.cluster.known()
+            known = self._characters()
             unknown = sorted(names - known)
             if unknown:
                 raise protocol.ProtocolError(
@@ -296,6 +296,12 @@ class Dispatcher:
         client.send_json(protocol.ok(msg.id, **extra))
         return None
 
+    def _characters(self) -> set[str]:
+        """The characters a client may name: the world's, in a cluster every node's."""
+        if self.cluster is None:
+            return set(self._world.characters)
+        return self.cluster.directory.known()
+
     def _skeleton(self, character: str, coords_name: str) -> dict[str, Any]:
         avatar = self._world.avatar(character)
         data = self._world.skeleton(character).to_json() if avatar is None else avatar.to_json()
@@ -315,7 +321,7 @@ class Dispatcher:
         # In the client's coords, as it gave them in character.create, move and pawn.set.
         scene = self._world.scene()
         if self.cluster is not None:
-            scene["characters"].extend(self.cluster.remote_scene())
+            scene["characters"].extend(self.cluster.directory.remote_scene())
         for item in itertools.chain(scene["characters"], scene["pawns"]):
             item["position"] = coords.position_to(coords_name, item["position"]).tolist()
             item["rotation"] = coords.quat_to(coords_name, item["rotation"]).tolist()
@@ -323,9 +329,7 @@ class Dispatcher:
 
     def _nvbg_request(self, client: Client, msg: protocol.Nvbg) -> None:
         self._reply_room(client, "nvbg", msg.id)
-        cluster = self.cluster
-        only = only_character(self._world) if cluster is None else cluster.only_character()
-        character, bml = self._nvbg.expand(msg, only)
+        character, bml = self._nvbg.expand(msg, self._submission.only_character())
         self._bulk(client, {"type": "nvbg", "id": msg.id, "character": character, "bml": bml})
         if msg.run:
             origin = Origin(client, "json", msg.id)

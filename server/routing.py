@@ -167,7 +167,7 @@ class Router:
             if cluster is not None:
                 published.append((fb.character, message))
                 if fb.kind == "block_end":
-                    cluster.block_ended(*key)
+                    cluster.ownership.block_ended(*key)
             followers = self._followers.get(fb.character, {})
             for client in itertools.chain(self._followers_of_all.values(), followers.values()):
                 client.outbox.send(message)
@@ -201,7 +201,7 @@ class Router:
         routed to it until the block ends."""
         self._origins[(character, block_id)] = origin
         if self.cluster is not None:
-            self.cluster.block_accepted(character, block_id, origin)
+            self.cluster.ownership.block_accepted(character, block_id, origin)
 
     def set_subscription(self, client: Client, subscription: Subscription | None) -> None:
         """Replaces `client`'s subscription (None: none), and its place among the followers."""
@@ -226,7 +226,7 @@ class Router:
         for key in [k for k, o in self._origins.items() if o.client is client]:
             del self._origins[key]
         if self.cluster is not None and client.number >= 0:  # a client of ours, not a proxy
-            self.cluster.client_gone(client)
+            self.cluster.forwarding.client_gone(client)
 
     @staticmethod
     def tell_named(clients: Iterable[Client], name: str, change: dict[str, Any]) -> None:

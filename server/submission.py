@@ -53,18 +53,20 @@ class Submission:
         # In a cluster: blocks for other nodes' characters go there (server.cluster.node).
         self.cluster: ClusterNode | None = None
 
-    def _only_character(self) -> str | None:
+    def only_character(self) -> str | None:
+        """The character a request naming none is for: the only one there is (in a cluster,
+        on any node)."""
         if self.cluster is None:
             return only_character(self._world)
-        return self.cluster.only_character()
+        return self.cluster.directory.only_character()
 
     def _forwarded(self, client: Client, text: str, name: str | None, origin: Origin) -> bool:
         """Whether the block is for another node's character, and so was sent there."""
-        owner = None if self.cluster is None else self.cluster.remote_owner(name)
+        owner = None if self.cluster is None else self.cluster.directory.remote_owner(name)
         if owner is None or name is None:
             return False
         assert self.cluster is not None
-        self.cluster.forward_submit(client, text, name, origin, owner)
+        self.cluster.forwarding.forward_submit(client, text, name, origin, owner)
         return True
 
     def submit(
@@ -87,13 +89,13 @@ class Submission:
             block = world.parse_bml(text, max_bytes=self._max_bml_bytes)
         except BMLError as err:
             self._metrics.parsed(time.perf_counter() - parse_started)
-            target = character or self._only_character()
+            target = character or self.only_character()
             if self._forwarded(client, text, target, origin):
                 return  # its owner reports what is wrong with it, as for any block of its own
             self._metrics.block_refused()
             self._reject(err, target, origin)
         self._metrics.parsed(time.perf_counter() - parse_started)
-        name = character or block.character or self._only_character()
+        name = character or block.character or self.only_character()
         if self._forwarded(client, text, name, origin):
             return
         if name is None:

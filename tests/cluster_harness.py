@@ -38,8 +38,9 @@ async def running_cluster(
     url: str, nodes: int, name: str | None = None, **options: Any
 ) -> AsyncIterator[list[RealizerServer]]:
     """`nodes` RealizerServers on port 0, nodes n0, n1, ... of one cluster at `url`, once
-    each sees all the others; stopped on exit."""
+    each sees all the others; stopped on exit. No demo scene unless `demo=True`."""
     name = name or cluster_name()
+    options.setdefault("demo", False)
     servers = []
     try:
         for i in range(nodes):

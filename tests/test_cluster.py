@@ -29,7 +29,7 @@ async def test_a_character_lives_on_one_node_and_every_node_serves_it(nats_url: 
     async with running_cluster(nats_url, 3, time_scale=SCALE) as nodes:
         peers = [await connect(n) for n in nodes]
         await peers[0].ok(type="character.create", name="Alice", node="n2")
-        await until(lambda: all("Alice" in n.cluster.known() for n in nodes))
+        await until(lambda: all("Alice" in n.cluster.directory.known() for n in nodes))
         assert [("Alice" in n.world.characters) for n in nodes] == [False, False, True]
         for peer in peers:
             scene = await peer.ok(type="scene")
@@ -45,7 +45,7 @@ async def test_a_character_lives_on_one_node_and_every_node_serves_it(nats_url: 
         bad = await peers[1].request(type="bml", character="Alice", bml="<bml id='x'><oops/>")
         assert bad["code"] == "bad_bml"
         await peers[0].ok(type="character.remove", name="Alice")
-        await until(lambda: all("Alice" not in n.cluster.known() for n in nodes))
+        await until(lambda: all("Alice" not in n.cluster.directory.known() for n in nodes))
         for peer in peers:
             await peer.close()
 
@@ -58,7 +58,7 @@ async def test_subscribers_on_every_node_get_frames_and_feedback_of_every_node(
         for i in range(3):
             await sender.ok(type="character.create", name=f"c{i}", node=f"n{i}")
         names = {"c0", "c1", "c2"}
-        await until(lambda: all(names <= n.cluster.known() for n in nodes))
+        await until(lambda: all(names <= n.cluster.directory.known() for n in nodes))
         watchers = [await connect(n) for n in nodes]
         for watcher in watchers:
             await watcher.ok(type="subscribe", characters="*", frames="json", feedback=True)
@@ -89,7 +89,7 @@ async def test_a_gaze_at_a_character_of_another_node_turns_to_it_and_follows(
         peer = await connect(nodes[0])
         await peer.ok(type="character.create", name="Alice", node="n1", position=[0, 0, 0])
         await peer.ok(type="character.create", name="Bob", node="n2", position=[1.2, 0.1, 2.0])
-        await until(lambda: all({"Alice", "Bob"} <= n.cluster.known() for n in nodes))
+        await until(lambda: all({"Alice", "Bob"} <= n.cluster.directory.known() for n in nodes))
         skeleton = await peer.ok(type="skeleton", character="Alice")
         await peer.ok(type="subscribe", characters=["Alice", "Bob"], frames="json")
         bml = LONG_GAZE.format(id="look", target="Bob", end=1000)
@@ -125,7 +125,7 @@ async def test_a_pawn_set_on_one_node_is_a_target_on_every_node(nats_url: str) -
         await peer.ok(type="pawn.set", name="lamp", position=[0.5, 1.5, 2.0])
         await until(lambda: all("lamp" in n.world.pawns for n in nodes))
         await peer.ok(type="character.create", name="Carl", node="n1")
-        await until(lambda: "Carl" in nodes[0].cluster.known())
+        await until(lambda: "Carl" in nodes[0].cluster.directory.known())
         await peer.ok(
             type="bml", character="Carl", bml=LONG_GAZE.format(id="l", target="lamp", end=2)
         )
@@ -151,14 +151,15 @@ async def test_a_node_that_joins_takes_its_share_and_one_that_leaves_hands_its_o
         )
         await second.start()
         try:
-            await until(lambda: len(second.world.characters) > 0, 20)
+            share = {n for n in names if placement.owner(n, ["n0", "late"]) == "late"}
+            assert 5 <= len(share) <= 25
             await until(
-                lambda: len(first.world.characters) + len(second.world.characters) == 30, 20
+                lambda: (
+                    set(second.world.characters) == share
+                    and set(first.world.characters) == names - share
+                ),
+                20,
             )
-            assert set(first.world.characters) | set(second.world.characters) == names
-            assert 5 <= len(second.world.characters) <= 25
-            moved = set(second.world.characters)
-            assert all(placement.owner(n, ["n0", "late"]) == "late" for n in moved)
         finally:
             await second.stop()
         # A clean stop hands its characters back at once, not after its heartbeat expires.
@@ -211,15 +212,15 @@ async def test_a_node_killed_mid_block_its_characters_move_and_the_block_ends_on
         await peer.wait(lambda m: isinstance(m, dict) and m.get("kind") == "block_start")
         os.kill(pid1, signal.SIGKILL)
         end = await asyncio.wait_for(peer.block_ended("Dana", "long"), 20)
-        assert (
-            'status="interrupted"' in end.message["xml"] or end.message["status"] == "interrupted"
-        )
+        assert end.message["status"] == "interrupted"
         health = await _health(port0)
         assert health["cluster"]["nodes"] == ["k0"]
         assert health["cluster"]["owned"] == 1
         # Frames of Dana go on, from the node that adopted her, and she takes new blocks.
-        seen = len(peer.frames)
-        await until(lambda: len(peer.frames) > seen + 10, 10)
+        seen = peer.frames_seen
+        await until(lambda: peer.frames_seen > seen + 10, 10)
+        frame = await peer.wait_frame(lambda f: "Dana" in f["characters"])
+        assert frame["tick"] > 0
         await peer.ok(type="bml", character="Dana", bml='<bml id="after"/>')
         await peer.block_ended("Dana", "after")
         await asyncio.sleep(0.5)
@@ -234,7 +235,7 @@ async def test_a_nats_restart_loses_no_block_and_the_nodes_carry_on() -> None:
             peer = await connect(nodes[0])
             await peer.ok(type="character.create", name="Eve", node="n1")
             await peer.ok(type="pawn.set", name="spot", position=[0, 1.6, 2])
-            await until(lambda: "Eve" in nodes[0].cluster.known())
+            await until(lambda: "Eve" in nodes[0].cluster.directory.known())
             bml = LONG_GAZE.format(id="across", target="spot", end=30)  # 3 s of wall time
             await peer.ok(type="bml", character="Eve", bml=bml)
             await peer.wait(lambda m: isinstance(m, dict) and m.get("kind") == "block_start")

@@ -52,7 +52,8 @@ def test_keys_are_valid_kv_keys_and_round_trip() -> None:
         key = state.key(name)
         assert all(ch.isalnum() or ch in "-_" for ch in key), key
         assert state.name_of(key) == name
-    assert state.block_key("Bob", "bml1").startswith(state.blocks_of("Bob")[:-1])
+    assert state.block_key("Bob", "bml1").startswith(state.blocks_of("Bob"))
+    assert not state.block_key("Bobby", "bml1").startswith(state.blocks_of("Bob"))
 
 
 def test_membership_keeps_a_missing_node_until_settled_after_a_reconnect() -> None:

@@ -82,7 +82,7 @@ async def server(request: pytest.FixtureRequest) -> AsyncIterator[RealizerServer
             yield srv
         return
     url = request.getfixturevalue("nats_url")
-    async with running_cluster(url, 3, time_scale=CLUSTER_SCALE) as nodes:
+    async with running_cluster(url, 3, time_scale=CLUSTER_SCALE, demo=True) as nodes:
         yield RoundRobin(nodes)
 
 

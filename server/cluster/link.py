@@ -173,10 +173,10 @@ class Link:
 
         self.write(delete)
 
-    async def keys(self, kind: str, filters: list[str] | None = None) -> list[str]:
-        """The keys of bucket `kind` (those matching `filters`, when given)."""
+    async def keys(self, kind: str) -> list[str]:
+        """The keys of bucket `kind`."""
         try:
-            return await self.buckets[kind].keys(filters=filters)
+            return await self.buckets[kind].keys()
         except NoKeysError:
             return []
 

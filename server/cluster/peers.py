@@ -113,27 +113,23 @@ class PeerTicks:
                 out.append(cached[1])
                 continue
             layout = self.layouts.get(node)
-            if layout is None:
+            if layout is None or tick.counts is None:
                 continue
             try:
                 snapshot = tick.snapshot(layout)
             except wire.WireError:
                 continue  # a layout change on its way: this node's next tick will do
-            if snapshot is None:
-                continue
             self._decoded[node] = (tick, snapshot)
             out.append(snapshot)
         return out
 
     def points(self) -> tuple[list[str], np.ndarray]:
         """The target points of every node's latest tick: keys and positions `(K, 3)`."""
-        keys: list[str] = []
-        rows: list[np.ndarray] = []
-        for tick in self.latest.values():
-            for key, point in tick.points.items():
-                keys.append(key)
-                rows.append(point)
-        return keys, (np.asarray(rows, dtype=float).reshape(-1, 3))
+        ticks = [t for t in self.latest.values() if t.keys]
+        if not ticks:
+            return [], np.zeros((0, 3))
+        keys = [k for t in ticks for k in t.keys]
+        return keys, np.concatenate([t.point_positions for t in ticks])
 
     def slot(self, node: str) -> int | None:
         """The slot of `node`'s latest complete tick."""

@@ -88,5 +88,5 @@ def block_key(character: str, block_id: str) -> str:
 
 
 def blocks_of(character: str) -> str:
-    """The KV key filter of every block of `character`."""
-    return f"{key(character)}.*"
+    """The prefix of the KV keys of every block of `character`."""
+    return f"{key(character)}."
