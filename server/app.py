@@ -349,6 +349,15 @@ class RealizerServer:
         live = list(self.clients.values())
         schedule = self._schedule
         frames_sent, frames_dropped = self.connections.frames()
+        cluster = self.cluster
+        extra = {}
+        if cluster is not None:
+            extra = {
+                "cluster_nodes": len(cluster.membership.live),
+                "cluster_characters": len(cluster.directory.known()),
+                "cluster_adopted": cluster.ownership.adopted,
+                "cluster_dropped": cluster.link.dropped,
+            }
         return metrics.Snapshot(
             characters=len(self.world.characters),
             pawns=len(self.world.pawns),
@@ -360,6 +369,7 @@ class RealizerServer:
             frames_sent=frames_sent,
             frames_dropped=frames_dropped,
             degraded=bool(self._health and self._health.reasons()),
+            **extra,
         )
 
 

@@ -70,6 +70,12 @@ class Snapshot:
     frames_sent: int
     frames_dropped: int
     degraded: bool
+    # In a cluster (serve --nats): the live nodes, every node's characters, the characters this
+    # node adopted from nodes that died, and the NATS messages it could not send.
+    cluster_nodes: int | None = None
+    cluster_characters: int = 0
+    cluster_adopted: int = 0
+    cluster_dropped: int = 0
 
 
 class _ServerState(Collector):
@@ -96,6 +102,25 @@ class _ServerState(Collector):
         )
         for name, doc, value in counters:
             yield CounterMetricFamily(f"{PREFIX}_{name}", doc, value=value)
+        if s.cluster_nodes is not None:
+            yield GaugeMetricFamily(
+                f"{PREFIX}_cluster_nodes", "live nodes of the cluster", value=s.cluster_nodes
+            )
+            yield GaugeMetricFamily(
+                f"{PREFIX}_cluster_characters",
+                "characters on every node of the cluster",
+                value=s.cluster_characters,
+            )
+            yield CounterMetricFamily(
+                f"{PREFIX}_cluster_adopted",
+                "characters taken over from nodes that died",
+                value=s.cluster_adopted,
+            )
+            yield CounterMetricFamily(
+                f"{PREFIX}_cluster_messages_dropped",
+                "NATS messages not sent (the reconnect buffer was full)",
+                value=s.cluster_dropped,
+            )
 
 
 class ServerMetrics:

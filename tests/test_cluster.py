@@ -167,9 +167,9 @@ async def test_a_node_that_joins_takes_its_share_and_one_that_leaves_hands_its_o
         await peer.close()
 
 
-async def _health(port: int) -> dict[str, Any]:
+async def _get(port: int, path: str) -> bytes:
     reader, writer = await asyncio.open_connection("127.0.0.1", port)
-    writer.write(b"GET /healthz HTTP/1.1\r\nHost: localhost\r\n\r\n")
+    writer.write(f"GET {path} HTTP/1.1\r\nHost: localhost\r\n\r\n".encode())
     await writer.drain()
     head = await reader.readuntil(b"\r\n\r\n")
     length = int(
@@ -181,7 +181,29 @@ async def _health(port: int) -> dict[str, Any]:
     )
     body = await reader.readexactly(length)
     writer.close()
-    return json.loads(body)
+    return body
+
+
+async def _health(port: int) -> dict[str, Any]:
+    return json.loads(await _get(port, "/healthz"))
+
+
+async def test_healthz_and_metrics_show_the_cluster_view(nats_url: str) -> None:
+    async with running_cluster(nats_url, 2, time_scale=SCALE) as nodes:
+        peer = await connect(nodes[0])
+        for name in ("h0", "h1", "h2"):
+            await peer.ok(type="character.create", name=name, node="n1")
+        await until(lambda: len(nodes[0].cluster.directory.known()) == 3)
+        health = await _health(nodes[0].port)  # type: ignore[arg-type]
+        cluster = health["cluster"]
+        assert cluster["node"] == "n0" and cluster["nodes"] == ["n0", "n1"]
+        assert cluster["characters"] == 3 and cluster["owned"] == 0
+        assert cluster["by_node"] == {"n1": 3}
+        text = (await _get(nodes[1].port, "/metrics")).decode()  # type: ignore[arg-type]
+        assert "gaze_realizer_cluster_nodes 2.0" in text
+        assert "gaze_realizer_cluster_characters 3.0" in text
+        assert "gaze_realizer_characters 3.0" in text
+        await peer.close()
 
 
 async def _members(port: int, count: int) -> None:
