@@ -37,7 +37,8 @@ from server.dispatch import Dispatcher
 from server.endpoints import HttpEndpoints
 from server.latency import LatencyStats, percentiles
 from server.nvbg_requests import NVBGRequests
-from server.routing import Router, message_time
+from server.protocol import message_time
+from server.routing import Router
 from server.session import Client
 from server.submission import Submission
 from server.viewer import Viewer

@@ -31,7 +31,8 @@ from server.config import ServerConfig
 from server.connections import Connections
 from server.limits import ClientBudget
 from server.nvbg_requests import NVBGRequests
-from server.routing import Router, message_time
+from server.protocol import message_time
+from server.routing import Router
 from server.session import Client, Origin, Subscription
 from server.submission import Submission
 

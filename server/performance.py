@@ -60,6 +60,14 @@ SECTIONS: tuple[Section, ...] = (
         "encode time of each frame encoding at 1,000 and 10,000 tracking characters, compact "
         "frames to 10 subscribers of 10,000, and a subscriber over a 10 MB/s link.",
     ),
+    Section(
+        "Cluster",
+        ("bench", "--cluster", "2"),
+        "Two node processes over a NATS server on loopback against one server process, "
+        "alternating: World.tick of one server with C characters and of the slowest node with "
+        "C each, as characters at equal tick time; BML-to-frame latency with the clients on one "
+        "node and the characters on the other (docs/cluster.md).",
+    ),
 )
 
 

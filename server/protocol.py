@@ -27,7 +27,7 @@ from pydantic import (
     model_validator,
 )
 
-from realizer.world import MAX_NAME
+from realizer.world import MAX_NAME, World
 from server.coords import Coords
 
 PROTOCOL_VERSION = 1
@@ -328,6 +328,11 @@ def ok(request_id: Any, **extra: Any) -> dict[str, Any]:
 def error(request_id: Any, code: str, message: str) -> dict[str, Any]:
     """The reply to a request that failed: a stable code and a sentence saying what to change."""
     return {"type": "error", "id": request_id, "code": code, "message": message}
+
+
+def message_time(world: World) -> float:
+    """Simulation time as messages carry it (rounded as feedback is)."""
+    return round(world.time, 6)
 
 
 def character_created(name: str, time: float) -> dict[str, Any]:

@@ -19,6 +19,7 @@ from realizer.feedback import Feedback
 from realizer.world import World
 from server import compact, interest, metrics, streams, vh_lines
 from server.latency import LatencyStats
+from server.protocol import message_time
 from server.session import Client, Origin, Subscription
 
 if TYPE_CHECKING:
@@ -29,11 +30,6 @@ if TYPE_CHECKING:
 def _compact_key(sub: Subscription) -> tuple[Any, ...]:
     """What compact subscribers must share to share frames."""
     return (sub.coords, sub.characters, sub.region)
-
-
-def message_time(world: World) -> float:
-    """Simulation time as messages carry it (rounded as feedback is)."""
-    return round(world.time, 6)
 
 
 class Router:

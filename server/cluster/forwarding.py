@@ -16,7 +16,7 @@ from server import protocol, vhmsg
 from server.cluster.directory import Directory
 from server.cluster.link import Link
 from server.cluster.proxy import Proxies, Proxy
-from server.routing import Router
+from server.cluster.routes import Routes
 from server.session import Client, Origin
 
 # A Dispatcher's handle_text, a Submission's submit (server.dispatch, server.submission).
@@ -32,7 +32,7 @@ class Forwarding:
         directory: Directory,
         link: Link,
         clients: dict[int, Client],
-        router: Router,
+        router: Routes,
         handle_text: HandleText,
         submit: Submit,
     ) -> None:

@@ -34,7 +34,7 @@ from server.cluster.link import Link
 from server.cluster.membership import POLL_S, Membership
 from server.cluster.ownership import Ownership
 from server.cluster.peers import WANT_REFRESH_S, PeerTicks, Wants, want_message
-from server.routing import Router
+from server.cluster.routes import Routes
 from server.session import Client
 
 log = logging.getLogger("gaze_realizer.cluster")
@@ -49,7 +49,7 @@ class ClusterNode:
         world: World,
         clients: dict[int, Client],
         rate: float,
-        router: Router,
+        router: Routes,
         handle_text: HandleText,
         submit: Submit,
     ) -> None:

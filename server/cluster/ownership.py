@@ -26,7 +26,8 @@ from server.cluster.directory import Directory
 from server.cluster.forwarding import Forwarding
 from server.cluster.link import Link
 from server.cluster.membership import POLL_S
-from server.routing import Router, message_time
+from server.cluster.routes import Routes
+from server.protocol import message_time
 from server.session import Client, Origin
 
 log = logging.getLogger("gaze_realizer.cluster")
@@ -40,7 +41,7 @@ class Ownership:
         directory: Directory,
         link: Link,
         clients: dict[int, Client],
-        router: Router,
+        router: Routes,
         forwarding: Forwarding,
     ) -> None:
         self.directory = directory
