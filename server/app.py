@@ -234,6 +234,7 @@ class RealizerServer:
             if self.cluster is None:
                 self.run_ticks(count)
             elif count:
+                self.cluster.set_slot(now - schedule.due_time(schedule.next_index - 1))
                 await self._cluster_ticks(count, self.cluster, 1.0 / schedule.rate)
             if self._health is not None and self._health.due(now):
                 self._health.sample(
@@ -247,7 +248,7 @@ class RealizerServer:
         self.run_ticks(count, frames=False)
         if not self._frames_wanted():
             return
-        await cluster.wait_peers(cluster.slot(), PEER_WAIT * period)
+        await cluster.wait_peers(cluster.slot, PEER_WAIT * period)
         started = time.perf_counter()
         try:
             self.router.stream(self.clients.values(), (), True)

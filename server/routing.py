@@ -55,7 +55,7 @@ class Router:
         # In a cluster (server.cluster.node): the frame merges every node's characters, the
         # feedback goes to every node's subscribers and running blocks are recorded.
         self.cluster: ClusterNode | None = None
-        self.snapshot: Callable[[], Snapshot] = world.snapshot
+        self.snapshot: Callable[[], Snapshot] = lambda: world.snapshot()
 
     def stream(self, clients: Iterable[Client], feedback: Sequence[Feedback], frames: bool) -> None:
         """A tick's frame to every subscriber among `clients` (if `frames`), then its feedback.

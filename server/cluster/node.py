@@ -71,6 +71,7 @@ class ClusterNode:
         self._layout_sent = 0.0
         self._tick_arrived = asyncio.Event()
         self._tasks: list[asyncio.Task[None]] = []
+        self.slot = 0  # of the tick being run (set_slot)
 
     # ------------------------------------------------------------------ start and stop
 
@@ -180,9 +181,10 @@ class ClusterNode:
 
     # ------------------------------------------------------------------ ticks
 
-    def slot(self) -> int:
-        """The wall-clock tick every node is on now."""
-        return round(time.time() * self.rate)
+    def set_slot(self, late: float) -> None:
+        """The tick about to run is the one due `late` seconds ago: its wall-clock slot, the
+        index every node gives the tick due at the same instant (they tick at k / rate)."""
+        self.slot = round((time.time() - late) * self.rate)
 
     def before_tick(self) -> None:
         """Feeds the World the latest points of the remote targets its gazes name."""
@@ -207,7 +209,7 @@ class ClusterNode:
                 points = points[found]
             chunks = wire.encode_tick(
                 self.me,
-                self.slot(),
+                self.slot,
                 snapshot if send_frame else None,
                 self._layout_id or 0,
                 (point_keys, points),
