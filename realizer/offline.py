@@ -107,14 +107,12 @@ def _glb(args: argparse.Namespace, scene: dict, texts: list, feedback: list[Feed
     """Render to a glTF animation (realizer.gltf_export); the frame count."""
     world, count, sink = prepared(scene, texts, args.seconds, args.rate, feedback, args.profile)
     if not count:
-        world.close()
         raise WorldError("bad_value", "a glTF animation needs at least one frame: --seconds > 0")
     take = Take({name: skeleton_json(world, name) for name in world.characters})
     for _ in range(count):
         sink.extend(world.tick())
         take.add_snapshot(world.snapshot())
     sink.extend(world.shutdown())
-    world.close()
     take.write(args.out)
     return count
 

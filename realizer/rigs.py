@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from gaze import quat
+from gaze.engine import GazeRig
 from gaze.keys import Key
 from gaze.skeleton import Skeleton, forward_kinematics
 
@@ -12,12 +13,10 @@ from . import face, layers, targets
 from .avatar import Avatar
 from .heads import HeadMovements
 from .saccades import Saccades
-from .shards import ShardedRig
 
 
 class RigGroup:
-    """Characters sharing one skeleton, in the rows of one rig (a GazeRig that ticks big
-    crowds over several processes, realizer.shards).
+    """Characters sharing one skeleton, in the rows of one GazeRig.
 
     Arrays have the rig's capacity C in rows, J joints, L controller layers:
     root_pos (C, 3), root_rot (C, 4), base (C, J, 4) underlying local pose, pose (C, J, 4)
@@ -39,7 +38,7 @@ class RigGroup:
         self.frame_joints = len(self.frame_names)
         self._frame_pose: np.ndarray | None = None
         self.layers = layers
-        self.rig = ShardedRig(skeleton, layers=layers, capacity=4)
+        self.rig = GazeRig(skeleton, layers=layers, capacity=4)
         self.neck_chain = np.array(
             [j for key in (Key.NECK, Key.HEAD) for j in skeleton.key_joints.get(key, ())],
             dtype=np.int64,
@@ -132,10 +131,6 @@ class RigGroup:
         self.kind[row] = targets.NONE
         self.awaiting[row] = False
         self.members -= 1
-
-    def close(self) -> None:
-        """Stop the rig's worker processes, if it has any."""
-        self.rig.close()
 
     def refresh_row(self, row: int) -> None:
         """Recompute one row's joint positions from its pose, after a move or when added."""

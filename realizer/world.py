@@ -504,17 +504,6 @@ class World:
             self._end_blocks(char, submitted.get(char.name, []), out, fade=True)
         return out
 
-    def gaze_processes(self) -> int:
-        """The processes the gaze engine ticks in now: this one, and the workers of the
-        crowds big enough to shard (realizer.shards)."""
-        return 1 + sum(g.rig.shards - 1 for g in self._groups if g.rig.sharded)
-
-    def close(self) -> None:
-        """Stop the worker processes big crowds tick in (realizer.shards); a world ticks in
-        this one process after it."""
-        for group in self._groups:
-            group.close()
-
     def _end_blocks(
         self, char: Character, submitted: list[BlockRun], out: list[Feedback], *, fade: bool
     ) -> None:

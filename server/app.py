@@ -202,7 +202,6 @@ class RealizerServer:
         self.router.route(self.world.shutdown())
         if self.cluster is not None:
             await self.cluster.stop()
-        self.world.close()
         clients = list(self.clients.values())
         if clients:
             with contextlib.suppress(TimeoutError):
@@ -332,7 +331,6 @@ class RealizerServer:
             "overruns": self._schedule.overruns if self._schedule else 0,
             "skipped_ticks": self._schedule.skipped if self._schedule else 0,
             "dropped_clients": self.dropped_clients,
-            "gaze_processes": self.world.gaze_processes(),
             "gc": self._collector.health(),
             "tick_ms": _percentiles(self._tick_ms),
             "world_ms": _percentiles(self._world_ms),

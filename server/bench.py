@@ -46,12 +46,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--seconds", type=float, default=2.0, help="timing budget per size (at least 15 ticks)"
     )
     parser.add_argument(
-        "--shards",
-        type=int,
-        default=None,
-        help="processes a big crowd may tick in (default: one per core, at most 2; 1: one)",
-    )
-    parser.add_argument(
         "--profile",
         choices=("both", *PROFILES),
         default="both",
@@ -104,24 +98,21 @@ def measure(
     skeleton: str = "smartbody",
     warmup: int = 10,
     seconds: float = 2.0,
-    shards: int | None = None,
     profile: str = DEFAULT_PROFILE,
-) -> tuple[float, float, int]:
-    """Median (wall, CPU) ms per tick of the realizer's rig (`realizer.shards.ShardedRig`)
-    with `n` characters gazing at moving targets in motion `profile`, and the processes it
-    ticked in.
+) -> tuple[float, float]:
+    """Median (wall, CPU) ms per tick of a `gaze.engine.GazeRig` with `n` characters gazing
+    at moving targets in motion `profile`.
 
-    The CPU time of this process is reported beside the wall clock because on a shared
-    machine other processes stretch the wall clock but not the work done; a worker process's
-    share of a sharded tick is not in it.
+    The CPU time is reported beside the wall clock because on a shared machine other
+    processes stretch the wall clock but not the work done.
     """
     from gaze import quat
+    from gaze.engine import GazeRig
     from gaze.params import ControllerParams
     from gaze.skeleton import preset
-    from realizer.shards import ShardedRig
 
     sk = preset(skeleton)
-    rig = ShardedRig(sk, layers=2, capacity=n, shards=shards)
+    rig = GazeRig(sk, layers=2, capacity=n)
     params = ControllerParams(profile=profile)
     for _ in range(n):
         rig.add_character()
@@ -146,30 +137,14 @@ def measure(
         targets[:, 0, 1] = 1.6 + 0.3 * np.sin(2.0 * a)
         targets[:, 0, 2] = 1.5 + 0.5 * np.cos(a)
 
-    def tick() -> None:
+    for t in _ticks(warmup, seconds):
+        move_targets(t)
+        t0, c0 = time.perf_counter(), time.process_time()
         rig.step(dt, root_pos, root_rot, base, targets, is_dir)
-        rig.world_pos  # noqa: B018  the realizer reads it every tick (a sharded rig gathers it)
-
-    # A crowd big enough to shard waits for its worker processes to come up.
-    k, since = 0, time.perf_counter()
-    while rig.shards > 1 and n >= rig.shard_slots and not rig.sharded:
-        if time.perf_counter() - since > 30.0:
-            break
-        move_targets(k)
-        tick()
-        k += 1
-    try:
-        for t in _ticks(warmup, seconds):
-            move_targets(k + t)
-            t0, c0 = time.perf_counter(), time.process_time()
-            tick()
-            if t >= warmup:
-                wall.append((time.perf_counter() - t0) * 1000.0)
-                cpu.append((time.process_time() - c0) * 1000.0)
-        processes = rig.shards if rig.sharded else 1
-    finally:
-        rig.close()
-    return statistics.median(wall), statistics.median(cpu), processes
+        if t >= warmup:
+            wall.append((time.perf_counter() - t0) * 1000.0)
+            cpu.append((time.process_time() - c0) * 1000.0)
+    return statistics.median(wall), statistics.median(cpu)
 
 
 def measure_frames(
@@ -228,9 +203,6 @@ def run(args: argparse.Namespace) -> int:
     if any(n < 1 for n in sizes):
         print("error: --sizes must all be >= 1")
         return 2
-    if args.shards is not None and args.shards < 1:
-        print("error: --shards must be >= 1")
-        return 2
     if args.rounds < 1:
         print("error: --rounds must be >= 1")
         return 2
@@ -253,25 +225,22 @@ def run(args: argparse.Namespace) -> int:
     rounds = args.rounds if both else 1
     print(f"gaze engine, skeleton {args.skeleton}, all keys, moving target; median of ticks")
     head = f"{'characters':>10}  {'ms/tick':>9}  {'cpu ms':>8}  {'us/char':>8}  {'60 Hz frame':>11}"
-    print(f"{head}  processes  profile")
+    print(f"{head}  profile")
     main = DEFAULT_PROFILE if DEFAULT_PROFILE in names else names[0]
     results: dict[int, float] = {}
     ratios: dict[int, float] = {}
     for n in sizes:
-        runs: dict[str, list[tuple[float, float, int]]] = {p: [] for p in names}
+        runs: dict[str, list[tuple[float, float]]] = {p: [] for p in names}
         for r in range(rounds):
             # Alternate which profile goes first, so that neither always meets a warmer machine.
             for profile in names if r % 2 == 0 else names[::-1]:
-                runs[profile].append(
-                    measure(n, args.skeleton, args.warmup, args.seconds, args.shards, profile)
-                )
+                runs[profile].append(measure(n, args.skeleton, args.warmup, args.seconds, profile))
         for profile in names:
             ms = statistics.median(m[0] for m in runs[profile])
             cpu = statistics.median(m[1] for m in runs[profile])
-            procs = max(m[2] for m in runs[profile])
             share = 100.0 * ms / FRAME_MS
             row = f"{n:>10}  {ms:>9.3f}  {cpu:>8.3f}  {1000.0 * ms / n:>8.2f}  {share:>10.1f}%"
-            print(f"{row}  {procs:>9}  {profile}")
+            print(f"{row}  {profile}")
             if profile == main:
                 results[n] = ms
         if both:
@@ -280,9 +249,7 @@ def run(args: argparse.Namespace) -> int:
     for n, ratio in ratios.items():
         print(f"{PROFILES[0]} / {PROFILES[1]} at {n} characters: {ratio:.2f} (median of {rounds})")
     if 1000 not in results:
-        results[1000] = measure(1000, args.skeleton, args.warmup, args.seconds, args.shards, main)[
-            0
-        ]
+        results[1000] = measure(1000, args.skeleton, args.warmup, args.seconds, main)[0]
     print(f"1000 characters: {results[1000]:.3f} ms/tick")
     return 0
 

@@ -103,26 +103,22 @@ def measure(
     the retarget alone (ms per tick)."""
     avatar_world = _world(n, synthetic_avatar(bones))
     preset_world = _world(n, skeleton)
-    try:
-        runs: dict[str, list[tuple[float, float]]] = {"avatar": [], "preset": []}
-        ratios = []
-        for r in range(rounds):
-            pair = {}
-            for name in ("avatar", "preset") if r % 2 == 0 else ("preset", "avatar"):
-                pair[name] = _sample(avatar_world if name == "avatar" else preset_world, ticks)
-                runs[name].append(pair[name])
-            ratios.append(sum(pair["avatar"]) / sum(pair["preset"]))
-        retarget_of = avatar_world.avatar("c0").retarget
-        rng = np.random.default_rng(2)
-        pose = quat.normalize(rng.normal(size=(n, len(avatar_world.skeleton("c0").names), 4)))
-        retarget = []
-        for _ in range(ticks * rounds):
-            t0 = time.perf_counter()
-            retarget_of.apply(pose)
-            retarget.append((time.perf_counter() - t0) * 1000.0)
-    finally:
-        avatar_world.close()
-        preset_world.close()
+    runs: dict[str, list[tuple[float, float]]] = {"avatar": [], "preset": []}
+    ratios = []
+    for r in range(rounds):
+        pair = {}
+        for name in ("avatar", "preset") if r % 2 == 0 else ("preset", "avatar"):
+            pair[name] = _sample(avatar_world if name == "avatar" else preset_world, ticks)
+            runs[name].append(pair[name])
+        ratios.append(sum(pair["avatar"]) / sum(pair["preset"]))
+    retarget_of = avatar_world.avatar("c0").retarget
+    rng = np.random.default_rng(2)
+    pose = quat.normalize(rng.normal(size=(n, len(avatar_world.skeleton("c0").names), 4)))
+    retarget = []
+    for _ in range(ticks * rounds):
+        t0 = time.perf_counter()
+        retarget_of.apply(pose)
+        retarget.append((time.perf_counter() - t0) * 1000.0)
     return {
         "avatar_tick": statistics.median(t for t, _ in runs["avatar"]),
         "preset_tick": statistics.median(t for t, _ in runs["preset"]),

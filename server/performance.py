@@ -34,7 +34,7 @@ class Section:
 SECTIONS: tuple[Section, ...] = (
     Section(
         "Gaze engine",
-        ("bench", "--sizes", "1", "100", "1000", "10000", "--shards", "1", "--rounds", "5"),
+        ("bench", "--sizes", "1", "100", "1000", "10000", "--rounds", "5"),
         "Milliseconds per tick of the engine alone, every character gazing with all keys at a "
         "target moving along an ellipse in front of it, on one core; both motion profiles "
         "alternating round by round, and the median of the rounds' ratio human / "

@@ -20,8 +20,6 @@ IO_MODULES = {
     "http",
     "urllib.request",
 }
-# realizer.shards starts its worker processes itself and talks to them over a socket pair.
-IO_EXCEPTIONS = {"realizer/shards.py"}
 
 
 def _module_name(path: Path) -> str:
@@ -140,7 +138,6 @@ def test_only_the_server_does_io(package: str) -> None:
         (str(path.relative_to(ROOT)), module)
         for path in sorted((ROOT / package).rglob("*.py"))
         for module in _imports(path)
-        if str(path.relative_to(ROOT)) not in IO_EXCEPTIONS
-        and any(module == m or module.startswith(m + ".") for m in IO_MODULES)
+        if any(module == m or module.startswith(m + ".") for m in IO_MODULES)
     }
     assert wrong == set()

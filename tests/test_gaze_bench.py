@@ -22,8 +22,8 @@ def test_bench_prints_the_table_and_the_1000_line(capsys: pytest.CaptureFixture[
         (1000, "human"),
         (1000, "smartbody-2009"),
     ]
-    # The share of a 60 Hz frame, then the processes: crowds this small tick in one.
-    assert all(re.search(r"\d%\s+1\s+\S+$", r) for r in rows)
+    # The share of a 60 Hz frame, then the profile.
+    assert all(re.search(r"\d\.\d%\s+\S+$", r) for r in rows)
     ratios = [line for line in out if "human / smartbody-2009" in line]
     assert [line.split()[4] for line in ratios] == ["1", "1000"]
     assert all(re.search(r"characters: \d+\.\d\d \(median of 2\)$", line) for line in ratios)
@@ -38,18 +38,8 @@ def test_bench_measures_one_profile_when_asked(capsys: pytest.CaptureFixture[str
     assert "human" not in out and "smartbody-2009" in out
 
 
-def test_bench_ticks_a_big_crowd_in_two_processes(capsys: pytest.CaptureFixture[str]) -> None:
-    argv = ["bench", "--sizes", "2500", "--warmup", "1", "--seconds", "0", "--shards", "2"]
-    assert main(argv) == 0
-    row = next(
-        line for line in capsys.readouterr().out.splitlines() if line.split()[:1] == ["2500"]
-    )
-    assert row.split()[-2] == "2"
-
-
 def test_bench_rejects_bad_options(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["bench", "--skeleton", "robot"]) == 2
     assert "robot" in capsys.readouterr().out
     assert main(["bench", "--sizes", "0"]) == 2
-    assert main(["bench", "--shards", "0"]) == 2
     assert main(["bench", "--rounds", "0"]) == 2

@@ -387,7 +387,6 @@ async def test_a_catch_up_burst_encodes_one_frame_but_sends_every_ticks_feedback
         kinds = [(f["kind"], f["block"]) for f in _json(sink, "feedback")]
         assert ("block_start", "quick") in kinds and ("block_end", "quick") in kinds
     assert server.health()["tick_ms"]["samples"] == 4
-    assert server.health()["gaze_processes"] == 1  # a small scene ticks in one process
     server.run_ticks(1)  # a tick on time still streams its frame
     await settle(server)
     assert len(encodes) == 2

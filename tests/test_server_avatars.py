@@ -50,7 +50,6 @@ async def test_an_avatar_file_of_the_avatars_directory_becomes_a_character(tmp_p
     assert set(frame["characters"]["Alice"]["joints"]) == set(names)
     for client_ in server.clients.values():
         await client_.outbox.close()
-    server.world.close()
 
 
 async def test_an_avatar_skeleton_object_is_taken_in_its_models_axes(tmp_path) -> None:
@@ -69,4 +68,3 @@ async def test_an_avatar_skeleton_object_is_taken_in_its_models_axes(tmp_path) -
     assert error["id"] == 2 and "--avatars DIR" in error["message"]
     for client_ in server.clients.values():
         await client_.outbox.close()
-    server.world.close()

@@ -65,7 +65,6 @@ def _run(skeleton, target, influence, profile="smartbody-2009", ticks=180):
         server.tick()
         datagrams += _drain(sock)  # each tick: a socket buffer holds only so many
     sock.close()
-    server.world.close()
     return server, datagrams
 
 
@@ -190,7 +189,6 @@ def test_no_receiver_and_no_character_do_not_stop_the_tick() -> None:
     for _ in range(5):
         server.tick()
     assert server.world.tick_index == 10 and server._vmc.sent >= 1
-    server.world.close()
 
 
 def test_serve_refuses_an_avatars_option_that_is_no_directory(tmp_path) -> None:
