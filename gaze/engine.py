@@ -248,7 +248,6 @@ class GazeRig:
             if old:
                 arr[:old] = getattr(self, name)
             setattr(self, name, arr)
-        self._row_arrays = tuple(fresh)
         self.capacity = capacity
 
     def add_character(self) -> int:
@@ -262,13 +261,6 @@ class GazeRig:
         self._reset_row(row)
         self.alive[row] = True
         return row
-
-    def reserve(self, capacity: int) -> None:
-        """Grow to hold at least `capacity` rows (exactly that many when it grows)."""
-        if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
-            raise ValueError(f"capacity must be an integer >= 1, got {capacity!r}")
-        if capacity > self.capacity:
-            self._grow(capacity)
 
     def remove_character(self, row: int) -> None:
         """Free `row`; its controllers stop."""
@@ -294,78 +286,6 @@ class GazeRig:
         self._root_rot[row] = quat.identity()
         for layer in range(self.layers):
             self._params.pop((row, layer), None)
-
-    def export_rows(self, rows: Any) -> RowState:
-        """Everything rows `rows` `(K,)` hold, characters, their slots' parameters and motion
-        state, as `import_rows` takes it on a rig of the same skeleton and layers."""
-        rows = self._row_indices(rows, self.capacity)
-        self._flush()
-        arrays = {name: np.array(getattr(self, name)[rows]) for name in self._row_arrays}
-        params = {
-            (k, layer): self._params[(int(r), layer)]
-            for k, r in enumerate(rows)
-            for layer in range(self.layers)
-            if (int(r), layer) in self._params
-        }
-        return RowState(arrays, params)
-
-    def import_rows(self, rows: Any, state: RowState) -> None:
-        """Put `state` (from `export_rows`) into rows `rows` `(K,)`, growing the rig to hold
-        them; what those rows held is replaced."""
-        rows = self._row_indices(rows, None)
-        self._forget_unadded(rows)
-        if set(state.arrays) != set(self._row_arrays):
-            raise ValueError("state must come from export_rows of a rig like this one")
-        if any(len(a) != len(rows) for a in state.arrays.values()):
-            raise ValueError(f"state holds rows other than the {len(rows)} given")
-        if len(rows) and rows.max() >= self.capacity:
-            self._grow(max(2 * self.capacity, int(rows.max()) + 1))
-        self._flush()
-        for name, values in state.arrays.items():
-            getattr(self, name)[rows] = values
-        for r in rows:
-            for layer in range(self.layers):
-                self._params.pop((int(r), layer), None)
-        for (k, layer), p in state.params.items():
-            self._params[(int(rows[k]), layer)] = p
-
-    def resume_rows(self, rows: Any, pose: Any, root_pos: Any, root_rot: Any) -> None:
-        """Rows whose motion state was lost (with the process that held it) go on from what
-        was last seen of them: local pose `(K, J, 4)` and root `(K, 3)`, `(K, 4)`. They stand
-        in that pose, and their slots keep parameters and weights and pursue their targets
-        afresh from it."""
-        rows = self._row_indices(rows, self.capacity)
-        self._forget_unadded(rows)
-        k, nj = len(rows), self._nj
-        pose = _unit("pose", quat.component_major(_array("pose", pose, (k, nj, 4)), DTYPE), ...)
-        root_pos = _array("root_pos", root_pos, (k, 3))
-        root_rot = _unit("root_rot", _array("root_rot", root_rot, (k, 4)).astype(DTYPE), ...)
-        _check_finite("root_pos", root_pos)
-        self._flush()
-        self._local[rows] = pose
-        self._root_pos[rows] = root_pos
-        self._root_rot[rows] = root_rot
-        root_pos = root_pos.astype(DTYPE)
-        self.world_pos[rows], self.world_rot[rows] = forward_kinematics(
-            self.skeleton, root_pos, root_rot, pose
-        )
-        current = self._to_aligned_g(pose[:, self._gj], slice(None))[:, None]
-        self._m[rows] = current
-        self._y[rows] = current
-        self._still_for[rows] = 0.0
-        self._h_need[rows] = True
-
-    @staticmethod
-    def _row_indices(rows: Any, capacity: int | None) -> np.ndarray:
-        idx = np.asarray(rows)
-        if idx.ndim != 1 or (idx.size and idx.dtype.kind not in "iu"):
-            raise ValueError("rows must be a 1-D array of row indices")
-        idx = idx.astype(np.int64)
-        if idx.size and (idx.min() < 0 or (capacity is not None and idx.max() >= capacity)):
-            raise ValueError(f"rows must lie in [0, {capacity}), got {idx}")
-        if len(np.unique(idx)) != len(idx):
-            raise ValueError("rows must not repeat")
-        return idx
 
     def _check_row(self, row: int) -> None:
         if not isinstance(row, int | np.integer) or not 0 <= row < self.capacity:
@@ -840,7 +760,7 @@ class GazeRig:
         return pos, rot
 
     def _forget_unadded(self, rows: np.ndarray) -> None:
-        """Rows whose state was replaced start from their world pose, not from `_unadded`."""
+        """Rows reset for a new character start from their world pose, not from `_unadded`."""
         if self._unadded is None:
             return
         kept, pos, rot = self._unadded
@@ -1384,15 +1304,6 @@ class StepInputs:
     is_dir: np.ndarray
     additive: np.ndarray | None
     additive_rows: np.ndarray | None
-
-
-@dataclass
-class RowState:
-    """What some rows of a rig hold (`GazeRig.export_rows`): its per-row arrays by name, each
-    `(K, ...)`, and the running slots' parameters by (position in the rows, layer)."""
-
-    arrays: dict[str, np.ndarray]
-    params: dict[tuple[int, int], ControllerParams]
 
 
 @dataclass

@@ -157,8 +157,8 @@ class ControllerParams:
             raise ValueError(f"offset must be an Offset, got {type(self.offset).__name__}")
 
     def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
-        # Pickled (to worker processes) as plain dicts, built and checked again on arrival:
-        # the read-only mappings themselves do not pickle.
+        # Pickled (and copied) as plain dicts, built and checked again on arrival: the
+        # read-only mappings themselves do not pickle.
         values = (getattr(self, f.name) for f in fields(self))
         return (ControllerParams, tuple(dict(v) if isinstance(v, Mapping) else v for v in values))
 

@@ -81,8 +81,8 @@ class Skeleton:
         object.__setattr__(self, "frame_steps", frame_steps)
 
     def __getstate__(self) -> dict[str, Any]:
-        # Pickled field for field (to worker processes), not rebuilt: normalizing the rest
-        # rotations again could move their last bits, and a worker must tick bit for bit alike.
+        # Pickled field for field, not rebuilt: normalizing the rest rotations again could
+        # move their last bits, and a copy must tick bit for bit alike.
         return {**self.__dict__, "key_joints": dict(self.key_joints)}
 
     def __setstate__(self, state: dict[str, Any]) -> None:

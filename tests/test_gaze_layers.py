@@ -12,7 +12,6 @@ from gaze import quat
 from gaze.keys import Key
 from gaze.layering import blend_layers, layer_plan
 from gaze.params import ControllerParams
-from gaze.skeleton import forward_kinematics
 
 # The engine computes in float32 (docs/gaze.md, "Precision"): agreement to this, in radians
 # or meters, is agreement to its working precision.
@@ -326,47 +325,6 @@ def _moving_crowd(n: int) -> Scene:
     return scene
 
 
-def test_rows_exported_and_imported_elsewhere_move_on_bit_for_bit() -> None:
-    """A character moved mid-shift into another rig, at another row, goes on exactly as if it
-    had stayed: every array of its state travels, its slots' parameters too."""
-    stay, moved = _moving_crowd(3), Scene(n=1)
-    stay.run(0.25)
-    state = stay.rig.export_rows([1, 2])
-    moved.rig.import_rows([5, 2], state)  # grows the rig to hold row 5
-    moved.resize()
-    moved.targets[[5, 2]] = stay.targets[[1, 2]]
-    assert moved.rig.params(5, 1) == stay.rig.params(1, 1)
-    for _ in range(20):
-        pose_stay, pose_moved = stay.step(1.0 / 60.0), moved.step(1.0 / 60.0)
-        np.testing.assert_array_equal(pose_moved[[5, 2]], pose_stay[[1, 2]])
-        np.testing.assert_array_equal(moved.rig.weight[[5, 2]], stay.rig.weight[[1, 2]])
-        np.testing.assert_array_equal(moved.rig.error_deg[[5, 2]], stay.rig.error_deg[[1, 2]])
-    with pytest.raises(ValueError, match="repeat"):
-        moved.rig.import_rows([3, 3], state)
-    with pytest.raises(ValueError, match="rows other than"):
-        moved.rig.import_rows([3], state)
-
-
-def test_resumed_rows_stand_in_the_pose_given_and_pursue_their_targets_from_it() -> None:
-    scene = _moving_crowd(2)
-    scene.run(0.3)
-    rest = scene.sk.rest[None]
-    other = np.array(scene.rig.world_rot[1])
-    scene.rig.resume_rows([0], rest, scene.root_pos[:1], scene.root_rot[:1])
-    _, rest_rot = forward_kinematics(scene.sk, scene.root_pos[:1], scene.root_rot[:1], rest)
-    np.testing.assert_allclose(scene.rig.world_rot[0], rest_rot[0], atol=1e-6)
-    np.testing.assert_array_equal(scene.rig.world_rot[1], other)  # the other row is untouched
-    first = scene.step(1.0 / 60.0)
-    # From the rest pose, one tick moves the joints at most their speed allows.
-    turned = quat.angle(quat.mul(quat.conj(rest[0]), first[0]))
-    assert np.degrees(turned.max()) <= 1000.0 / 60.0 + 1e-3
-    scene.run(2.0)
-    assert np.all(scene.eye_errors(0) < 0.5)
-    bad = np.full((1, len(scene.sk.names), 4), np.nan)
-    with pytest.raises(ValueError, match="non-finite"):
-        scene.rig.resume_rows([0], bad, [[0.0, 0.0, 0.0]], [[0.0, 0.0, 0.0, 1.0]])
-
-
 def test_checked_input_changes_nothing_and_advance_is_step() -> None:
     one, two = _moving_crowd(3), _moving_crowd(3)
     one.targets[2, 0] = np.nan
@@ -378,7 +336,8 @@ def test_checked_input_changes_nothing_and_advance_is_step() -> None:
             1.0 / 60.0, one.root_pos, one.root_rot, one.base, one.targets, one.is_dir
         )
         np.testing.assert_array_equal(one.rig.advance(inputs), two.step(1.0 / 60.0))
-    one.rig.reserve(64)
-    assert one.rig.capacity == 64
+    capacity = one.rig.capacity
+    while one.rig.capacity == capacity:  # the rig grows: inputs checked before no longer fit
+        one.rig.add_character()
     with pytest.raises(ValueError, match="rows"):
         one.rig.advance(inputs)

@@ -296,8 +296,8 @@ def test_a_rest_rotation_of_huge_components_keeps_its_direction() -> None:
 
 @pytest.mark.parametrize("name", ["smartbody", "humanoid"])
 def test_a_skeleton_and_parameters_pickle_exactly(name: str) -> None:
-    """Worker processes get skeletons and parameters pickled: they must come back bit for bit
-    (the rest rotations are not normalized again) and as read-only as they left."""
+    """Pickled skeletons and parameters come back bit for bit (the rest rotations are not
+    normalized again) and as read-only as they left."""
     sk = preset(name)
     back = pickle.loads(pickle.dumps(sk))
     assert back.names == sk.names and dict(back.key_joints) == dict(sk.key_joints)
