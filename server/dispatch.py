@@ -149,7 +149,7 @@ class Dispatcher:
         if cluster is not None:
             owner = cluster.forwarding.owner_for(client, msg)
             if owner is not None:
-                cluster.forwarding.forward_message(client, self._text, owner)
+                cluster.forwarding.forward_message(client, self._text, owner, rid)
                 return
         try:
             reply = self._answer(client, msg)

@@ -233,6 +233,10 @@ async def test_a_node_killed_mid_block_its_characters_move_and_the_block_ends_on
         await peer.ok(type="bml", character="Dana", bml=bml)
         await peer.wait(lambda m: isinstance(m, dict) and m.get("kind") == "block_start")
         os.kill(pid1, signal.SIGKILL)
+        await asyncio.sleep(0.3)  # NATS sees the connection close
+        # Until Dana is adopted, what is sent to her is refused clearly, not lost.
+        refused = await peer.request(type="bml", character="Dana", bml='<bml id="lost"/>')
+        assert refused["code"] == "node_unavailable", refused
         end = await asyncio.wait_for(peer.block_ended("Dana", "long"), 20)
         assert end.message["status"] == "interrupted"
         health = await _health(port0)

@@ -78,36 +78,50 @@ class Forwarding:
                 return self.directory.remote_owner(msg.character)
         return None
 
-    def forward_message(self, client: Client, text: str, owner: str) -> None:
+    def forward_message(self, client: Client, text: str, owner: str, request_id: Any) -> None:
         """Sends a protocol message of `client` about a character `owner` owns."""
-        self._forward(owner, client, {"k": "msg", "t": text})
+
+        def failed(why: str) -> None:
+            client.send_json(protocol.error(request_id, "node_unavailable", why))
+
+        self._forward(owner, client, {"k": "msg", "t": text}, failed)
 
     def forward_submit(
         self, client: Client, text: str, character: str, origin: Origin, owner: str
     ) -> None:
         """Sends a BML block of `client` for a character `owner` owns."""
-        self._forward(
-            owner,
-            client,
-            {
-                "k": "submit",
-                "t": text,
-                "ch": character,
-                "o": [origin.style, origin.request_id, origin.agent, origin.msg_id],
-            },
-        )
 
-    def _forward(self, owner: str, client: Client, body: dict[str, Any]) -> None:
+        def failed(why: str) -> None:
+            if origin.style == "vh":
+                client.outbox.send(vhmsg.ended(origin.agent, origin.msg_id, "error", why))
+            else:
+                client.send_json(protocol.error(origin.request_id, "node_unavailable", why))
+
+        body = {
+            "k": "submit",
+            "t": text,
+            "ch": character,
+            "o": [origin.style, origin.request_id, origin.agent, origin.msg_id],
+        }
+        self._forward(owner, client, body, failed)
+
+    def _forward(
+        self, owner: str, client: Client, body: dict[str, Any], failed: Callable[[str], None]
+    ) -> None:
+        """Sends `body` to `owner` as a request; `failed` says why to the client when no
+        node answers it (the owner died: its characters move within seconds)."""
+        why = (
+            f"the node {owner!r} that owns this character is not answering; its characters "
+            "move to another node within a few seconds: try again then"
+        )
         if owner not in self.directory.membership.live:
-            raise protocol.ProtocolError(
-                "node_unavailable",
-                f"the node {owner!r} that owns this character is not up; its characters move "
-                "to another node within a few seconds: try again then",
-                body.get("o", [None, None])[1],
-            )
+            failed(why)
+            return
         gateway, number = self.sender(client)
         body.update(g=gateway, c=number, s=client.scope.value)
-        self.link.publish(self.subjects.command(owner), json.dumps(body).encode())
+        self.link.request(
+            self.subjects.command(owner), json.dumps(body).encode(), lambda: failed(why)
+        )
 
     def sender(self, client: Client) -> tuple[str, int]:
         """The node and number of the client behind `client` (a proxy's is another node's)."""

@@ -14,7 +14,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import re
+import urllib.parse
 from collections.abc import Awaitable, Callable
 from typing import Any
 
@@ -29,9 +29,11 @@ from server.cluster import state
 
 log = logging.getLogger("gaze_realizer.cluster")
 
-NODE_NAME = re.compile(r"[A-Za-z0-9_-]{1,64}")
 # A key-value write that fails (NATS away) is tried again after this long.
 RETRY_S = 0.25
+# A forwarded message that no node acknowledges in this long failed (longer than NATS takes to
+# restart, so that a message held in the reconnect buffer is not reported lost and then run).
+REQUEST_TIMEOUT_S = 5.0
 MAX_ATTEMPTS = 8
 
 
@@ -84,6 +86,9 @@ class Link:
 
     def __init__(self, url: str, cluster: str, node: str) -> None:
         self.url = url
+        # What the log shows of it: never the user and password a URL may carry.
+        parts = urllib.parse.urlsplit(url)
+        self.where = f"{parts.hostname}:{parts.port}" if parts.hostname else url
         self.cluster = cluster
         self.node = node
         self.subjects = Subjects(cluster)
@@ -91,6 +96,7 @@ class Link:
         self.buckets: dict[str, KeyValue] = {}
         self._plain: asyncio.Queue[tuple[str, bytes]] = asyncio.Queue()
         self._writes: asyncio.Queue[KVWrite] = asyncio.Queue()
+        self._requests: asyncio.Queue[tuple[str, bytes, Callable[[], None]]] = asyncio.Queue()
         self._tasks: list[asyncio.Task[None]] = []
         self.dropped = 0  # plain messages NATS's reconnect buffer had no room for
         self.on_reconnected: Callable[[], None] = lambda: None
@@ -99,11 +105,11 @@ class Link:
         """Connects (retrying for ever once connected) and opens or creates the buckets."""
 
         async def reconnected() -> None:
-            log.info("NATS: reconnected to %s", self.url)
+            log.info("NATS: reconnected to %s", self.where)
             self.on_reconnected()
 
         async def disconnected() -> None:
-            log.warning("NATS: disconnected from %s", self.url)
+            log.warning("NATS: disconnected from %s", self.where)
 
         async def error(exc: Exception) -> None:
             log.warning("NATS: %s", exc)
@@ -132,6 +138,7 @@ class Link:
         self._tasks = [
             asyncio.create_task(self._send_plain(), name="nats-plain"),
             asyncio.create_task(self._send_writes(), name="nats-kv"),
+            asyncio.create_task(self._send_requests(), name="nats-requests"),
         ]
 
     @property
@@ -149,12 +156,20 @@ class Link:
                 handler(msg)
             except Exception:
                 log.exception("cluster message on %s failed", msg.subject)
+            if msg.reply:
+                await msg.respond(b"")  # a request (`request`): taken
 
         await self.nc.subscribe(subject, cb=callback)
 
     def publish(self, subject: str, payload: bytes) -> None:
         """Queues a plain message; sent in order."""
         self._plain.put_nowait((subject, payload))
+
+    def request(self, subject: str, payload: bytes, failed: Callable[[], None]) -> None:
+        """Queues a message that its receiver acknowledges; `failed()` when none does (no
+        subscriber, or no answer in REQUEST_TIMEOUT_S). Sent in order, each after the one
+        before was acknowledged."""
+        self._requests.put_nowait((subject, payload, failed))
 
     def write(self, operation: KVWrite) -> None:
         """Queues a key-value write (a coroutine function); run in order, retried until done."""
@@ -183,6 +198,7 @@ class Link:
     async def drain(self) -> None:
         """Waits until both queues are empty (tests; a clean stop)."""
         await self._plain.join()
+        await self._requests.join()
         await self._writes.join()
         if self.nc is not None and self.nc.is_connected:
             await self.nc.flush()
@@ -213,6 +229,20 @@ class Link:
                     log.warning("NATS: %d messages dropped (%s)", self.dropped, exc)
             finally:
                 self._plain.task_done()
+
+    async def _send_requests(self) -> None:
+        assert self.nc is not None
+        while True:
+            subject, payload, failed = await self._requests.get()
+            try:
+                await self.nc.request(subject, payload, timeout=REQUEST_TIMEOUT_S)
+            except asyncio.CancelledError:
+                raise
+            except Exception as exc:  # no responders, a timeout, the link closed
+                log.warning("NATS: a request on %s failed: %s", subject, exc or type(exc).__name__)
+                failed()
+            finally:
+                self._requests.task_done()
 
     async def _send_writes(self) -> None:
         while True:

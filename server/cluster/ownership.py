@@ -14,6 +14,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
+from collections.abc import Callable
 from typing import Any
 
 from nats.js.errors import KeyWrongLastSequenceError
@@ -54,6 +55,9 @@ class Ownership:
         # The blocks of ours recorded in the blocks bucket (until they end).
         self._blocks: set[tuple[str, str]] = set()
         self._was_settled = False
+        # Characters claimed from a dead node whose recorded blocks are still to end: name ->
+        # that node.
+        self._adopted: dict[str, str] = {}
         self.adopted = 0
         self.handed_over = 0
 
@@ -137,8 +141,11 @@ class Ownership:
             self.link.delete("blocks", state.block_key(character, block_id))
 
     async def load(self) -> None:
-        """Reads every character record, then brings ours here."""
-        return await self._load_characters()
+        """Reads every character record, brings ours here, and ends the blocks an earlier
+        process of this node's name left recorded (it died and was restarted before the
+        others saw it gone)."""
+        await self._load_characters()
+        await self._end_blocks(lambda b: b.owner == self.me)
 
     async def _load_characters(self) -> None:
         bucket = self.link.buckets["characters"]
@@ -164,6 +171,7 @@ class Ownership:
                     else:
                         self._take_record(entry.value, entry.revision or 0)
                     await self._reconcile(name)
+                    await self._end_adopted()
             except asyncio.CancelledError:
                 raise
             except Exception as exc:  # NATS went away: watch again once it is back
@@ -191,8 +199,10 @@ class Ownership:
             self.router.tell_named(self.clients.values(), name, removed)
 
     async def reconcile_all(self) -> None:
+        """Brings every character here or away as its record and the membership say."""
         for name in list(self.directory.catalogue):
             await self._reconcile(name)
+        await self._end_adopted()
 
     async def _reconcile(self, name: str) -> None:
         """Brings character `name` here or away as its record and the membership say."""
@@ -223,7 +233,7 @@ class Ownership:
             and placement.owner(name, self.directory.membership.live, record.pin) == self.me
             and await self._claim(record, revision, self.me)
         ):
-            await self._interrupt_blocks(name, record.owner)
+            self._adopted[name] = record.owner
             self.adopted += 1
 
     async def _claim(self, record: state.CharacterRecord, revision: int, owner: str) -> bool:
@@ -251,14 +261,11 @@ class Ownership:
         except WorldError as exc:
             log.error("cannot take character %s here: %s", record.name, exc.message)
 
-    async def _interrupt_blocks(self, name: str, dead: str) -> None:
-        """Ends each recorded block of `name` (run by `dead`) with one `interrupted` end."""
+    async def _end_blocks(self, ended: Callable[[state.BlockRecord], bool]) -> None:
+        """Ends each recorded block that `ended` picks with one `interrupted` end, and forgets
+        its record: one pass over the blocks bucket, however many characters it covers."""
         bucket = self.link.buckets["blocks"]
-        # (nats-py's key filters find nothing on a dotted key: the prefix is matched here.)
-        prefix = state.blocks_of(name)
-        keys = [k for k in await self.link.keys("blocks") if k.startswith(prefix)]
-        log.info("adopted %s from node %s: %d blocks to end", name, dead, len(keys))
-        for key in keys:
+        for key in await self.link.keys("blocks"):
             try:
                 entry = await bucket.get(key)
             except Exception:
@@ -266,11 +273,19 @@ class Ownership:
             if not entry.value:
                 continue
             block = state.BlockRecord.model_validate_json(entry.value)
-            if block.owner != dead:
+            if not ended(block):
                 continue
-            end = fbk.block_end(name, block.block, self.world.time, "interrupted")
+            end = fbk.block_end(block.character, block.block, self.world.time, "interrupted")
             self._route([end], self._origin_of(block))
             self.link.delete("blocks", key)
+
+    async def _end_adopted(self) -> None:
+        """The blocks of the characters adopted since the last call, as their dead owner left
+        them."""
+        adopted, self._adopted = self._adopted, {}
+        if adopted:
+            log.info("adopted %d characters from %s", len(adopted), sorted(set(adopted.values())))
+            await self._end_blocks(lambda b: adopted.get(b.character) == b.owner)
 
     def _origin_of(self, block: state.BlockRecord) -> Origin | None:
         """Where a recorded block's sender is now (None: gone with its node or connection;
