@@ -13,8 +13,6 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-from server import memory
-
 # (name, module, one-line help)
 COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("serve", "server.app", "run the realizer server (with its demo scene)"),
@@ -60,8 +58,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "_module", None):
         parser.print_help()
         return 2
-    # Every subcommand runs ticks (the server, the renderer, the benches): one allocator setup.
-    memory.tune_allocator()
     module = importlib.import_module(args._module)
     return int(module.run(args) or 0)
 

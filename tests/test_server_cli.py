@@ -1,19 +1,35 @@
-"""`gaze-realizer serve` options: defaults, the token from the environment, refused values."""
+"""The `gaze-realizer` command runs the subcommand chosen; `serve`'s options: defaults, the token
+from the environment, refused values."""
 
 from __future__ import annotations
 
 import argparse
 import socket
+import sys
+import types
 
 import pytest
 
-from server import app
+from server import app, cli
 
 
 def _args(*argv: str) -> argparse.Namespace:
     parser = argparse.ArgumentParser()
     app.add_arguments(parser)
     return parser.parse_args(list(argv))
+
+
+def test_the_console_command_runs_the_chosen_subcommand_with_its_arguments(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    seen: list[str] = []
+    probe = types.ModuleType("probe_command")
+    probe.add_arguments = lambda parser: parser.add_argument("--word")
+    probe.run = lambda args: seen.append(args.word) or 3
+    monkeypatch.setitem(sys.modules, "probe_command", probe)
+    monkeypatch.setattr(cli, "COMMANDS", (*cli.COMMANDS, ("probe", "probe_command", "a probe")))
+    assert cli.main(["probe", "--word", "hello"]) == 3
+    assert seen == ["hello"]
 
 
 def test_defaults_are_the_documented_ones(monkeypatch: pytest.MonkeyPatch) -> None:
