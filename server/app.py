@@ -26,7 +26,7 @@ from bml.nvbg import NVBGError
 from realizer.clock import TickSchedule
 from realizer.scene import DEMO_SCENE, populate
 from realizer.world import World
-from server import health, metrics, protocol, selector
+from server import health, metrics, protocol
 from server.avatars import AvatarFiles
 from server.collector import Collector
 from server.config import ServerConfig, add_arguments, config_from_args
@@ -186,7 +186,7 @@ class RealizerServer:
             await asyncio.sleep(schedule.wait(loop.time()))
             now = loop.time()
             late = now - schedule.due_time(schedule.next_index)
-            if late >= 0.0:  # how late the loop woke for the tick (server.selector)
+            if late >= 0.0:  # how late the loop woke for the tick
                 self._late_ms.append(late * 1000.0)
             self.run_ticks(schedule.take(now))
             if self._health is not None and self._health.due(now):
@@ -324,7 +324,7 @@ def run(args: argparse.Namespace) -> int:
         log.error("%s", exc)
         return 2
     try:
-        selector.run(serve_forever(config))
+        asyncio.run(serve_forever(config))
     except NVBGError as exc:
         log.error("cannot load --nvbg-rules: %s", exc)
         return 2

@@ -267,3 +267,16 @@ async def test_garbage_collections_reach_the_pause_histogram() -> None:
         assert _value(after, "gaze_realizer_gc_pause_seconds_sum", generation="2") > 0
     finally:
         await server.stop()
+
+
+async def test_the_server_reports_how_late_its_ticks_woke() -> None:
+    server = RealizerServer(ServerConfig(port=0, rate=240.0))
+    assert server.health()["late_ms"]["samples"] == 0
+    await server.start()
+    try:
+        await asyncio.sleep(0.1)
+        late = server.health()["late_ms"]
+        assert late["samples"] > 5
+        assert 0.0 <= late["p50"] <= late["p99"] <= late["max"]
+    finally:
+        await server.stop()
