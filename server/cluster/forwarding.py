@@ -6,8 +6,10 @@ back to the sender by its gateway.
 from __future__ import annotations
 
 import json
+import logging
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 from nats.aio.msg import Msg
@@ -18,6 +20,20 @@ from server.cluster.link import Link
 from server.cluster.proxy import Proxies, Proxy
 from server.cluster.routes import Routes
 from server.session import Client, Origin
+
+log = logging.getLogger("gaze_realizer.cluster")
+
+# A forwarded message its owner has not acknowledged in this long failed. Longer than NATS takes
+# to restart, so that a message held in the reconnect buffer is not reported lost and then run.
+ACK_TIMEOUT_S = 5.0
+
+
+@dataclass
+class Unacknowledged:
+    owner: str
+    deadline: float  # time.monotonic()
+    failed: Callable[[], None]
+
 
 # A Dispatcher's handle_text, a Submission's submit (server.dispatch, server.submission).
 HandleText = Callable[[Client, str], None]
@@ -45,11 +61,15 @@ class Forwarding:
         self.handle_text = handle_text
         self.submit = submit
         self.proxies = Proxies(lambda node, to: link.publish(self.subjects.relay(node), to))
+        # Forwarded messages not yet acknowledged by their owner, by sequence number.
+        self._sequence = 0
+        self._unacknowledged: dict[int, Unacknowledged] = {}
 
     async def subscribe(self) -> None:
         """Takes the commands for our characters and the relays for our clients."""
         await self.link.subscribe(self.subjects.command(self.me), self._on_command)
         await self.link.subscribe(self.subjects.relay(self.me), self._on_relay)
+        await self.link.subscribe(self.subjects.ack(self.me), self._on_ack)
 
     def forget_gateway(self, node: str) -> None:
         """A node gone: the proxies of its clients go."""
@@ -108,8 +128,8 @@ class Forwarding:
     def _forward(
         self, owner: str, client: Client, body: dict[str, Any], failed: Callable[[str], None]
     ) -> None:
-        """Sends `body` to `owner` as a request; `failed` says why to the client when no
-        node answers it (the owner died: its characters move within seconds)."""
+        """Sends `body` to `owner`, which acknowledges it; `failed` says why to the client
+        when no acknowledgement comes (the owner died: its characters move within seconds)."""
         why = (
             f"the node {owner!r} that owns this character is not answering; its characters "
             "move to another node within a few seconds: try again then"
@@ -118,10 +138,26 @@ class Forwarding:
             failed(why)
             return
         gateway, number = self.sender(client)
-        body.update(g=gateway, c=number, s=client.scope.value)
-        self.link.request(
-            self.subjects.command(owner), json.dumps(body).encode(), lambda: failed(why)
+        self._sequence += 1
+        self._unacknowledged[self._sequence] = Unacknowledged(
+            owner, time.monotonic() + ACK_TIMEOUT_S, lambda: failed(why)
         )
+        body.update(g=gateway, c=number, s=client.scope.value, q=self._sequence)
+        self.link.publish(
+            self.subjects.command(owner), json.dumps(body).encode(), self.subjects.ack(self.me)
+        )
+
+    def _on_ack(self, msg: Msg) -> None:
+        self._unacknowledged.pop(int(msg.data), None)
+
+    def expire(self, now: float, gone: frozenset[str] = frozenset()) -> None:
+        """Fails the forwarded messages whose acknowledgement is overdue, and all those sent to
+        the nodes `gone`."""
+        late = [
+            seq for seq, u in self._unacknowledged.items() if u.deadline < now or u.owner in gone
+        ]
+        for seq in late:
+            self._unacknowledged.pop(seq).failed()
 
     def sender(self, client: Client) -> tuple[str, int]:
         """The node and number of the client behind `client` (a proxy's is another node's)."""
@@ -130,7 +166,8 @@ class Forwarding:
         return self.me, client.number
 
     def client_gone(self, client: Client) -> None:
-        """A local client closed: the owners forget its proxies."""
+        """A local client closed: the owners forget its proxies (after its last messages:
+        the notice goes in the same ordered queue)."""
         body = json.dumps({"k": "gone", "g": self.me, "c": client.number}).encode()
         for node in self.directory.membership.live - {self.me}:
             self.link.publish(self.subjects.command(node), body)
@@ -138,6 +175,8 @@ class Forwarding:
     def _on_command(self, msg: Msg) -> None:
         body = json.loads(msg.data)
         gateway, number = str(body["g"]), int(body["c"])
+        if msg.reply and "q" in body:  # taken: the gateway stops waiting for it to fail
+            self.link.publish(msg.reply, str(int(body["q"])).encode())
         if body["k"] == "gone":
             proxy = self.proxies.pop(gateway, number)
             if proxy is not None:
@@ -158,6 +197,11 @@ class Forwarding:
                 proxy.outbox.send(vhmsg.ended(agent, msg_id, "error", exc.message))
             else:
                 proxy.send_json(protocol.error(exc.request_id, exc.code, exc.message))
+        except Exception:
+            log.exception("a block forwarded by %s failed", gateway)
+            proxy.send_json(
+                protocol.error(request_id, "internal", "the server failed on this message")
+            )
 
     def _on_relay(self, msg: Msg) -> None:
         body = json.loads(msg.data)

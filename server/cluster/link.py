@@ -2,11 +2,11 @@
 
 The tick, the dispatcher and the router are synchronous: what they publish is queued here, in
 order, and sent by one task per queue, so that a forwarded `character.create` always reaches
-the owner before the `bml` sent after it. Plain messages (commands, relays, feedback, ticks)
-and key-value writes go through separate queues: a JetStream write waits for its
-acknowledgement, and a tick's frames must not wait behind it. While NATS is away, plain
-messages stay in nats-py's reconnect buffer and key-value writes are retried in order until
-they land; the tick goes on meanwhile.
+the owner before the `bml` sent after it (NATS keeps the order of one connection's messages).
+Plain messages (commands, relays, acknowledgements, feedback, ticks) and key-value writes go
+through separate queues: a JetStream write waits for its acknowledgement, and a tick's frames
+must not wait behind it. While NATS is away, plain messages stay in nats-py's reconnect buffer
+and key-value writes are retried in order until they land; the tick goes on meanwhile.
 """
 
 from __future__ import annotations
@@ -31,9 +31,6 @@ log = logging.getLogger("gaze_realizer.cluster")
 
 # A key-value write that fails (NATS away) is tried again after this long.
 RETRY_S = 0.25
-# A forwarded message that no node acknowledges in this long failed (longer than NATS takes to
-# restart, so that a message held in the reconnect buffer is not reported lost and then run).
-REQUEST_TIMEOUT_S = 5.0
 MAX_ATTEMPTS = 8
 
 
@@ -58,6 +55,10 @@ class Subjects:
     def tick(self, node: str) -> str:
         """`node`'s tick: its characters' frame and the points others' gazes want."""
         return f"{self.prefix}.tick.{node}"
+
+    def ack(self, node: str) -> str:
+        """Acknowledgements of the messages `node` forwarded."""
+        return f"{self.prefix}.ack.{node}"
 
     def layout(self, node: str) -> str:
         """The names that decode `node`'s ticks (server.cluster.wire)."""
@@ -94,9 +95,8 @@ class Link:
         self.subjects = Subjects(cluster)
         self.nc: NATS | None = None
         self.buckets: dict[str, KeyValue] = {}
-        self._plain: asyncio.Queue[tuple[str, bytes]] = asyncio.Queue()
+        self._plain: asyncio.Queue[tuple[str, bytes, str]] = asyncio.Queue()
         self._writes: asyncio.Queue[KVWrite] = asyncio.Queue()
-        self._requests: asyncio.Queue[tuple[str, bytes, Callable[[], None]]] = asyncio.Queue()
         self._tasks: list[asyncio.Task[None]] = []
         self.dropped = 0  # plain messages NATS's reconnect buffer had no room for
         self.on_reconnected: Callable[[], None] = lambda: None
@@ -138,7 +138,6 @@ class Link:
         self._tasks = [
             asyncio.create_task(self._send_plain(), name="nats-plain"),
             asyncio.create_task(self._send_writes(), name="nats-kv"),
-            asyncio.create_task(self._send_requests(), name="nats-requests"),
         ]
 
     @property
@@ -156,20 +155,12 @@ class Link:
                 handler(msg)
             except Exception:
                 log.exception("cluster message on %s failed", msg.subject)
-            if msg.reply:
-                await msg.respond(b"")  # a request (`request`): taken
 
         await self.nc.subscribe(subject, cb=callback)
 
-    def publish(self, subject: str, payload: bytes) -> None:
-        """Queues a plain message; sent in order."""
-        self._plain.put_nowait((subject, payload))
-
-    def request(self, subject: str, payload: bytes, failed: Callable[[], None]) -> None:
-        """Queues a message that its receiver acknowledges; `failed()` when none does (no
-        subscriber, or no answer in REQUEST_TIMEOUT_S). Sent in order, each after the one
-        before was acknowledged."""
-        self._requests.put_nowait((subject, payload, failed))
+    def publish(self, subject: str, payload: bytes, reply: str = "") -> None:
+        """Queues a plain message (with a subject for its answer, `reply`); sent in order."""
+        self._plain.put_nowait((subject, payload, reply))
 
     def write(self, operation: KVWrite) -> None:
         """Queues a key-value write (a coroutine function); run in order, retried until done."""
@@ -198,7 +189,6 @@ class Link:
     async def drain(self) -> None:
         """Waits until both queues are empty (tests; a clean stop)."""
         await self._plain.join()
-        await self._requests.join()
         await self._writes.join()
         if self.nc is not None and self.nc.is_connected:
             await self.nc.flush()
@@ -220,29 +210,15 @@ class Link:
     async def _send_plain(self) -> None:
         assert self.nc is not None
         while True:
-            subject, payload = await self._plain.get()
+            subject, payload, reply = await self._plain.get()
             try:
-                await self.nc.publish(subject, payload)
+                await self.nc.publish(subject, payload, reply=reply)
             except Exception as exc:  # the reconnect buffer is full, or the link is closed
                 self.dropped += 1
                 if self.dropped == 1 or self.dropped % 1000 == 0:
                     log.warning("NATS: %d messages dropped (%s)", self.dropped, exc)
             finally:
                 self._plain.task_done()
-
-    async def _send_requests(self) -> None:
-        assert self.nc is not None
-        while True:
-            subject, payload, failed = await self._requests.get()
-            try:
-                await self.nc.request(subject, payload, timeout=REQUEST_TIMEOUT_S)
-            except asyncio.CancelledError:
-                raise
-            except Exception as exc:  # no responders, a timeout, the link closed
-                log.warning("NATS: a request on %s failed: %s", subject, exc or type(exc).__name__)
-                failed()
-            finally:
-                self._requests.task_done()
 
     async def _send_writes(self) -> None:
         while True:

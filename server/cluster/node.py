@@ -283,6 +283,7 @@ class ClusterNode:
         while True:
             await asyncio.sleep(POLL_S)
             now = time.monotonic()
+            self.forwarding.expire(now)
             if now - beat >= state.NODE_HEARTBEAT_S:
                 try:
                     await nodes.put(state.key(self.me), self.membership.record())
@@ -302,6 +303,8 @@ class ClusterNode:
             self.peers.forget(node)
             self.wants.forget(node)
             self.forwarding.forget_gateway(node)
+        # What was sent to a node that left fails now, before its characters are adopted.
+        self.forwarding.expire(time.monotonic(), left)
         for node in joined:
             log.info("node %s joined the cluster", node)
         if self.ownership.settle(time.monotonic()) or joined or left:

@@ -79,8 +79,9 @@ class Ownership:
                 continue
             try:
                 await self._claim(entry[0], entry[1], should)
-            except Exception as exc:  # NATS away: they adopt it once our heartbeat expires
-                log.warning("could not hand %s over: %s", name, exc)
+            except Exception as exc:  # NATS away: they adopt them once our heartbeat expires
+                log.warning("could not hand the characters over: %s", exc)
+                return
 
     def record_character(self, name: str, pin: str | None = None) -> None:
         """Writes (or rewrites) the record of our character `name` from the World."""
