@@ -31,17 +31,26 @@ ROUND_RATIO = 2.5
 def swing_twist(q: Array) -> tuple[Array, Array, Array]:
     """Swing vector parts (sx, sy) and twist angle (radians, each `(...)`) of `q` `(..., 4)`."""
     q = np.where(q[..., 3:4] < 0.0, -q, q)
-    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    sx, sy, tz, tw = _split(q[..., 0], q[..., 1], q[..., 2], q[..., 3])
+    return sx, sy, 2.0 * np.arctan2(tz, tw)
+
+
+def _split(x: Array, y: Array, z: Array, w: Array) -> tuple[Array, Array, Array, Array]:
+    """The swing vector (sx, sy) and the unit twist (tz, tw) of rotations (x, y, z, w), w >= 0.
+
+    With s = |(x, y)| and n = |(z, w)| the twist is (z, w) / n, the identity where n vanishes
+    (a half turn of pure swing); the swing's axis is (x, y) turned back out of the twist,
+    (x tw - y tz, x tz + y tw), of length s, and the swing vector scales it to the swing
+    angle 2 atan2(s, n).
+    """
+    s = np.sqrt(x * x + y * y)
     n = np.sqrt(z * z + w * w)
-    has_twist = n > EPS
-    tz = np.where(has_twist, z / np.maximum(n, EPS), 0.0)
-    tw = np.where(has_twist, w / np.maximum(n, EPS), 1.0)
-    ax = x * tw - y * tz
-    ay = x * tz + y * tw
-    s = np.sqrt(ax * ax + ay * ay)
-    phi = 2.0 * np.arctan2(s, n)
-    scale = np.where(s > EPS, phi / np.maximum(s, EPS), 2.0)
-    return ax * scale, ay * scale, 2.0 * np.arctan2(tz, tw)
+    has_twist = n > _EPS
+    inv_n = quat.ONE / np.maximum(n, _EPS)
+    tz = np.where(has_twist, z * inv_n, quat.ZERO)
+    tw = np.where(has_twist, w * inv_n, quat.ONE)
+    scale = np.where(s > _EPS, quat.TWO * np.arctan2(s, n) / np.maximum(s, _EPS), quat.TWO)
+    return (x * tw - y * tz) * scale, (x * tz + y * tw) * scale, tz, tw
 
 
 def closest_on_ellipse(x: Array, y: Array, a: Array, b: Array) -> tuple[Array, Array]:
@@ -120,7 +129,6 @@ def _newton(t: Array, ab2: Array, axby: Array, steps: int) -> Array:
 
 # More constants as 0-d float32 arrays, as quat.ZERO ... quat.TWO (cheaper operands).
 _FOUR = np.array(4.0, dtype=np.float32)
-_I, _MINUS_I = np.array(1j, dtype=np.complex64), np.array(-1j, dtype=np.complex64)
 _EPS = np.array(EPS, dtype=np.float32)
 _MIN_AXIS = np.array(MIN_AXIS, dtype=np.float32)
 _ROUND_RATIO = np.array(ROUND_RATIO, dtype=np.float32)
@@ -157,47 +165,40 @@ def _surely_inside(q: Array, limits: Array, bound: Array) -> Array:
 
 
 def _clamp_rows(q: Array, limits: Array, bound: Array) -> Array:
-    """`clamp` of rows `q` `(n, 4)` with w >= 0, `limits` `(n, 4)`, `bound` `(n, 2)`, all
-    C-ordered.
+    """`clamp` of rows `q` `(n, 4)` with w >= 0, `limits` `(n, 4)`, `bound` `(n, 2)`.
 
-    In complex numbers, with c0 = x + iy and c1 = z + iw (views of q's rows): the twist is
-    Tc = c1 / |c1| = tz + i tw, and the swing's axis turned out of the twist is
-    i c0 conj(c1) / |c1| (= ax + i ay), of length |c0|; the swing vector S scales it to the
-    swing angle phi = 2 atan2(|c0|, |c1|). Rebuilt, q = (S k (-i Tc), cos(phi / 2) Tc) with
-    k = sin(phi / 2) / phi. Complex products do a plane's two components in one call each.
+    The rotation is split into swing and twist (`_split`), each is held to its limit, and the
+    rotation is rebuilt as q = (k (sx tw + sy tz), k (sy tw - sx tz), c tz, c tw), with phi
+    the swing angle |(sx, sy)|, c = cos(phi / 2) and k = sin(phi / 2) / phi (the swing turned
+    back into the twist, after it).
     """
-    cq = q.view(quat.COMPLEX[q.dtype])  # (n, 2): c0, c1
-    c0, c1 = cq[:, 0], cq[:, 1]
-    s, n = np.abs(c0), np.abs(c1)
-    phi = quat.TWO * np.arctan2(s, n)
-    swing = (c0 * np.conj(c1)) * (_I * (phi / np.maximum(s * n, _EPS)))
-    tc = c1 / np.maximum(n, _EPS)
-    flat = n <= _EPS  # a half turn of pure swing: no twist axis, the identity twist
-    if quat.some(flat):
-        swing[flat] = c0[flat] * (phi[flat] / np.maximum(s[flat], _EPS))
-        tc[flat] = 1j
+    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    sx, sy, tz, tw = _split(x, y, z, w)
     # With tw >= 0 the twist's half angle grows with |tz|: compare sines, no angles needed.
-    bc = bound.astype(q.dtype, copy=False).view(cq.dtype)[:, 0]  # sin_r + i cos_r
-    twist_over = np.abs(tc.real) > bc.real
-    sx, sy = swing.real, swing.imag
+    bound = bound.astype(q.dtype, copy=False)
+    sin_r = bound[:, 0]
+    twist_over = np.abs(tz) > sin_r
+    tz = np.where(twist_over, np.copysign(sin_r, tz), tz)  # the nearer bound
+    tw = np.where(twist_over, bound[:, 1], tw)
     a = np.maximum(np.where(sx > quat.ZERO, limits[:, PITCH_DOWN], limits[:, PITCH_UP]), _MIN_AXIS)
     b = np.maximum(limits[:, HEADING], _MIN_AXIS)
     u, v = sx / a, sy / b
     swing_over = u * u + v * v > quat.ONE
     cx, cy = closest_on_ellipse(sx, sy, a, b)
-    np.copyto(sx, cx, where=swing_over)
-    np.copyto(sy, cy, where=swing_over)
-    np.copyto(tc.real, np.copysign(bc.real, tc.real), where=twist_over)  # the nearer bound
-    np.copyto(tc.imag, bc.imag, where=twist_over)
-    phi = np.abs(swing)
+    sx = np.where(swing_over, cx, sx)
+    sy = np.where(swing_over, cy, sy)
+    phi = np.sqrt(sx * sx + sy * sy)
     half = quat.HALF * phi
     # sin(phi / 2) / phi, which tends to 1/2; below EPS the swing's part is under EPS / 2
     # either way, so the floor needs no branch.
     k = np.sin(half) / np.maximum(phi, _EPS)
-    out = np.empty_like(cq)
-    np.multiply(swing * tc, _MINUS_I * k, out=out[:, 0])
-    np.multiply(tc, np.cos(half), out=out[:, 1])
-    out = out.view(q.dtype)
+    c = np.cos(half)
+    out = quat.empty((len(q),), dtype=q.dtype)
+    out[:, 0] = k * (sx * tw + sy * tz)
+    out[:, 1] = k * (sy * tw - sx * tz)
+    out[:, 2] = c * tz
+    out[:, 3] = c * tw
+    # Rows within both limits come back as they came, not rebuilt (no rounding drift).
     np.copyto(out, q, where=~(swing_over | twist_over)[:, None])
     return out
 
@@ -229,5 +230,5 @@ def clamp(q: Array, limits: Array, bound: Array | None = None, *, overwrite: boo
         limits = np.broadcast_to(limits, q.shape)
     if bound.shape[:-1] != q.shape[:-1]:
         bound = np.broadcast_to(bound, (*q.shape[:-1], 2))
-    rows = _clamp_rows(*(quat.rows_c(a, check) for a in (q, limits, bound)))
+    rows = _clamp_rows(*(quat.rows(a, check) for a in (q, limits, bound)))
     return quat.set_rows(q, check, rows)

@@ -95,11 +95,6 @@ def rows(a: Array, idx: np.ndarray) -> Array:
     return a.reshape(-1, a.shape[-1], order="F").T[:, idx].T
 
 
-def rows_c(a: Array, idx: np.ndarray) -> Array:
-    """`rows(a, idx)` in C order: each row's components side by side (to view as complex)."""
-    return a.reshape(-1, a.shape[-1], order="F")[idx]
-
-
 def set_rows(a: Array, idx: np.ndarray, values: Array) -> Array:
     """`a` `(..., k)` with its Fortran-order rows `idx` set to `values` `(len(idx), k)`.
 
