@@ -138,11 +138,7 @@ def pursue(
     if y is None or s is None:
         return m, m
     y_next = quat.fast_slerp_poly(y, m, quat.slerp_poly(s) if s_poly is None else s_poly)
-    # y_next lies in y's hemisphere, so the chord tells whether any joint would outrun its
-    # step; usually none does, and `_limit_step` would return y_next bit for bit.
-    chord = y_next - y
-    if quat.some(quat.dot(chord, chord) > quat.TWO * bound[..., 2]):
-        y_next = _limit_step(y, y_next, bound)
+    y_next = _limit_step(y, y_next, bound)
     # A joint without smoothing (s = 1) outputs m itself, bit for bit as in a batch with no
     # smoothing at all: a joint's motion must not depend on the others in its batch.
     whole = s >= quat.ONE

@@ -9,7 +9,7 @@ from scipy.spatial.transform import Rotation
 
 from gaze import quat
 from gaze.limits import clamp, twist_bound
-from gaze.motion import _limit_step, pursue, step_bound
+from gaze.motion import pursue, step_bound
 from gaze.skeleton import Skeleton, forward_kinematics, preset
 from gaze.solver import aim
 
@@ -262,17 +262,25 @@ def test_precomputed_and_conjugate_free_kernels_equal_their_plain_forms() -> Non
     assert np.all(quat.angle_between(quat.fast_slerp(q, b, t), quat.slerp(q, b, t)) < 2e-3)
 
 
-def test_the_smoothed_output_skips_its_speed_step_only_where_it_would_change_nothing() -> None:
+def test_the_smoothed_output_is_the_smoothed_point_held_to_one_speed_step() -> None:
+    # Fast joints reach the smoothed point itself; slow ones are held one step from where
+    # the output was.
     rng = np.random.default_rng(31)
     y = quat.component_major(_random_quats(rng, (500, 6), 0.7))
     m = quat.component_major(quat.mul(y, _random_quats(rng, (500, 6), 0.02)))  # a small lag
     smooth = np.asfortranarray(rng.uniform(0.1, 0.9, (500, 6)))
-    for speed, skipped in ((20.0, True), (0.2, False)):
+    for speed, within in ((20.0, True), (0.2, False)):
         bound = np.asfortranarray(step_bound(np.full((500, 6), speed), 1.0 / 60.0))
         _, got = pursue(m, m, y, bound, smooth)
         y_next = quat.fast_slerp_poly(y, m, quat.slerp_poly(smooth))
-        np.testing.assert_array_equal(got, _limit_step(y, y_next, bound))
-        assert np.array_equal(got, y_next) is skipped  # slow joints are held to their step
+        if within:
+            np.testing.assert_array_equal(got, y_next)
+        else:  # one step along the shortest arc toward the smoothed point
+            turned, whole = quat.angle_between(y, got), quat.angle_between(y, y_next)
+            assert np.count_nonzero(whole > 0.2 / 60.0) > 1000  # most are held
+            np.testing.assert_allclose(turned, np.minimum(whole, 0.2 / 60.0), atol=1e-9)
+            rest = quat.angle_between(got, y_next)
+            np.testing.assert_allclose(turned + rest, whole, atol=1e-9)
 
 
 def test_a_joint_without_smoothing_outputs_its_state_in_a_batch_with_smoothed_ones() -> None:
