@@ -163,23 +163,8 @@ def _h_sign(dtype: np.dtype, batch_dims: int) -> Array:
 
 
 def dot(a: ArrayLike, b: ArrayLike) -> Array:
-    """4-D dot products `(...)` of quaternions `(..., 4)`.
-
-    One einsum call; over a batch whose components lie apart (the storage order of `empty`)
-    it sums the four products in order, bit-equal to the written-out sum. A single
-    quaternion, whose components are adjacent, would take einsum's contiguous kernel and its
-    other summation order, so it is summed as written: a batch of one equals its row in any
-    batch.
-    """
-    a = _arr(a)
-    b = _arr(b)
-    if a.size == 4 and b.size == 4:
-        out = a[..., 0] * b[..., 0]
-        out += a[..., 1] * b[..., 1]
-        out += a[..., 2] * b[..., 2]
-        out += a[..., 3] * b[..., 3]
-        return out
-    return einsum("...i,...i->...", a, b)
+    """4-D dot products `(...)` of quaternions `(..., 4)`, in one einsum call."""
+    return einsum("...i,...i->...", _arr(a), _arr(b))
 
 
 def conj(q: ArrayLike) -> Array:
