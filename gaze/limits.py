@@ -88,7 +88,7 @@ def _onto_short_axis(p: Array, ab: Array) -> Array:
     outside (by up to about 1e-3 rad). From below, |px| <= a and |py| <= b, so its coordinate
     along the short axis can be clipped onto the ellipse: the limit then holds exactly, with p
     as near the nearest point as before (measured). On rounder ellipses the steps reach the
-    root, p is on the ellipse to rounding, and nothing is clipped.
+    root, p is on the ellipse to rounding, and the clip moves it by rounding at most.
     """
     other = p[::-1] / ab[::-1]
     room = ab * np.sqrt(np.maximum(quat.ONE - other * other, quat.ZERO))
@@ -188,26 +188,20 @@ def _clamp_rows(q: Array, limits: Array, bound: Array) -> Array:
     return out
 
 
-def clamp(q: Array, limits: Array, bound: Array | None = None, *, overwrite: bool = False) -> Array:
+def clamp(q: Array, limits: Array, bound: Array | None = None) -> Array:
     """Rotations `(..., 4)` held inside `limits` `(..., 4)` = (pitch_up, pitch_down, heading,
     roll) in radians: the swing moved to the nearest point of its ellipse, the twist clipped.
 
     `bound` is `twist_bound(limits[..., ROLL])`, when the caller has it already. Rotations
-    come back with w >= 0; only those a cheap test cannot clear go through the exact
-    swing-twist split, and only those that break a limit are rebuilt. With `overwrite` the
-    result may be written into `q` itself (a temporary of the caller's).
+    come back with w >= 0, in a new array; only those a cheap test cannot clear go through
+    the exact swing-twist split, and only those that break a limit are rebuilt.
     """
     q = np.asarray(q)
     if q.dtype not in (np.float32, np.float64):
         q = q.astype(np.float64)
-        overwrite = True
     if bound is None:
         bound = twist_bound(limits[..., ROLL])
-    if quat.some(np.signbit(q[..., 3])):
-        q = q * np.copysign(1.0, q[..., 3:4])
-        overwrite = True  # q is this call's own array now
-    if not overwrite:
-        q = q.copy(order="K")
+    q = q * np.copysign(quat.ONE, q[..., 3:4])  # w >= 0, and this call's own array
     check = (~_surely_inside(q, limits, bound)).ravel(order="F").nonzero()[0]
     if len(check) == 0:
         return q

@@ -42,7 +42,7 @@ def weighted_goal(
     q = quat.fast_power_poly(q, quat.slerp_poly(weight) if weight_poly is None else weight_poly)
     if bias is not None:
         q = quat.mul(q, bias)
-    return clamp(q, limits, bound, overwrite=True)
+    return clamp(q, limits, bound)
 
 
 def smoothing_step(keep: Array, dt: float) -> Array:
@@ -74,9 +74,7 @@ def _limit_step(a: Array, b: Array, bound: Array) -> Array:
     The gap e = 1 - |a.b| is taken from the chord, e = |b - a|^2 / 2 (b in a's hemisphere),
     which keeps its precision for the small steps of slow joints; 1 - (a.b)^2 = e (2 - e).
     """
-    d = quat.dot(a, b)
-    if quat.some(np.signbit(d)):  # into a's hemisphere (b * 1 is b: without it no bit changes)
-        b = b * np.copysign(1.0, d)[..., None]
+    b = b * np.copysign(quat.ONE, quat.dot(a, b))[..., None]  # into a's hemisphere
     chord = b - a
     e = quat.dot(chord, chord)
     e *= quat.HALF
