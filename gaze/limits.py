@@ -20,6 +20,12 @@ PITCH_UP, PITCH_DOWN, HEADING, ROLL = range(4)
 MIN_AXIS = 1e-6
 
 NEWTON_STEPS = 6
+# In float32, the engine's precision, ellipses up to ROUND_RATIO:1 (the default limits are at
+# most 2.5:1) need fewer: from the start below, ROUND_STEPS leave the point as near the
+# converged one as NEWTON_STEPS did from the older start (measured: p99 under 1e-6 rad, float32
+# rounding near the axes; test_gaze_solver); flatter ones get all NEWTON_STEPS.
+ROUND_STEPS = 4
+ROUND_RATIO = 2.5
 
 
 def swing_twist(q: Array) -> tuple[Array, Array, Array]:
@@ -52,10 +58,10 @@ def closest_on_ellipse(x: Array, y: Array, a: Array, b: Array) -> tuple[Array, A
 
     Solves for the Lagrange parameter t of p = (a^2 x/(t+a^2), b^2 y/(t+b^2)) by Newton's
     method from a lower bound of the root, where the decreasing convex constraint function
-    makes the iterates rise monotonically onto the root (NEWTON_STEPS of them); the point is
-    then brought onto the ellipse along its short axis, which matters on flat ellipses, where
-    the steps may stop short of the root. Every row's steps depend on its own ellipse alone,
-    so no row's result depends on the others.
+    makes the iterates rise monotonically onto the root (NEWTON_STEPS of them; ROUND_STEPS for
+    float32 on ellipses up to ROUND_RATIO:1); on flatter ellipses, where they may stop short
+    of it, the point is then brought onto the ellipse along its short axis. Every row's steps
+    depend on its own ellipse alone, so no row's result depends on the others.
     The two coordinates go stacked `(2, ...)` through one call each; the few rows a clamp
     checks make this loop a matter of calls, and operands that are arrays (no Python floats,
     no writing in place) make each call cheapest.
@@ -75,8 +81,16 @@ def closest_on_ellipse(x: Array, y: Array, a: Array, b: Array) -> tuple[Array, A
     shares = ab * np.sqrt(square[0] + square[1]) - ab2
     t = np.maximum(np.maximum(alone[0], alone[1]), np.minimum(shares[0], shares[1]))
     t = np.maximum(t, quat.ZERO)
-    t = _newton(t, ab2, axby, NEWTON_STEPS)
-    p = _onto_short_axis(ab2 * xy / (t + ab2), ab)
+    flat = (np.maximum(ab[0], ab[1]) > _ROUND_RATIO * np.minimum(ab[0], ab[1])).nonzero()[0]
+    if xy.dtype == np.float32:
+        t = _newton(t, ab2, axby, ROUND_STEPS)
+        if len(flat):
+            t[flat] = _newton(t[flat], ab2[:, flat], axby[:, flat], NEWTON_STEPS - ROUND_STEPS)
+    else:
+        t = _newton(t, ab2, axby, NEWTON_STEPS)
+    p = ab2 * xy / (t + ab2)
+    if len(flat):
+        p[:, flat] = _onto_short_axis(p[:, flat], ab[:, flat])
     return p[0], p[1]
 
 
@@ -117,6 +131,7 @@ def _newton(t: Array, ab2: Array, axby: Array, steps: int) -> Array:
 _FOUR = np.array(4.0, dtype=np.float32)
 _EPS = np.array(EPS, dtype=np.float32)
 _MIN_AXIS = np.array(MIN_AXIS, dtype=np.float32)
+_ROUND_RATIO = np.array(ROUND_RATIO, dtype=np.float32)
 
 
 def twist_bound(roll: Array) -> Array:

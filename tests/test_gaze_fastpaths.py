@@ -323,8 +323,7 @@ def test_a_joint_of_weight_one_takes_the_aim_itself_in_any_batch() -> None:
     kept = ray.copy()
     whole = np.ones((300, 3), np.float32)
     got_whole = weighted_goal(ray, None, whole, None, limits)
-    # (to float32 rounding, and the ellipse projection's where an aim sits on its limit)
-    np.testing.assert_allclose(got_whole, clamp(ray, limits), rtol=0, atol=1e-5)
+    np.testing.assert_allclose(got_whole, clamp(ray, limits), rtol=0, atol=1e-6)
     np.testing.assert_array_equal(ray, kept)  # the caller's aim is not written into
     mixed = np.where(rng.random((300, 3)) < 0.5, np.float32(1.0), np.float32(0.4))
     got = weighted_goal(ray, None, mixed, None, limits)

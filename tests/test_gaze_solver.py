@@ -298,8 +298,9 @@ def test_clamp_holds_flat_ellipses_too() -> None:
 
 
 def test_float32_projections_are_as_near_the_converged_point_as_float32_allows() -> None:
-    # On round and flat ellipses alike the point must be as near the exact nearest point
-    # as float32 rounding lets it be.
+    # Float32 takes fewer Newton steps on round ellipses (limits.ROUND_STEPS up to
+    # ROUND_RATIO:1), six on flatter ones: either way the point must be as near the exact
+    # nearest point as float32 rounding lets it be (with one step fewer, p99 is 1.4e-5 rad).
     rng = np.random.default_rng(9)
     n = 60000
     ratio = np.exp(rng.uniform(0.0, np.log(20.0), n))  # 1:1 to 20:1
