@@ -29,7 +29,7 @@ from gaze import defaults, human, profiles, quat
 from gaze.keys import Key
 from gaze.layering import LayerPlan, blend_layers, layer_plan
 from gaze.limits import ROLL, twist_bound
-from gaze.motion import pursue, smoothing_step, step_bound, weighted_goal
+from gaze.motion import pursue, smoothing_step, step_bound, weighted_goal, whole_weights
 from gaze.params import ControllerParams
 from gaze.skeleton import Skeleton, cheap_index, forward_kinematics
 from gaze.solver import aim, aim_from_centre
@@ -836,6 +836,7 @@ class GazeRig:
             joint = self._gj[self._prio[idx]]
             nb = self._nb
             self._batch = _Batch(
+                whole={0: whole_weights(tw[:, :nb]), nb: whole_weights(tw[:, nb:])},
                 has_off=not quat.every(off == ident),
                 has_bias=not quat.every(bias == ident),
                 twist=_take(self._twist, flat),
@@ -962,6 +963,7 @@ class GazeRig:
             b.lim[:, g],
             b.twist[:, g],
             weight_poly=b.tw_poly[:, g],
+            whole=b.whole[k],
         )
         # The new states replace the old ones (pursue returns fresh arrays): no copying back.
         b.m[k], b.y[k] = pursue(
@@ -1326,6 +1328,7 @@ class _Batch:
     slot_flat: np.ndarray  # layer * capacity + row: the index into per-slot arrays (_take)
     prio_vectors: np.ndarray  # (M, 2, 3): the priority joint's aim direction and ray origin
     prio_origin: bool  # some priority joint's ray starts off its centre
+    whole: dict[int, bool | None]  # by phase likewise: motion.whole_weights of its task weights
     has_off: bool
     has_bias: bool
     twist: np.ndarray

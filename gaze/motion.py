@@ -24,25 +24,44 @@ def weighted_goal(
     bound: Array | None = None,
     *,
     weight_poly: Array | None = None,
+    whole: bool | None = None,
 ) -> Array:
     """The joint's goal: its share `weight` of the averted aim, then its bias, within limits.
 
     The bias is applied after the task weight, so a joint's posture is offset by its full bias
     while the joints above it (and the eyes) still take up the aim. None stands for no offset
-    or no bias. The share is taken by approximate slerp from the identity (a joint of weight 1,
-    the eyes, the priority joint, takes the aim itself, to rounding); `weight_poly`, when
-    given, is `quat.slerp_poly(weight)` computed ahead (the weights change only with the
-    parameters).
+    or no bias. The share is taken by approximate slerp from the identity; a joint of weight 1
+    (the eyes, the priority joint) takes the aim itself, exactly. `weight_poly`, when given, is
+    `quat.slerp_poly(weight)` computed ahead, and `whole` (`whole_weights(weight)`) True when
+    every weight is 1, False when none is, None when some are or it is not known (the weights
+    change only with the parameters).
     """
     if offset is None:
         q = ray  # a shortest arc: w >= 0 already
     else:
         q = quat.mul(ray, offset)
         q = q * np.copysign(1.0, q[..., 3:4])
-    q = quat.fast_power_poly(q, quat.slerp_poly(weight) if weight_poly is None else weight_poly)
+    full = None
+    if whole is None:  # not given, or some weights are 1: which ones
+        full = weight >= quat.ONE
+        whole = quat.every(full)
+    if not whole:
+        part = quat.fast_power_poly(
+            q, quat.slerp_poly(weight) if weight_poly is None else weight_poly
+        )
+        if full is not None:  # rows of weight 1 as in a batch of them alone
+            np.copyto(part, q, where=full[..., None])
+        q = part
     if bias is not None:
         q = quat.mul(q, bias)
     return clamp(q, limits, bound)
+
+
+def whole_weights(weight: Array) -> bool | None:
+    """`weighted_goal`'s `whole` for task weights `weight` `(...)`: True when every one is 1,
+    False when none is, None when some are."""
+    full = quat.count_nonzero(weight >= quat.ONE)
+    return True if full == np.size(weight) else False if full == 0 else None
 
 
 def smoothing_step(keep: Array, dt: float) -> Array:

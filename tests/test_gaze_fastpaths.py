@@ -313,7 +313,7 @@ def test_a_run_of_rows_is_found_only_when_each_row_comes_once() -> None:
 
 
 def test_a_joint_of_weight_one_takes_the_aim_itself_in_any_batch() -> None:
-    from gaze.motion import weighted_goal
+    from gaze.motion import weighted_goal, whole_weights
 
     rng = np.random.default_rng(41)
     ray = quat.component_major(_random_quats(rng, (300, 3), 0.6), np.float32)
@@ -322,14 +322,16 @@ def test_a_joint_of_weight_one_takes_the_aim_itself_in_any_batch() -> None:
     limits = limits.astype(np.float32)
     kept = ray.copy()
     whole = np.ones((300, 3), np.float32)
-    got_whole = weighted_goal(ray, None, whole, None, limits)
-    np.testing.assert_allclose(got_whole, clamp(ray, limits), rtol=0, atol=1e-6)
+    assert whole_weights(whole) is True
+    np.testing.assert_array_equal(weighted_goal(ray, None, whole, None, limits), clamp(ray, limits))
     np.testing.assert_array_equal(ray, kept)  # the caller's aim is not written into
     mixed = np.where(rng.random((300, 3)) < 0.5, np.float32(1.0), np.float32(0.4))
+    assert whole_weights(mixed) is None and whole_weights(mixed * 0.5) is False
     got = weighted_goal(ray, None, mixed, None, limits)
     full = mixed == 1.0
-    alone_part = weighted_goal(ray, None, np.full_like(mixed, 0.4), None, limits)
-    np.testing.assert_array_equal(got[full], got_whole[full])
+    alone_whole = weighted_goal(ray, None, whole, None, limits, whole=True)
+    alone_part = weighted_goal(ray, None, np.full_like(mixed, 0.4), None, limits, whole=False)
+    np.testing.assert_array_equal(got[full], alone_whole[full])
     np.testing.assert_array_equal(got[~full], alone_part[~full])
 
 
