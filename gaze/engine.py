@@ -836,6 +836,7 @@ class GazeRig:
             joint = self._gj[self._prio[idx]]
             nb = self._nb
             self._batch = _Batch(
+                unsmoothed={0: not quat.some(keep[:, :nb]), nb: not quat.some(keep[:, nb:])},
                 whole={0: whole_weights(tw[:, :nb]), nb: whole_weights(tw[:, nb:])},
                 has_off=not quat.every(off == ident),
                 has_bias=not quat.every(bias == ident),
@@ -966,9 +967,14 @@ class GazeRig:
             whole=b.whole[k],
         )
         # The new states replace the old ones (pursue returns fresh arrays): no copying back.
-        b.m[k], b.y[k] = pursue(
-            goal, b.m[k], b.y[k], b.step[:, g], b.smooth[:, g], s_poly=b.smooth_poly[:, g]
-        )
+        if b.unsmoothed[k] and b.hall:  # human slots alone: their laws pace them, no speed step
+            b.m[k] = b.y[k] = goal
+        elif b.unsmoothed[k]:  # no smoothing in this phase: the output is the speed state
+            b.m[k] = b.y[k] = pursue(goal, b.m[k], None, b.step[:, g], None)[0]
+        else:
+            b.m[k], b.y[k] = pursue(
+                goal, b.m[k], b.y[k], b.step[:, g], b.smooth[:, g], s_poly=b.smooth_poly[:, g]
+            )
 
     def _human_targets(
         self, b: _Batch, world_t: np.ndarray, world_pos: np.ndarray
@@ -1328,6 +1334,7 @@ class _Batch:
     slot_flat: np.ndarray  # layer * capacity + row: the index into per-slot arrays (_take)
     prio_vectors: np.ndarray  # (M, 2, 3): the priority joint's aim direction and ray origin
     prio_origin: bool  # some priority joint's ray starts off its centre
+    unsmoothed: dict[int, bool]  # by the first gaze joint of a phase: no smoothing anywhere
     whole: dict[int, bool | None]  # by phase likewise: motion.whole_weights of its task weights
     has_off: bool
     has_bias: bool

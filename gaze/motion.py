@@ -116,16 +116,30 @@ def _limit_step(a: Array, b: Array, bound: Array) -> Array:
 
 
 def pursue(
-    goal: Array, m: Array, y: Array, bound: Array, s: Array, *, s_poly: Array | None = None
+    goal: Array,
+    m: Array,
+    y: Array | None,
+    bound: Array,
+    s: Array | None,
+    *,
+    s_poly: Array | None = None,
 ) -> tuple[Array, Array]:
     """One tick of motion: (new speed-limited state `m`, new smoothed output `y`).
 
     `m` turns toward `goal` by at most one step (`bound` from `step_bound`) along the
-    shortest arc; `y` covers the fraction `s` (from `smoothing_step`; 1 is no smoothing) of
-    its way to `m`. Both are frame-rate independent, and `y` never turns further than one
-    step per tick either. `s_poly`, when given, is `quat.slerp_poly(s)` computed ahead (`s`
-    changes only with the tick length).
+    shortest arc; `y` covers the fraction `s` (from `smoothing_step`) of its way to `m`. Both
+    are frame-rate independent, and `y` never turns further than one step per tick either.
+    With no smoothing (`y`, `s` None) the output is `m` itself. `s_poly`, when given, is
+    `quat.slerp_poly(s)` computed ahead (`s` changes only with the tick length).
     """
     m = _limit_step(m, goal, bound)
+    if y is None or s is None:
+        return m, m
     y_next = quat.fast_slerp_poly(y, m, quat.slerp_poly(s) if s_poly is None else s_poly)
-    return m, _limit_step(y, y_next, bound)
+    y_next = _limit_step(y, y_next, bound)
+    # A joint without smoothing (s = 1) outputs m itself, bit for bit as in a batch with no
+    # smoothing at all: a joint's motion must not depend on the others in its batch.
+    whole = s >= quat.ONE
+    if quat.some(whole):
+        np.copyto(y_next, m, where=whole[..., None])
+    return m, y_next

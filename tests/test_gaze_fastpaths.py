@@ -30,7 +30,7 @@ def test_speed_step_equals_a_slerp_by_the_allowed_angle() -> None:
     b[1::7] = a[1::7]  # already there
     speed = rng.uniform(0.1, 20.0, 4000)  # rad/s
     dt = 1.0 / 60.0
-    got, _ = pursue(b, a, a, step_bound(speed, dt), np.ones(4000))
+    got, _ = pursue(b, a, None, step_bound(speed, dt), None)
     theta = quat.angle_between(a, b)
     allowed = np.minimum(speed * dt, np.pi)
     expected = np.where(
@@ -43,14 +43,15 @@ def test_speed_step_equals_a_slerp_by_the_allowed_angle() -> None:
     np.testing.assert_array_equal(np.abs(got[within]), np.abs(b[within]))  # b itself, exactly
 
 
-def test_without_smoothing_the_output_is_the_speed_limited_state() -> None:
-    # s = 1 is no smoothing: an output that was at the state stays with it.
+def test_without_a_smoothing_fraction_the_output_is_the_speed_limited_state() -> None:
+    # An output state `y` with no fraction `s` to smooth it by is no smoothing, as none at all.
     rng = np.random.default_rng(13)
-    goal, m = (_random_quats(rng, (200,), 0.7) for _ in range(2))
+    goal, m, y = (_random_quats(rng, (200,), 0.7) for _ in range(3))
     bound = step_bound(rng.uniform(0.5, 10.0, 200), 1.0 / 60.0)
-    m_next, y_next = pursue(goal, m, m, bound, np.ones(200))
-    np.testing.assert_allclose(y_next, m_next, rtol=0, atol=1e-15)
-    assert quat.angle_between(m, m_next).max() > 0.01  # the state did move
+    alone, _ = pursue(goal, m, None, bound, None)
+    m_next, y_next = pursue(goal, m, y, bound, None)
+    np.testing.assert_array_equal(m_next, alone)
+    assert y_next is m_next
 
 
 def test_results_agree_across_memory_layouts() -> None:
@@ -281,21 +282,18 @@ def test_the_smoothed_output_is_the_smoothed_point_held_to_one_speed_step() -> N
             np.testing.assert_allclose(turned + rest, whole, atol=1e-9)
 
 
-def test_a_joint_without_smoothing_moves_alike_in_a_batch_with_smoothed_ones() -> None:
-    # s = 1 is no smoothing: such a joint follows its state, bit for bit as in a batch that
-    # smooths nothing, so a joint's motion does not depend on the others in its batch.
+def test_a_joint_without_smoothing_outputs_its_state_in_a_batch_with_smoothed_ones() -> None:
+    # s = 1 is no smoothing: bit for bit the state, as in a batch that smooths nothing, so a
+    # joint's motion does not depend on the others in its batch.
     rng = np.random.default_rng(37)
     goal, m, y = (quat.component_major(_random_quats(rng, (300, 6), 0.7)) for _ in range(3))
     bound = np.asfortranarray(step_bound(rng.uniform(0.5, 10.0, (300, 6)), 1.0 / 60.0))
     smooth = np.where(rng.random((300, 6)) < 0.5, 1.0, rng.uniform(0.1, 0.9, (300, 6)))
-    unsmoothed = smooth == 1.0
-    y = np.where(unsmoothed[..., None], m, y)  # unsmoothed, the output was at the state
     m_next, y_next = pursue(goal, m, y, bound, np.asfortranarray(smooth))
-    ones = np.asfortranarray(np.ones((300, 6)))
-    alone_m, alone_y = pursue(goal, m, y, bound, ones)
-    np.testing.assert_array_equal(m_next, alone_m)
-    np.testing.assert_array_equal(y_next[unsmoothed], alone_y[unsmoothed])
-    np.testing.assert_allclose(y_next[unsmoothed], m_next[unsmoothed], rtol=0, atol=1e-15)
+    alone, _ = pursue(goal, m, None, bound, None)
+    unsmoothed = smooth == 1.0
+    np.testing.assert_array_equal(y_next[unsmoothed], alone[unsmoothed])
+    np.testing.assert_array_equal(m_next, alone)
     # and the smoothed ones as in a batch where every joint smooths
     _, smoothed = pursue(goal, m, y, bound, np.asfortranarray(np.where(unsmoothed, 0.5, smooth)))
     np.testing.assert_array_equal(y_next[~unsmoothed], smoothed[~unsmoothed])
