@@ -723,9 +723,12 @@ class GazeRig:
             _add(local, additive, at, self._eyes, self._eyes)
         if self._below_eyes:
             world_pos, world_rot = forward_kinematics(sk, root_pos, root_rot, local)
-        else:  # only the eyes moved since: their world rotations, composed as in a whole pass
+        else:  # only the eyes moved since: their world rotations as forward kinematics rounds them
             eyes, parents = self._sel["eyes"]
-            world_rot[:, eyes] = quat.mul(world_rot[:, parents], local[:, eyes])
+            if isinstance(eyes, slice):  # (a view: written in place)
+                quat.mul_pairs(world_rot[:, parents], local[:, eyes], out=world_rot[:, eyes])
+            else:
+                world_rot[:, eyes] = quat.mul_pairs(world_rot[:, parents], local[:, eyes])
         self.world_pos, self.world_rot = world_pos, world_rot
 
     def _keep_unadded(

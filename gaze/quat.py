@@ -156,6 +156,45 @@ def mul(a: ArrayLike, b: ArrayLike, out: Array | None = None) -> Array:
     return out
 
 
+# Quaternions as complex pairs (the Cayley-Dickson construction): q = A + B j with
+# A = w + x i, B = y + z i. Since j z = conj(z) j for complex z, the Hamilton product is
+# (A1 + B1 j)(A2 + B2 j) = (A1 A2 - B1 conj(B2)) + (A1 B2 + B1 conj(A2)) j: four complex
+# products and two sums, where the written-out real product is 29 calls. numpy's complex
+# product rounds each element alike wherever it lies in an array (test_gaze_quat), as long
+# as it is not written into one of its operands (then a lone element takes another loop).
+# COMPLEX is the complex dtype of each real precision (also the clamp's and FK's).
+COMPLEX = {np.dtype(np.float32): np.complex64, np.dtype(np.float64): np.complex128}
+
+
+def to_pairs(q: Array, out: tuple[Array, Array] | None = None) -> tuple[Array, Array]:
+    """The complex pairs (A, B) `(...)` of quaternions `q` `(..., 4)`, in Fortran order (or
+    written into `out`, complex of q's precision)."""
+    if out is None:
+        a = np.empty(q.shape[:-1], COMPLEX[q.dtype], order="F")
+        out = (a, np.empty_like(a))
+    a, b = out
+    a.real, a.imag = q[..., 3], q[..., 0]
+    b.real, b.imag = q[..., 1], q[..., 2]
+    return a, b
+
+
+def mul_pairs(p: Array, q: Array, out: Array | None = None) -> Array:
+    """`mul(p, q)` `(..., 4)` through complex pairs, rounded as forward kinematics rounds it
+    (`skeleton.forward_kinematics`), in 20 calls instead of 29; into `out` when given."""
+    a1, b1 = to_pairs(p)
+    a2, b2 = to_pairs(q)
+    return from_pairs(a1 * a2 - b1 * np.conj(b2), a1 * b2 + b1 * np.conj(a2), out)
+
+
+def from_pairs(a: Array, b: Array, out: Array | None = None) -> Array:
+    """Quaternions `(..., 4)` (into `out` when given) from their complex pairs `(...)`."""
+    if out is None:
+        out = empty(a.shape, dtype=a.real.dtype)
+    out[..., 3], out[..., 0] = a.real, a.imag
+    out[..., 1], out[..., 2] = b.real, b.imag
+    return out
+
+
 @functools.cache
 def _h_sign(dtype: np.dtype, batch_dims: int) -> Array:
     """`_H_SIGN` as `dtype`, shaped to broadcast over `batch_dims` trailing batch axes."""

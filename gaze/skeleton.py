@@ -16,6 +16,10 @@ from gaze.keys import Key, parse_key
 
 BODY_KEYS: tuple[Key, ...] = (Key.BACK, Key.CHEST, Key.NECK, Key.HEAD)
 
+# Values per component that forward kinematics turns in one call: fewer calls for small
+# crowds, arrays that stay in cache for large ones (measured on the 2-core dev machine).
+FK_BLOCK = 20000
+
 
 class SkeletonError(ValueError):
     """A skeleton description that cannot be used; the message names the problem."""
@@ -39,8 +43,8 @@ class Skeleton:
     level_steps: tuple[tuple[Any, Any], ...] = field(init=False, repr=False)
     # Joint index by name (`index`).
     indices: Mapping[str, int] = field(init=False, repr=False)
-    # Parents shifted by one (0 = the root's frame): columns of forward_kinematics' frames.
-    parent_step: np.ndarray = field(init=False, repr=False)
+    # Parents shifted by one (0 = the root's frame), as the cheapest index (forward_kinematics).
+    parent_step: Any = field(init=False, repr=False)
     # level_steps shifted likewise: (joints, parents) as columns of forward_kinematics' frames.
     frame_steps: tuple[tuple[Any, Any], ...] = field(init=False, repr=False)
 
@@ -69,7 +73,7 @@ class Skeleton:
         object.__setattr__(
             self, "level_steps", tuple(self._step(d, lvl) for d, lvl in enumerate(levels))
         )
-        object.__setattr__(self, "parent_step", self.parents + 1)
+        object.__setattr__(self, "parent_step", cheap_index(self.parents + 1))
         frame_steps = tuple(
             (_shifted(idx), slice(0, 1) if par is None else _shifted(par))
             for idx, par in self.level_steps
@@ -77,9 +81,8 @@ class Skeleton:
         object.__setattr__(self, "frame_steps", frame_steps)
 
     def __getstate__(self) -> dict[str, Any]:
-        # Pickled field for field, not rebuilt: a copy keeps the very rest rotations of the
-        # original (normalizing them again could move their last bits); the read-only
-        # mapping does not pickle itself.
+        # Pickled field for field, not rebuilt: normalizing the rest rotations again could
+        # move their last bits, and a copy must tick bit for bit alike.
         return {**self.__dict__, "key_joints": dict(self.key_joints)}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -413,20 +416,45 @@ def forward_kinematics(
         raise ValueError(f"local must have shape (N, {j}, 4), got {local.shape}")
     root_pos = np.asarray(root_pos, dtype=dtype)
     root_rot = np.asarray(root_rot, dtype=dtype)
-    # World rotations level by level, the root's frame in front: column p + 1 is the frame of
-    # joint p's children.
-    frames = quat.empty((n, j + 1), 4, dtype)
-    frames[:, 0] = root_rot
-    for (joints, _), (idx, par) in zip(skeleton.level_steps, skeleton.frame_steps, strict=True):
-        frames[:, idx] = quat.mul(frames[:, par], local[:, joints])
-    world_rot = frames[:, 1:]
-    # Each joint's offset turned by its parent's world rotation, all joints in one call (the
-    # rotations are known now), then summed down the levels. A gather along the transposed
-    # storage keeps its order (each component one block).
-    parent_rot = np.take(frames.T, skeleton.parent_step, axis=1).T
-    step = quat.rotate(parent_rot, skeleton.offsets.astype(dtype))
     world_pos = quat.empty((n, j), 3, dtype)
+    # World rotations level by level as complex pairs (quat.to_pairs: six calls a level where
+    # the real product is 29), the root's frame in front: column p + 1 is the frame of joint
+    # p's children. The conjugates are the local rotations' own, taken before the levels
+    # overwrite them with world rotations. No product is written into one of its operands:
+    # numpy then takes another loop, which rounds a lone element differently.
+    a = np.empty((n, j + 1), quat.COMPLEX[np.dtype(dtype)], order="F")
+    b = np.empty_like(a)
+    quat.to_pairs(root_rot, out=(a[:, 0], b[:, 0]))
+    quat.to_pairs(local, out=(a[:, 1:], b[:, 1:]))
+    conj_a, conj_b = np.conj(a), np.conj(b)
+    for idx, par in skeleton.frame_steps:
+        pa, pb = a[:, par], b[:, par]
+        t, u = pb * conj_b[:, idx], pb * conj_a[:, idx]
+        if isinstance(idx, slice):  # views: the sums are written straight into them
+            np.subtract(pa * a[:, idx], t, out=a[:, idx])
+            np.add(pa * b[:, idx], u, out=b[:, idx])
+        else:
+            a[:, idx] = pa * a[:, idx] - t
+            b[:, idx] = pa * b[:, idx] + u
+    frames = quat.from_pairs(a, b)
+    world_rot = frames[:, 1:]
+    # Each joint's offset turned by its parent's world rotation, many joints per call (the
+    # rotations are known now), then summed down the levels: fewer calls than per level.
+    if isinstance(skeleton.parent_step, slice):
+        parent_rot = frames[:, skeleton.parent_step]
+    else:  # a gather along the transposed storage keeps its order (each component one block)
+        parent_rot = np.take(frames.T, skeleton.parent_step, axis=1).T
+    offsets = skeleton.offsets.astype(dtype)
+    step = quat.empty((n, j), 3, dtype)
+    # Groups of joints of about FK_BLOCK values per component: big crowds stay in cache.
+    group = max(1, FK_BLOCK // max(n, 1))
+    for g in range(0, j, group):
+        cols = slice(g, g + group)
+        step[:, cols] = quat.rotate(parent_rot[:, cols], offsets[cols])
     for idx, par in skeleton.level_steps:
-        parent_pos = root_pos[:, None, :] if par is None else world_pos[:, par]
-        world_pos[:, idx] = parent_pos + step[:, idx]
+        pp = root_pos[:, None, :] if par is None else world_pos[:, par]
+        if isinstance(idx, slice):
+            np.add(pp, step[:, idx], out=world_pos[:, idx])
+        else:
+            world_pos[:, idx] = pp + step[:, idx]
     return world_pos, world_rot

@@ -102,7 +102,7 @@ def test_results_agree_across_memory_layouts() -> None:
 def test_forward_kinematics_of_a_big_crowd_equals_each_character_alone(dtype: type) -> None:
     rng = np.random.default_rng(13)
     sk = preset("smartbody")
-    n = 5000  # a big crowd, composed and turned in whole-crowd calls
+    n = 5000  # large enough that the offsets are turned a few joints at a time
     local = quat.normalize(rng.normal(size=(n, len(sk.names), 4))).astype(dtype)
     root_pos = rng.normal(size=(n, 3))
     root_rot = quat.normalize(rng.normal(size=(n, 4)))
@@ -144,7 +144,8 @@ def test_the_eyes_world_rotations_after_a_tick_are_forward_kinematics_bit_for_bi
     skeleton: str,
 ) -> None:
     # Only the eyes move after the tick's forward kinematics, so the engine composes theirs
-    # alone: it must give what a whole pass gives.
+    # alone (quat.mul_pairs, in place where the eyes are a run of joints): it must give what
+    # a whole pass gives.
     from gaze.engine import GazeRig
     from gaze.params import ControllerParams
 

@@ -58,23 +58,29 @@ def test_mul_of_a_crowd_is_bit_equal_to_each_quaternion_alone(dtype: type) -> No
 
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
-def test_mul_gives_each_row_the_same_bits_in_batches_of_any_size(dtype: type) -> None:
-    # Forward kinematics composes a level of a crowd in one product, the engine the eyes of
-    # a tick alone: a row's product must not depend on the batch around it.
+def test_mul_through_complex_pairs_is_the_product_and_the_same_for_every_row(
+    dtype: type,
+) -> None:
     rng = np.random.default_rng(4)
     n = 3000
     a, b = (quat.component_major(quat.normalize(rng.normal(size=(n, 2, 4))), dtype) for _ in "ab")
-    whole = quat.mul(a, b)
-    assert whole.dtype == dtype and whole.flags.f_contiguous
+    pair = quat.mul_pairs(a, b)
+    assert pair.dtype == dtype and pair.flags.f_contiguous
+    expected = Rotation.from_quat(a.reshape(-1, 4)) * Rotation.from_quat(b.reshape(-1, 4))
+    tol = 1e-6 if dtype == np.float32 else 1e-14
+    np.testing.assert_allclose(quat.dot(pair.reshape(-1, 4), expected.as_quat()), 1.0, atol=tol)
+    np.testing.assert_allclose(pair, quat.mul(a, b), atol=tol)
     bits = np.uint32 if dtype == np.float32 else np.uint64
     for size in (1, 2, 3, 17, 1000):  # SIMD bodies, tails and lone elements alike
         for start in (0, 5):
             rows = slice(start, start + size)
             np.testing.assert_array_equal(
-                quat.mul(a[rows], b[rows]).view(bits), whole[rows].view(bits)
+                quat.mul_pairs(a[rows], b[rows]).view(bits), pair[rows].view(bits)
             )
-    one = quat.mul(a[7, 1], b[7, 1])  # a single quaternion
-    np.testing.assert_array_equal(one.view(bits), whole[7, 1].view(bits))
+    one = quat.mul_pairs(a[7, 1], b[7, 1])  # a single quaternion
+    np.testing.assert_array_equal(one.view(bits), pair[7, 1].view(bits))
+    q = a[:5]
+    np.testing.assert_array_equal(quat.from_pairs(*quat.to_pairs(q)), q)
 
 
 @settings(max_examples=60, deadline=None)
