@@ -81,8 +81,9 @@ class Skeleton:
         object.__setattr__(self, "frame_steps", frame_steps)
 
     def __getstate__(self) -> dict[str, Any]:
-        # Pickled field for field, not rebuilt: normalizing the rest rotations again could
-        # move their last bits, and a copy must tick bit for bit alike.
+        # Pickled field for field, not rebuilt: a copy keeps the very rest rotations of the
+        # original (normalizing them again could move their last bits); the read-only
+        # mapping does not pickle itself.
         return {**self.__dict__, "key_joints": dict(self.key_joints)}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
