@@ -16,10 +16,6 @@ from gaze.keys import Key, parse_key
 
 BODY_KEYS: tuple[Key, ...] = (Key.BACK, Key.CHEST, Key.NECK, Key.HEAD)
 
-# Values per component that forward kinematics turns in one call: fewer calls for small
-# crowds, arrays that stay in cache for large ones (measured on the 2-core dev machine).
-FK_BLOCK = 20000
-
 
 class SkeletonError(ValueError):
     """A skeleton description that cannot be used; the message names the problem."""
@@ -431,31 +427,18 @@ def forward_kinematics(
     for idx, par in skeleton.frame_steps:
         pa, pb = a[:, par], b[:, par]
         t, u = pb * conj_b[:, idx], pb * conj_a[:, idx]
-        if isinstance(idx, slice):  # views: the sums are written straight into them
-            np.subtract(pa * a[:, idx], t, out=a[:, idx])
-            np.add(pa * b[:, idx], u, out=b[:, idx])
-        else:
-            a[:, idx] = pa * a[:, idx] - t
-            b[:, idx] = pa * b[:, idx] + u
+        a[:, idx] = pa * a[:, idx] - t
+        b[:, idx] = pa * b[:, idx] + u
     frames = quat.from_pairs(a, b)
     world_rot = frames[:, 1:]
-    # Each joint's offset turned by its parent's world rotation, many joints per call (the
+    # Each joint's offset turned by its parent's world rotation, all joints in one call (the
     # rotations are known now), then summed down the levels: fewer calls than per level.
     if isinstance(skeleton.parent_step, slice):
         parent_rot = frames[:, skeleton.parent_step]
     else:  # a gather along the transposed storage keeps its order (each component one block)
         parent_rot = np.take(frames.T, skeleton.parent_step, axis=1).T
-    offsets = skeleton.offsets.astype(dtype)
-    step = quat.empty((n, j), 3, dtype)
-    # Groups of joints of about FK_BLOCK values per component: big crowds stay in cache.
-    group = max(1, FK_BLOCK // max(n, 1))
-    for g in range(0, j, group):
-        cols = slice(g, g + group)
-        step[:, cols] = quat.rotate(parent_rot[:, cols], offsets[cols])
+    step = quat.rotate(parent_rot, skeleton.offsets.astype(dtype))
     for idx, par in skeleton.level_steps:
-        pp = root_pos[:, None, :] if par is None else world_pos[:, par]
-        if isinstance(idx, slice):
-            np.add(pp, step[:, idx], out=world_pos[:, idx])
-        else:
-            world_pos[:, idx] = pp + step[:, idx]
+        parent_pos = root_pos[:, None, :] if par is None else world_pos[:, par]
+        world_pos[:, idx] = parent_pos + step[:, idx]
     return world_pos, world_rot

@@ -102,7 +102,7 @@ def test_results_agree_across_memory_layouts() -> None:
 def test_forward_kinematics_of_a_big_crowd_equals_each_character_alone(dtype: type) -> None:
     rng = np.random.default_rng(13)
     sk = preset("smartbody")
-    n = 5000  # large enough that the offsets are turned a few joints at a time
+    n = 5000  # a big crowd, composed and turned in whole-crowd calls
     local = quat.normalize(rng.normal(size=(n, len(sk.names), 4))).astype(dtype)
     root_pos = rng.normal(size=(n, 3))
     root_rot = quat.normalize(rng.normal(size=(n, 4)))
