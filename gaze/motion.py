@@ -54,7 +54,7 @@ def weighted_goal(
         q = part
     if bias is not None:
         q = quat.mul(q, bias)
-    return clamp(q, limits, bound, overwrite=q is not ray)
+    return clamp(q, limits, bound)
 
 
 def whole_weights(weight: Array) -> bool | None:
@@ -93,9 +93,7 @@ def _limit_step(a: Array, b: Array, bound: Array) -> Array:
     The gap e = 1 - |a.b| is taken from the chord, e = |b - a|^2 / 2 (b in a's hemisphere),
     which keeps its precision for the small steps of slow joints; 1 - (a.b)^2 = e (2 - e).
     """
-    d = quat.dot(a, b)
-    if quat.some(np.signbit(d)):  # into a's hemisphere (b * 1 is b: without it no bit changes)
-        b = b * np.copysign(1.0, d)[..., None]
+    b = b * np.copysign(quat.ONE, quat.dot(a, b))[..., None]  # into a's hemisphere
     chord = b - a
     e = quat.dot(chord, chord)
     e *= quat.HALF
@@ -138,11 +136,7 @@ def pursue(
     if y is None or s is None:
         return m, m
     y_next = quat.fast_slerp_poly(y, m, quat.slerp_poly(s) if s_poly is None else s_poly)
-    # y_next lies in y's hemisphere, so the chord tells whether any joint would outrun its
-    # step; usually none does, and `_limit_step` would return y_next bit for bit.
-    chord = y_next - y
-    if quat.some(quat.dot(chord, chord) > quat.TWO * bound[..., 2]):
-        y_next = _limit_step(y, y_next, bound)
+    y_next = _limit_step(y, y_next, bound)
     # A joint without smoothing (s = 1) outputs m itself, bit for bit as in a batch with no
     # smoothing at all: a joint's motion must not depend on the others in its batch.
     whole = s >= quat.ONE
