@@ -35,7 +35,6 @@ before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
 for k in range(20, 50):
     tick(k)
 print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
-world.close()
 """
 
 
