@@ -285,12 +285,13 @@ async def measure_latency(
     tasks = [asyncio.create_task(_drain(ws, c)) for ws, c in zip(loads, counters, strict=True)]
     probe = await _session(port)
     await _request(probe, {"type": "subscribe", "frames": "binary", "feedback": False})
-    schema = None
-    while schema is None:
+    # The first schema with every character (in a cluster, another node's come a tick or so
+    # after the subscription).
+    index: dict[str, int] = {}
+    while not set(names) <= set(index):
         message = await probe.recv()
         if isinstance(message, str) and json.loads(message).get("type") == "schema":
-            schema = json.loads(message)
-    index = {c["name"]: i for i, c in enumerate(schema["characters"])}
+            index = {c["name"]: i for i, c in enumerate(json.loads(message)["characters"])}
     samples: list[float] = []
     sent_at: dict[str, float] = {}
     rng = random.Random(1)

@@ -83,6 +83,8 @@ class Submission:
                 f"{self._max_bml_bytes} bytes of BML per message",
                 origin.request_id,
             )
+        if character is not None and self._forwarded(client, text, character, origin):
+            return  # its owner parses it (and answers what is wrong with it)
         world = self._world
         parse_started = time.perf_counter()
         try:

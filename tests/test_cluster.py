@@ -96,8 +96,11 @@ async def test_a_gaze_at_a_character_of_another_node_turns_to_it_and_follows(
         await peer.ok(type="bml", character="Alice", bml=bml)
 
         async def error_to_bob() -> float:
-            await asyncio.sleep(3.0 / SCALE * 10)  # about 3 simulated seconds
-            frame = await peer.wait_frame(lambda f: {"Alice", "Bob"} <= set(f["characters"]))
+            """Alice's eye error to Bob's eyes, 3 simulated seconds from now."""
+            now = (await peer.wait_frame(lambda f: True))["time"]
+            frame = await peer.wait_frame(
+                lambda f: {"Alice", "Bob"} <= set(f["characters"]) and f["time"] >= now + 3.0
+            )
             alice, bob = frame["characters"]["Alice"], frame["characters"]["Bob"]
             bob_skeleton = await peer.ok(type="skeleton", character="Bob")
             bob_eyes = eye_rays(
@@ -113,7 +116,6 @@ async def test_a_gaze_at_a_character_of_another_node_turns_to_it_and_follows(
         # Bob moves (through yet another node): Alice's eyes follow him there.
         other = await connect(nodes[1])
         await other.ok(type="character.move", name="Bob", position=[-1.5, 0.3, 1.5])
-        await asyncio.sleep(0.5)
         assert await error_to_bob() < 2.0
         await other.close()
         await peer.close()
