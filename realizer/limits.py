@@ -19,7 +19,7 @@ from gaze.skeleton import Skeleton
 
 from .errors import WorldError
 
-# Binary frames give each character record's joint count in 16 bits (server/streams.py).
+# Binary frames give each character record's joint count in 16 bits (server/encoding.py).
 MAX_JOINTS_WIRE = 65535
 
 

@@ -3,7 +3,7 @@
 One endpoint.  Text frames are JSON messages (server.protocol), raw BML (a frame starting with
 `<`) or VH Toolkit lines (server.vhmsg), answered by server.dispatch.  A fixed-rate tick steps
 the World, routes its feedback and hands each subscriber the newest frame (server.routing); it
-never awaits a client (server.streams).  `GET /healthz` answers JSON with the tick, counts and
+never awaits a client (server.outbox).  `GET /healthz` answers JSON with the tick, counts and
 tick-time statistics (server.endpoints).  Who may connect and what each connection may send is
 judged by server.auth, applied by server.connections (docs/security.md).  This module composes
 those parts, runs the tick loop, and starts and stops the service.

@@ -156,7 +156,7 @@ def measure_frames(
     Each sample encodes a new tick's snapshot with a new encoder, as the server does: the
     JSON templates of the frame's names are kept from tick to tick, the texts are not."""
     from realizer.world import World
-    from server.streams import FrameEncoder, SchemaTracker
+    from server.encoding import FrameEncoder, SchemaTracker
 
     world = World(max_characters=n)
     world.set_pawn("target", (0.0, 1.5, 3.0))

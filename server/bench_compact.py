@@ -74,7 +74,7 @@ class EncodingResult:
 def measure_encodings(characters: int, ticks: int) -> EncodingResult:
     """Each encoding of `ticks` successive ticks of a tracking crowd (see the module doc)."""
     from realizer.world import World
-    from server.streams import FrameEncoder, SchemaTracker
+    from server.encoding import FrameEncoder, SchemaTracker
 
     world = World(max_characters=characters)
     world.set_pawn("box", _box_at(0.0))

@@ -37,8 +37,8 @@ from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed
 
 from server import bench_compact
+from server.encoding import decode_binary
 from server.latency import percentiles
-from server.streams import decode_binary
 
 BOX = (0.0, 1.5, 3.0)
 

@@ -34,7 +34,7 @@ class ServerConfig:
     max_controllers: int = 8
     max_clients: int = 256
     stuck_seconds: float = 5.0
-    max_unread_frames: int = 8  # frames a subscriber may have unread before it skips (streams)
+    max_unread_frames: int = 8  # frames a subscriber may have unread before it skips (Outbox)
     time_scale: float = 1.0
     speech_rate_wpm: float = SPEECH_RATE_WPM
     shutdown_grace: float = 2.0

@@ -24,7 +24,7 @@ from websockets.asyncio.server import ServerConnection
 from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
 
-from server import auth, metrics, protocol, streams
+from server import auth, metrics, outbox, protocol
 from server.config import ServerConfig
 from server.endpoints import HttpEndpoints
 from server.latency import LatencyStats
@@ -128,7 +128,7 @@ class Connections:
         client = Client(
             number,
             connection,
-            streams.Outbox(
+            outbox.Outbox(
                 connection,
                 stuck_seconds=config.stuck_seconds,
                 max_unread=config.max_unread_frames,

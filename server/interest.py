@@ -73,7 +73,7 @@ class Selections:
     """One tick's answers to "which characters does this subscription get", computed once per
     (coords, characters, region) whatever the number of subscriptions asking.
 
-    `encoder` is the tick's server.streams.FrameEncoder (its snapshot's rows and positions)."""
+    `encoder` is the tick's server.encoding.FrameEncoder (its snapshot's rows and positions)."""
 
     def __init__(self, encoder: Any) -> None:
         self._encoder = encoder

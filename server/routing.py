@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 from realizer.feedback import Feedback
 from realizer.world import World
-from server import compact, interest, metrics, streams, vh_lines
+from server import compact, encoding, interest, metrics, vh_lines
 from server.latency import LatencyStats
 from server.protocol import message_time
 from server.session import Client, Origin, Subscription
@@ -46,7 +46,7 @@ class Router:
         self._followers: dict[str, dict[int, Client]] = {}
         self._followers_of_all: dict[int, Client] = {}
         self._origins: dict[tuple[str, str], Origin] = {}
-        self._schema = streams.SchemaTracker()
+        self._schema = encoding.SchemaTracker()
         # The compact subscribers' shared streams, by (coords, characters, region).
         self.compact_streams = compact.CompactStreams()
         # The last tick's quaternions and codes per coords, so that a tick quantizes only
@@ -108,7 +108,7 @@ class Router:
         self._schema.update(snapshot)
         schema = self._schema.current
         messages: dict[bool, str] = {}
-        encoder = streams.FrameEncoder(snapshot, schema, self._quantize_caches)
+        encoder = encoding.FrameEncoder(snapshot, schema, self._quantize_caches)
         selections = interest.Selections(encoder)
         for client, sub in due:
             names = sub.characters

@@ -13,7 +13,7 @@ from typing import Any
 
 from websockets.asyncio.server import ServerConnection
 
-from server import auth, interest, streams
+from server import auth, encoding, interest, outbox
 from server.limits import ClientBudget
 
 
@@ -36,7 +36,7 @@ class Subscription:
 class Client:
     number: int
     connection: ServerConnection
-    outbox: streams.Outbox
+    outbox: outbox.Outbox
     authenticated: bool
     subscription: Subscription | None = None
     scope: auth.Scope = auth.Scope.CONTROL  # once authenticated
@@ -44,7 +44,7 @@ class Client:
     waiting: bool = False  # counted among the connections waiting to authenticate
     # The schema this client was last sent: a binary subscriber is sent the current one before
     # its first frame and again whenever it changes, so it never reads a frame with a stale one.
-    schema_sent: streams.Schema | None = None
+    schema_sent: encoding.Schema | None = None
     # Its message and bulk-reply rates (server.limits), from its first message on.
     budget: ClientBudget | None = None
 

@@ -22,7 +22,7 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus
 
 from server import compact
 from server.app import RealizerServer, ServerConfig
-from server.streams import DecodedFrame, decode_binary, decode_compact
+from server.encoding import DecodedFrame, decode_binary, decode_compact
 
 FAST = 50.0  # simulated seconds per wall second asked of the tick loop (it runs flat out)
 PATIENCE = 60.0  # wall seconds before a wait is declared hung

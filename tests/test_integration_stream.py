@@ -17,7 +17,7 @@ from websockets.asyncio.client import connect
 
 from server import coords
 from server.app import RealizerServer
-from server.streams import DecodedFrame
+from server.encoding import DecodedFrame
 
 # Forward of a character (and of its eyes at rest) in each engine's own axes.
 FORWARD = {"gltf": (0, 0, 1), "godot": (0, 0, 1), "unity": (0, 0, 1), "unreal": (1, 0, 0)}

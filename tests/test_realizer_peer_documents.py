@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 from test_realizer_support import eye_errors, mid_eye, parse, run, world_joints
-from test_server_streams import register_client
+from test_server_outbox import register_client
 
 from gaze import quat
 from realizer.world import World

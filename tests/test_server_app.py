@@ -10,12 +10,12 @@ from typing import Any
 
 import numpy as np
 import pytest
-from test_server_streams import Sink, register_client, settle
+from test_server_outbox import Sink, register_client, settle
 
 from realizer.errors import WorldError
 from realizer.feedback import Feedback
 from realizer.world import World
-from server import streams
+from server import encoding, outbox
 from server.app import Client, RealizerServer, ServerConfig
 
 GAZE = '<bml id="{id}"><gaze id="g" target="bluebox" start="0" end="{end}"/></bml>'
@@ -76,7 +76,7 @@ async def test_a_binary_subscriber_gets_one_schema_and_it_is_that_of_its_frames(
     [schema] = _json(sink, "schema")
     assert [c["name"] for c in schema["characters"]] == ["Brad", "Rachel", "Late"]
     for data in sink.sent[3:]:
-        frame = streams.decode_binary(data)  # type: ignore[arg-type]
+        frame = encoding.decode_binary(data)  # type: ignore[arg-type]
         assert frame.schema == schema["schema"] and sorted(frame.joints) == [0, 1, 2]
         assert frame.joints[2].shape == (8, 4)  # Late's humanoid joints
     await _close(server)
@@ -151,7 +151,7 @@ async def test_a_client_with_too_many_waiting_messages_counts_as_dropped(
 ) -> None:
     server = RealizerServer(ServerConfig(port=0))
     conn = _Blocked()
-    client = Client(3, conn, streams.Outbox(conn, max_pending=3), authenticated=True)  # type: ignore[arg-type]
+    client = Client(3, conn, outbox.Outbox(conn, max_pending=3), authenticated=True)  # type: ignore[arg-type]
     server.register(client)
     with caplog.at_level(logging.WARNING, logger="gaze_realizer.server"):
         for _ in range(5):
@@ -168,7 +168,7 @@ async def test_a_stuck_client_counts_once_and_is_logged_once_by_its_number(
     server = RealizerServer(ServerConfig(port=0))
     now = [0.0]
     conn = _Blocked()
-    box = streams.Outbox(conn, stuck_seconds=1.0, clock=lambda: now[0])
+    box = outbox.Outbox(conn, stuck_seconds=1.0, clock=lambda: now[0])
     client = Client(7, conn, box, authenticated=True)  # type: ignore[arg-type]
     server.register(client)
     _say(server, client, type="scene")
@@ -201,7 +201,7 @@ async def test_a_block_submitted_while_shutting_down_ends_interrupted(style: str
     server = RealizerServer(ServerConfig(port=0))
     client, sink = _client(server, 1)
     slow = _Gated()
-    other = Client(2, slow, streams.Outbox(slow), authenticated=True)  # type: ignore[arg-type]
+    other = Client(2, slow, outbox.Outbox(slow), authenticated=True)  # type: ignore[arg-type]
     server.register(other)
     other.send_json({"type": "note"})  # something to flush, so the shutdown waits on it
     stopping = asyncio.create_task(server.stop())
@@ -373,7 +373,7 @@ async def test_a_catch_up_burst_encodes_one_frame_but_sends_every_ticks_feedback
     watcher, watcher_sink = _client(server, 2)
     _say(server, watcher, type="subscribe", frames="binary")
     snapshots = _count_calls(monkeypatch, server.world, "snapshot")
-    encodes = _count_calls(monkeypatch, streams.FrameEncoder, "_encode_binary")
+    encodes = _count_calls(monkeypatch, encoding.FrameEncoder, "_encode_binary")
     # A block that starts and ends within the burst: 0.05 s is 3 ticks at 60 Hz.
     _say(server, control, type="bml", character="Brad", bml=GAZE.format(id="quick", end=0.05))
     tick = server.world.tick_index
@@ -381,7 +381,7 @@ async def test_a_catch_up_burst_encodes_one_frame_but_sends_every_ticks_feedback
     await settle(server)
     assert server.world.tick_index == tick + 4
     assert len(snapshots) == 1 and len(encodes) == 1
-    [frame] = [streams.decode_binary(m) for m in watcher_sink.sent if isinstance(m, bytes)]
+    [frame] = [encoding.decode_binary(m) for m in watcher_sink.sent if isinstance(m, bytes)]
     assert frame.tick == tick + 4
     for sink in (control_sink, watcher_sink):  # the submitter, and a follower of Brad
         kinds = [(f["kind"], f["block"]) for f in _json(sink, "feedback")]
@@ -397,7 +397,7 @@ async def test_json_frames_are_encoded_once_per_convention_group(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     server = RealizerServer(ServerConfig(port=0))
-    dumps = _count_calls(monkeypatch, streams, "frame_json")
+    dumps = _count_calls(monkeypatch, encoding, "frame_json")
     sinks = []
     for number, coords in enumerate(["gltf", "gltf", "godot", "unity", "unity", "gltf"], 1):
         client, sink = _client(server, number)

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 from avatar_models import MIXAMO, VRM, model, vrm1, write_glb
-from test_server_streams import register_client, settle
+from test_server_outbox import register_client, settle
 
 from realizer.avatar_import import avatar_json
 from server.app import RealizerServer, ServerConfig

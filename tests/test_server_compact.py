@@ -12,7 +12,7 @@ import pytest
 
 from realizer.snapshot import Snapshot
 from realizer.world import MAX_COORDINATE, World
-from server import compact, streams
+from server import compact, encoding
 from server import coords as coords_mod
 
 
@@ -113,7 +113,7 @@ def _state(
     )
 
 
-def _assert_matches_full(decoder: compact.CompactDecoder, full: streams.DecodedFrame) -> None:
+def _assert_matches_full(decoder: compact.CompactDecoder, full: encoding.DecodedFrame) -> None:
     assert sorted(decoder.poses) == sorted(full.positions)
     for index, pose in decoder.poses.items():
         assert np.max(np.abs(pose.position - full.positions[index])) <= compact.POSITION_STEP / 2
@@ -136,8 +136,8 @@ def test_a_keyframe_decodes_to_the_full_binary_frame_within_the_bounds() -> None
         snap.tick, snap.time, snap.characters, snap.positions, snap.rotations, stacked,
         snap.starts, snap.joint_names,
     )  # fmt: skip
-    full = streams.decode_binary(
-        streams.FrameEncoder(snap, streams.Schema(1, snap.characters, snap.joint_names))
+    full = encoding.decode_binary(
+        encoding.FrameEncoder(snap, encoding.Schema(1, snap.characters, snap.joint_names))
         .binary_frame("gltf", None)
     )  # fmt: skip
     decoder = compact.CompactDecoder()
@@ -308,7 +308,7 @@ def test_byte_budgets_over_a_crowd_tracking_a_moving_target() -> None:
     assert per_resting <= 4.0, per_resting
     # The tracking characters do move in most frames (the budget is not met by standing still).
     assert per_moving > 20.0
-    binary_record = streams.RECORD_FIXED_BYTES + 16 * 10
+    binary_record = encoding.RECORD_FIXED_BYTES + 16 * 10
     assert per_moving < binary_record / 3
 
 
@@ -362,7 +362,7 @@ def test_a_tick_is_quantized_once_per_coords_whatever_the_streams_asking(
 ) -> None:
     rng = np.random.default_rng(17)
     snap = _snapshot(rng, 0, [10] * 6 + [4] * 2)
-    tracker = streams.SchemaTracker()
+    tracker = encoding.SchemaTracker()
     tracker.update(snap)
     calls: list[int] = []
     quantize = compact.quantize
@@ -372,7 +372,7 @@ def test_a_tick_is_quantized_once_per_coords_whatever_the_streams_asking(
         return quantize(*args)  # type: ignore[arg-type]
 
     monkeypatch.setattr(compact, "quantize", counting)
-    encoder = streams.FrameEncoder(snap, tracker.current)
+    encoder = encoding.FrameEncoder(snap, tracker.current)
     # A region's state asked first is quantized for itself: nobody has taken every character.
     first_part = encoder.compact_state("gltf", np.array([1, 4]))
     everyone = encoder.compact_state("gltf", np.arange(8))
@@ -383,7 +383,7 @@ def test_a_tick_is_quantized_once_per_coords_whatever_the_streams_asking(
     assert again is everyone
     monkeypatch.setattr(compact, "quantize", quantize)
     for state, coords in ((first_part, "gltf"), (part, "gltf"), (unity, "unity")):
-        fresh = streams.FrameEncoder(snap, tracker.current).compact_state(coords, state.rows)
+        fresh = encoding.FrameEncoder(snap, tracker.current).compact_state(coords, state.rows)
         assert compact.encode(state) == compact.encode(fresh)
 
 

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from test_server_streams import Sink, register_client, settle
+from test_server_outbox import Sink, register_client, settle
 
 from server.app import Client, RealizerServer, ServerConfig
 

@@ -15,11 +15,11 @@ from xml.sax.saxutils import escape
 import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from test_server_streams import Sink
+from test_server_outbox import Sink
 
 from server.app import Client, RealizerServer, ServerConfig
+from server.outbox import Outbox
 from server.protocol import MESSAGE_TYPES
-from server.streams import Outbox
 
 FIELDS = (
     "name",

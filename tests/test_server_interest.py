@@ -12,9 +12,9 @@ from typing import Any
 
 import numpy as np
 import pytest
-from test_server_streams import Sink, _Transport, register_client, settle
+from test_server_outbox import Sink, _Transport, register_client, settle
 
-from server import compact, interest, streams
+from server import compact, encoding, interest
 from server.app import Client, RealizerServer, ServerConfig
 
 GAZE = '<bml id="{id}"><gaze id="g" target="bluebox" start="0" end="99"/></bml>'
@@ -65,7 +65,7 @@ def _tick_of(frame: bytes) -> int:
     return compact.HEADER.unpack_from(frame)[4]
 
 
-def _assert_same_pose(decoder: compact.CompactDecoder, full: streams.DecodedFrame) -> None:
+def _assert_same_pose(decoder: compact.CompactDecoder, full: encoding.DecodedFrame) -> None:
     assert decoder.tick == full.tick
     assert sorted(decoder.poses) == sorted(full.joints)
     for index, pose in decoder.poses.items():
@@ -105,7 +105,7 @@ async def test_a_compact_subscriber_is_told_how_to_decode_and_sees_the_full_fram
     decoder = compact.CompactDecoder()
     for data, reference_data in zip(frames, full, strict=True):
         decoder.apply(data)
-        _assert_same_pose(decoder, streams.decode_binary(reference_data))
+        _assert_same_pose(decoder, encoding.decode_binary(reference_data))
     # Deltas are much smaller than the full frame while both characters gaze.
     assert max(len(f) for f in frames[1:]) < len(full[-1]) / 2
     await _close(server)
@@ -128,7 +128,7 @@ async def test_a_subscriber_joining_mid_stream_or_skipping_frames_never_shows_a_
         early.connection.transport.buffered = 1 if k % 7 in (2, 3, 4) else 0  # type: ignore[attr-defined]
         await _tick(server)
     assert early.outbox.frames_dropped > 0
-    full = {streams.decode_binary(f).tick: streams.decode_binary(f) for f in _frames(full_sink)}
+    full = {encoding.decode_binary(f).tick: encoding.decode_binary(f) for f in _frames(full_sink)}
     for sink in (early_sink, late_sink):
         frames = _frames(sink)
         assert _is_key(frames[0])
@@ -234,7 +234,7 @@ async def test_a_region_streams_whom_it_holds_and_announces_arrivals_and_departu
             set(m["characters"]) for m in (json.loads(x) for x in sink.sent) if m["type"] == "frame"
         ]
     elif frames == "binary":
-        shown = [set(streams.decode_binary(f).joints) for f in _frames(sink)]
+        shown = [set(encoding.decode_binary(f).joints) for f in _frames(sink)]
         expected = [{index[n] for n in e} for e in expected]
     else:
         decoder, shown = compact.CompactDecoder(), []

@@ -7,7 +7,7 @@ from __future__ import annotations
 import json
 
 import pytest
-from test_server_streams import register_client, settle
+from test_server_outbox import register_client, settle
 
 from server.app import Client, RealizerServer, ServerConfig
 

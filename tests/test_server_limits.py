@@ -11,14 +11,14 @@ from typing import Any
 import pytest
 from test_integration_harness import Peer, running_server, url_of
 from test_realizer_limits import chain_skeleton
-from test_server_streams import Sink
+from test_server_outbox import Sink
 
 from realizer.limits import MAX_JOINTS_WIRE, Limits
 from server import app, protocol
 from server.app import Client, RealizerServer, ServerConfig
 from server.limits import TokenBucket
+from server.outbox import Outbox
 from server.protocol import MAX_JSON_VALUES
-from server.streams import Outbox
 
 
 def _client(server: RealizerServer, number: int = 1) -> tuple[Client, Sink]:

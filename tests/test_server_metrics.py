@@ -14,7 +14,7 @@ from prometheus_client.parser import text_string_to_metric_families
 from test_server_app import _Blocked
 from websockets.asyncio.client import connect
 
-from server import health, streams
+from server import health, outbox
 from server.app import Client, RealizerServer, ServerConfig
 
 GAZE = '<bml id="{id}"><gaze id="g" target="bluebox" start="0" end="0.1"/></bml>'
@@ -108,7 +108,7 @@ async def test_a_bml_round_trip_moves_the_block_and_frame_counters() -> None:
 async def test_a_refused_block_counts_as_refused_not_accepted() -> None:
     server = RealizerServer(ServerConfig(port=0))
     conn = _Blocked()
-    client = Client(1, conn, streams.Outbox(conn), authenticated=True)  # type: ignore[arg-type]
+    client = Client(1, conn, outbox.Outbox(conn), authenticated=True)  # type: ignore[arg-type]
     server.register(client)
     server.handle_text(client, json.dumps({"type": "bml", "character": "Brad", "bml": "<bml"}))
     samples = _samples(server.metrics.text()[0].decode())
@@ -123,7 +123,7 @@ async def test_a_dropped_client_counts_under_its_reason(reason: str) -> None:
     server = RealizerServer(ServerConfig(port=0))
     now = [0.0]
     conn = _Blocked()
-    box = streams.Outbox(conn, stuck_seconds=1.0, max_pending=3, clock=lambda: now[0])
+    box = outbox.Outbox(conn, stuck_seconds=1.0, max_pending=3, clock=lambda: now[0])
     client = Client(7, conn, box, authenticated=True)  # type: ignore[arg-type]
     server.register(client)
     if reason == "backlog":

@@ -19,7 +19,7 @@ from test_integration_stream import fat_skeleton
 from websockets.asyncio.client import ClientConnection, connect
 
 from server.app import RealizerServer
-from server.streams import MAX_UNREAD_FRAMES
+from server.outbox import MAX_UNREAD_FRAMES
 
 READ_EVERY = 3  # server ticks between two reads of the slow client: it reads at 20 Hz of 60
 READS = 60

@@ -1,4 +1,4 @@
-"""Frame encoding (JSON and binary, per coords and subset) and the per-client outbox."""
+"""The per-client outbox; `Sink`, `register_client` and `settle` for other server tests."""
 
 from __future__ import annotations
 
@@ -7,160 +7,10 @@ import json
 import socket
 from typing import Any
 
-import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
-from test_realizer_frames import assert_reference_text
 
-from realizer.frames import frame_dict
-from realizer.snapshot import Snapshot
-from realizer.world import World
-from server import coords, streams
+from server import outbox
 from server.app import Client, RealizerServer
-
-
-def _snapshot(tick: int = 7) -> Snapshot:
-    rng = np.random.default_rng(tick)
-    joints = (
-        Rotation.random(3, random_state=rng).as_quat(),
-        Rotation.random(5, random_state=rng).as_quat(),
-        Rotation.random(3, random_state=rng).as_quat(),
-    )
-    return Snapshot.from_joints(
-        tick=tick,
-        time=tick / 60,
-        characters=("Brad", "Rachel", "Utah"),
-        positions=rng.normal(size=(3, 3)),
-        rotations=Rotation.random(3, random_state=rng).as_quat(),
-        joints=joints,
-        joint_names=(("a", "b", "c"), ("a", "b", "c", "d", "e"), ("a", "b", "c")),
-    )
-
-
-def _encoder(snap: Snapshot) -> streams.FrameEncoder:
-    tracker = streams.SchemaTracker()
-    tracker.update(snap)
-    return streams.FrameEncoder(snap, tracker.current)
-
-
-@pytest.mark.parametrize("engine", ["gltf", "unity", "unreal", "godot"])
-def test_binary_frame_round_trips_every_character(engine: str) -> None:
-    snap = _snapshot()
-    data = _encoder(snap).binary_frame(engine, None)
-    frame = streams.decode_binary(data)
-    assert (frame.tick, frame.schema, frame.coords) == (7, 1, coords.CODES[engine])
-    assert frame.time == pytest.approx(7 / 60)
-    assert sorted(frame.joints) == [0, 1, 2]
-    expected_size = streams.HEADER.size + sum(32 + 16 * len(j) for j in snap.joints)
-    assert len(data) == expected_size
-    for i in range(3):
-        want = coords.quat_to(engine, snap.joints[i])
-        assert np.allclose(frame.joints[i], want, atol=1e-6)
-        assert np.allclose(frame.positions[i], coords.position_to(engine, snap.positions[i]))
-        assert np.allclose(frame.rotations[i], coords.quat_to(engine, snap.rotations[i]))
-
-
-def test_binary_header_is_byte_exact() -> None:
-    data = _encoder(_snapshot(tick=300)).binary_frame("unreal", frozenset({"Rachel"}))
-    assert data[:4] == b"GZRF"
-    assert int.from_bytes(data[4:6], "little") == 1  # version
-    assert int.from_bytes(data[6:8], "little") == 2  # coords code of unreal
-    assert int.from_bytes(data[8:12], "little") == 300
-    assert np.frombuffer(data[12:20], "<f8")[0] == pytest.approx(5.0)
-    assert int.from_bytes(data[22:24], "little") == 1  # one character
-    assert int.from_bytes(data[24:26], "little") == 1  # Rachel's index in the schema
-    assert int.from_bytes(data[26:28], "little") == 5  # her joint count
-    assert len(data) == 24 + 32 + 16 * 5
-
-
-def test_a_subset_of_scattered_characters_holds_the_same_records_as_the_full_frame() -> None:
-    # Brad and Utah share a joint count but are not consecutive rows: the gathering path.
-    encoder = _encoder(_snapshot())
-    full = streams.decode_binary(encoder.binary_frame("unity", None))
-    part = streams.decode_binary(encoder.binary_frame("unity", frozenset({"Brad", "Utah"})))
-    assert sorted(part.joints) == [0, 2]
-    for i in (0, 2):
-        assert np.array_equal(part.joints[i], full.joints[i])
-        assert np.array_equal(part.positions[i], full.positions[i])
-        assert np.array_equal(part.rotations[i], full.rotations[i])
-
-
-def test_json_frame_holds_local_rotations_by_joint_name() -> None:
-    snap = _snapshot()
-    frame = json.loads(_encoder(snap).json_frame("unity", frozenset({"Utah", "Nobody"})))
-    assert frame["type"] == "frame" and frame["tick"] == 7
-    assert list(frame["characters"]) == ["Utah"]
-    utah = frame["characters"]["Utah"]
-    assert list(utah["joints"]) == ["a", "b", "c"]
-    assert np.allclose(utah["joints"]["b"], coords.quat_to("unity", snap.joints[2][1]), atol=1e-6)
-    assert np.allclose(utah["position"], coords.position_to("unity", snap.positions[2]), atol=1e-6)
-
-
-def test_gltf_json_frame_is_the_offline_renderer_line() -> None:
-    snap = _snapshot()
-    line = json.dumps(frame_dict(snap), separators=(",", ":"))
-    assert _encoder(snap).json_frame("gltf", None) == line
-
-
-@pytest.mark.parametrize("engine", list(coords.CODES))
-def test_json_frames_are_the_reference_frame_of_the_converted_pose(engine: str) -> None:
-    world = World()
-    world.set_pawn("box", (-0.4, 1.5, 1.2))
-    for k in range(5):
-        # Unreal's centimetres give positions of four integer digits.
-        world.add_character(f"c{k}", ("humanoid", "smartbody")[k % 2], position=(9.5 * k, 0, k))
-        world.submit_bml(
-            f'<bml id="b{k}"><gaze id="g" target="box" influence="BACK" start="0" end="5"/></bml>',
-            f"c{k}",
-        )
-    for _ in range(15):
-        world.tick()
-    snap = world.snapshot()
-    converted = Snapshot(
-        snap.tick,
-        snap.time,
-        snap.characters,
-        coords.position_to(engine, snap.positions),
-        coords.quat_to(engine, snap.rotations),
-        coords.quat_to(engine, snap.stacked),
-        snap.starts,
-        snap.joint_names,
-        snap.channels,
-    )
-    encoder = _encoder(snap)
-    for names in (None, frozenset({"c4", "c1"}), frozenset({"c2", "Nobody"}), frozenset()):
-        assert_reference_text(encoder.json_frame(engine, names), converted, names)
-
-
-def test_each_encoding_is_built_once_per_tick() -> None:
-    enc = _encoder(_snapshot())
-    assert enc.binary_frame("gltf", None) is enc.binary_frame("gltf", None)
-    assert enc.json_frame("gltf", None) is enc.json_frame("gltf", None)
-    assert enc.binary_frame("gltf", None) != enc.binary_frame("unity", None)
-
-
-def test_schema_changes_only_when_tables_change() -> None:
-    tracker = streams.SchemaTracker()
-    tracker.update(_snapshot(1))
-    first = tracker.current
-    tracker.update(_snapshot(2))
-    # The same object, not an equal one: the server tells a client's schema is current by identity.
-    assert tracker.current is first
-    message = json.loads(first.message())
-    assert message["schema"] == 1
-    assert message["joint_sets"] == [["a", "b", "c"], ["a", "b", "c", "d", "e"]]
-    assert [c["joints"] for c in message["characters"]] == [0, 1, 0]
-    fewer = _snapshot(3)
-    object.__setattr__(fewer, "characters", ("Brad", "Rachel", "Zed"))
-    tracker.update(fewer)
-    assert tracker.current.number == 2 and tracker.current.characters == ("Brad", "Rachel", "Zed")
-
-
-def test_decode_rejects_what_is_not_a_frame() -> None:
-    with pytest.raises(ValueError, match="too short"):
-        streams.decode_binary(b"GZRF")
-    with pytest.raises(ValueError, match="not a gaze-realizer binary frame"):
-        streams.decode_binary(b"XXXX" + bytes(20))
 
 
 class Sink:
@@ -208,7 +58,7 @@ class _SlowConnection:
 
 async def test_a_slow_client_loses_frames_but_no_control_message() -> None:
     conn = _SlowConnection()
-    box = streams.Outbox(conn, stuck_seconds=60)
+    box = outbox.Outbox(conn, stuck_seconds=60)
     box.send("reply-1")
     for k in range(50):
         box.offer_frame(f"frame-{k}", k)
@@ -218,7 +68,7 @@ async def test_a_slow_client_loses_frames_but_no_control_message() -> None:
     conn.gate.set()
     await asyncio.wait_for(box.flush(), 2)
     # Told how many it missed, just before the frame it gets instead.
-    assert conn.sent == ["reply-1", "feedback-1", streams.skip_notice(49, 49), "frame-49"]
+    assert conn.sent == ["reply-1", "feedback-1", outbox.skip_notice(49, 49), "frame-49"]
     assert json.loads(conn.sent[2]) == {"type": "frames.skipped", "skipped": 49, "tick": 49}
     assert box.frames_dropped == 49 and box.frames_sent == 1
     await box.close()
@@ -227,7 +77,7 @@ async def test_a_slow_client_loses_frames_but_no_control_message() -> None:
 async def test_a_frame_waits_until_what_was_sent_before_has_left_the_process() -> None:
     conn = Sink()
     conn.transport = _Transport()  # type: ignore[assignment]
-    box = streams.Outbox(conn, stuck_seconds=60)
+    box = outbox.Outbox(conn, stuck_seconds=60)
     conn.transport.buffered = 5000  # an earlier frame still in the transport's buffer
     box.offer_frame("frame-1", 1)
     box.send("feedback-1")
@@ -240,7 +90,7 @@ async def test_a_frame_waits_until_what_was_sent_before_has_left_the_process() -
     conn.transport.buffered = 0
     box.offer_frame("frame-3", 3)
     await asyncio.wait_for(box.flush(), 2)
-    assert conn.sent == ["feedback-1", streams.skip_notice(2, 3), "frame-3"]
+    assert conn.sent == ["feedback-1", outbox.skip_notice(2, 3), "frame-3"]
     assert box.frames_sent == 1 and box.frames_dropped == 2 and not box.frame_waiting
     await box.close()
 
@@ -248,7 +98,7 @@ async def test_a_frame_waits_until_what_was_sent_before_has_left_the_process() -
 async def test_skipped_frames_are_noticed_at_most_once_a_second_and_all_counted() -> None:
     now = [0.0]
     conn = Sink()
-    box = streams.Outbox(conn, stuck_seconds=60, clock=lambda: now[0])
+    box = outbox.Outbox(conn, stuck_seconds=60, clock=lambda: now[0])
     notices: list[dict[str, Any]] = []
     for tick in range(1, 41):  # two frames a tick, one of them skipped: 20 ticks a second
         now[0] = (tick - 1) / 20
@@ -269,7 +119,7 @@ async def test_skipped_frames_are_noticed_at_most_once_a_second_and_all_counted(
 
 async def test_the_frame_sent_hook_gets_the_tick_of_each_frame_actually_sent() -> None:
     conn = _SlowConnection()
-    box = streams.Outbox(conn, stuck_seconds=60)
+    box = outbox.Outbox(conn, stuck_seconds=60)
     ticks: list[int] = []
     box.on_frame_sent = ticks.append
     box.offer_frame("frame-1", 1)
@@ -286,7 +136,7 @@ async def test_the_frame_sent_hook_gets_the_tick_of_each_frame_actually_sent() -
 async def test_a_stuck_client_is_aborted() -> None:
     now = [0.0]
     conn = _SlowConnection()
-    box = streams.Outbox(conn, stuck_seconds=2.0, clock=lambda: now[0])
+    box = outbox.Outbox(conn, stuck_seconds=2.0, clock=lambda: now[0])
     drops: list[str] = []
     box.on_drop = drops.append
     box.offer_frame("frame-0")
@@ -310,7 +160,7 @@ async def test_a_stuck_client_is_aborted() -> None:
 async def test_a_stall_of_the_server_is_not_counted_against_a_blocked_send() -> None:
     now = [0.0]
     conn = _SlowConnection()
-    box = streams.Outbox(conn, stuck_seconds=2.0, clock=lambda: now[0])
+    box = outbox.Outbox(conn, stuck_seconds=2.0, clock=lambda: now[0])
     box.offer_frame("frame-0")
     await asyncio.sleep(0)  # blocked in send, as any send of a big frame is for a while
     box.check_stuck()
@@ -344,7 +194,7 @@ class _PingingConnection(Sink):
 async def test_no_frame_goes_out_while_too_many_sent_are_unread() -> None:
     now = [0.0]
     conn = _PingingConnection()
-    box = streams.Outbox(conn, stuck_seconds=60, max_unread=3, clock=lambda: now[0])
+    box = outbox.Outbox(conn, stuck_seconds=60, max_unread=3, clock=lambda: now[0])
     for tick in range(1, 7):
         now[0] = tick  # a ping may follow every frame
         box.offer_frame(f"frame-{tick}", tick)
@@ -359,7 +209,7 @@ async def test_no_frame_goes_out_while_too_many_sent_are_unread() -> None:
     box.offer_frame("frame-7", 7)
     await asyncio.wait_for(box.flush(), 2)
     assert box.frames_unread == 3  # frames 2, 3 and 7
-    assert conn.sent[-2:] == [streams.skip_notice(3, 7), "frame-7"]
+    assert conn.sent[-2:] == [outbox.skip_notice(3, 7), "frame-7"]
     await box.close()
 
 
@@ -367,7 +217,7 @@ async def test_frames_faster_than_the_ping_spacing_keep_flowing_to_a_client_that
     # The clock stands still: every frame comes within PACE_PING_SECONDS of the last ping
     # (a tick faster than the spacing: --time-scale, a high --rate).
     conn = _PingingConnection()
-    box = streams.Outbox(conn, stuck_seconds=60, max_unread=3, clock=lambda: 0.0)
+    box = outbox.Outbox(conn, stuck_seconds=60, max_unread=3, clock=lambda: 0.0)
     for tick in range(1, 21):
         box.offer_frame(f"frame-{tick}", tick)
         await asyncio.wait_for(box.flush(), 2)
@@ -383,7 +233,7 @@ async def test_frames_faster_than_the_ping_spacing_keep_flowing_to_a_client_that
 async def test_a_client_that_reads_no_frame_it_was_sent_is_dropped() -> None:
     now = [0.0]
     conn = _PingingConnection()
-    box = streams.Outbox(conn, stuck_seconds=1.0, clock=lambda: now[0])
+    box = outbox.Outbox(conn, stuck_seconds=1.0, clock=lambda: now[0])
     box.offer_frame("frame-1", 1)
     await asyncio.wait_for(box.flush(), 2)
     for _ in range(11):
@@ -408,7 +258,7 @@ async def test_a_client_whose_socket_stays_full_is_dropped() -> None:
     now = [0.0]
     conn = Sink()
     conn.transport = _Transport()  # type: ignore[assignment]
-    box = streams.Outbox(conn, stuck_seconds=1.0, clock=lambda: now[0])
+    box = outbox.Outbox(conn, stuck_seconds=1.0, clock=lambda: now[0])
     conn.transport.buffered = 100  # the kernel takes nothing more
     for _ in range(12):
         box.offer_frame("frame", 1)
@@ -433,14 +283,14 @@ def test_the_kernel_holds_at_most_the_low_water_mark_unsent() -> None:
                 def get_extra_info(self, name: str) -> Any:
                     return served if name == "socket" else None
 
-            assert streams.limit_unsent(_Real())
-            assert served.getsockopt(socket.IPPROTO_TCP, option) == streams.UNSENT_LOWAT
-    assert not streams.limit_unsent(None)
+            assert outbox.limit_unsent(_Real())
+            assert served.getsockopt(socket.IPPROTO_TCP, option) == outbox.UNSENT_LOWAT
+    assert not outbox.limit_unsent(None)
 
 
 async def test_too_many_waiting_messages_drop_the_client() -> None:
     conn = _SlowConnection()
-    box = streams.Outbox(conn, max_pending=3)
+    box = outbox.Outbox(conn, max_pending=3)
     for k in range(5):
         box.send(f"m{k}")
     assert box.closed and conn.transport.aborted
@@ -449,11 +299,11 @@ async def test_too_many_waiting_messages_drop_the_client() -> None:
 
 
 def register_client(
-    server: RealizerServer, number: int, connection: Any = None, **outbox: Any
+    server: RealizerServer, number: int, connection: Any = None, **options: Any
 ) -> Client:
     """A client of `server` on `connection` (a new Sink if None), counted among its clients."""
     connection = Sink() if connection is None else connection
-    client = Client(number, connection, streams.Outbox(connection, **outbox), authenticated=True)
+    client = Client(number, connection, outbox.Outbox(connection, **options), authenticated=True)
     server.register(client)
     return client
 
