@@ -31,7 +31,7 @@ import numpy as np
 from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed
 
-from server import compact
+from server import compact, compact_streams, quantization
 
 GAZE = '<bml id="{id}"><gaze id="g" target="box" influence="NECK" start="0" end="{end}"/></bml>'
 ENCODINGS = ("json", "binary v1", "binary v2", "compact")
@@ -84,8 +84,8 @@ def measure_encodings(characters: int, ticks: int) -> EncodingResult:
     for _ in range(30):  # the gaze shifts under way
         world.tick()
     tracker = SchemaTracker()
-    stream = compact.CompactStream()
-    caches: dict[str, compact.QuantizeCache] = {}  # kept from tick to tick, as the server does
+    stream = compact_streams.CompactStream()
+    caches: dict[str, quantization.QuantizeCache] = {}  # kept from tick to tick, as the server does
     sizes: dict[str, list[int]] = {name: [] for name in ENCODINGS}
     ms: dict[str, list[float]] = {name: [] for name in ENCODINGS}
     rows = np.arange(characters)

@@ -32,7 +32,7 @@ import numpy as np
 
 from realizer.frames import frame_json
 from realizer.snapshot import Snapshot
-from server import compact
+from server import compact, compact_streams, quantization
 from server import coords as coords_mod
 
 MAGIC = b"GZRF"
@@ -48,10 +48,12 @@ RECORD_FIXED_BYTES = 32
 COMPACT_ENCODING: dict[str, Any] = {
     "magic": compact.MAGIC.decode(),
     "version": compact.VERSION,
-    "quaternion": f"smallest three, 2 + 3 x {compact.QUAT_BITS} bits in {compact.QUAT_BYTES} bytes",
-    "quaternion_error_deg": compact.QUAT_ERROR_DEG,
-    "position_step_m": compact.POSITION_STEP,
-    "keyframe_ticks": compact.KEYFRAME_TICKS,
+    "quaternion": (
+        f"smallest three, 2 + 3 x {quantization.QUAT_BITS} bits in {quantization.QUAT_BYTES} bytes"
+    ),
+    "quaternion_error_deg": quantization.QUAT_ERROR_DEG,
+    "position_step_m": quantization.POSITION_STEP,
+    "keyframe_ticks": compact_streams.KEYFRAME_TICKS,
     "layout": "docs/protocol.md#compact-frame-layout",
 }
 
@@ -120,7 +122,7 @@ class FrameEncoder:
         self,
         snapshot: Snapshot,
         schema: Schema,
-        quantize_caches: dict[str, compact.QuantizeCache] | None = None,
+        quantize_caches: dict[str, quantization.QuantizeCache] | None = None,
     ) -> None:
         self.snapshot = snapshot
         self.schema = schema
@@ -130,7 +132,7 @@ class FrameEncoder:
         self._counts = np.diff(snapshot.starts)
         self._starts = snapshot.starts[:-1]
         self._converted: dict[str, _Converted] = {}
-        self._quantized: dict[str, compact.QuantizedState] = {}
+        self._quantized: dict[str, quantization.QuantizedState] = {}
         self._cache: dict[tuple[Any, ...], str | bytes] = {}
 
     def indices(self, names: Iterable[str] | None) -> np.ndarray:
@@ -146,7 +148,7 @@ class FrameEncoder:
         """Every character's root position in `coords`, `(N, 3)` (regions are tested on it)."""
         return self._arrays(coords).positions
 
-    def compact_state(self, coords: str, rows: np.ndarray) -> compact.QuantizedState:
+    def compact_state(self, coords: str, rows: np.ndarray) -> quantization.QuantizedState:
         """The quantized state of the characters `rows` (increasing) in `coords`.
 
         Once a stream has taken every character in `coords`, that state is kept: the states
@@ -162,8 +164,8 @@ class FrameEncoder:
             everyone = len(rows) == len(snap.characters)
             cache = None
             if everyone and self._quantize_caches is not None:
-                cache = self._quantize_caches.setdefault(coords, compact.QuantizeCache())
-            state = compact.quantize(
+                cache = self._quantize_caches.setdefault(coords, quantization.QuantizeCache())
+            state = quantization.quantize(
                 snap.tick,
                 snap.time,
                 self.schema.number,
@@ -178,7 +180,7 @@ class FrameEncoder:
             if everyone:
                 self._quantized[coords] = state
             return state
-        return whole if len(rows) == len(whole.rows) else compact.select(whole, rows)
+        return whole if len(rows) == len(whole.rows) else quantization.select(whole, rows)
 
     def _arrays(self, coords: str) -> _Converted:
         if coords not in self._converted:

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 from realizer.feedback import Feedback
 from realizer.world import World
-from server import compact, encoding, interest, metrics, vh_lines
+from server import compact_streams, encoding, interest, metrics, quantization, vh_lines
 from server.latency import LatencyStats
 from server.protocol import message_time
 from server.session import Client, Origin, Subscription
@@ -48,10 +48,10 @@ class Router:
         self._origins: dict[tuple[str, str], Origin] = {}
         self._schema = encoding.SchemaTracker()
         # The compact subscribers' shared streams, by (coords, characters, region).
-        self.compact_streams = compact.CompactStreams()
+        self.compact_streams = compact_streams.CompactStreams()
         # The last tick's quaternions and codes per coords, so that a tick quantizes only
-        # what moved (server.compact.QuantizeCache).
-        self._quantize_caches: dict[str, compact.QuantizeCache] = {}
+        # what moved (server.quantization.QuantizeCache).
+        self._quantize_caches: dict[str, quantization.QuantizeCache] = {}
         # In a cluster (server.cluster.node): the frame merges every node's characters, the
         # feedback goes to every node's subscribers and running blocks are recorded.
         self.cluster: ClusterNode | None = None

@@ -1,6 +1,7 @@
-"""Compact frames (server.compact): the quantization's error bound, decode(encode(x)) against the
-full binary frame, deltas that add up to the right pose whatever frames a decoder skipped, and
-the byte budgets over a crowd that tracks a moving target."""
+"""Compact frames (server.quantization, server.compact, server.compact_streams): the
+quantization's error bound, decode(encode(x)) against the full binary frame, deltas that add up
+to the right pose whatever frames a decoder skipped, and the byte budgets over a crowd that
+tracks a moving target."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import pytest
 
 from realizer.snapshot import Snapshot
 from realizer.world import MAX_COORDINATE, World
-from server import compact, encoding
+from server import compact, compact_streams, encoding, quantization
 from server import coords as coords_mod
 
 
@@ -44,7 +45,7 @@ def _adversarial() -> np.ndarray:
 
 
 def test_the_stated_error_bound_is_within_a_tenth_of_a_degree_and_holds() -> None:
-    assert compact.QUAT_ERROR_DEG <= 0.1
+    assert quantization.QUAT_ERROR_DEG <= 0.1
     rng = np.random.default_rng(7)
     random = rng.normal(size=(100_000, 4))
     # Near the 1/sqrt(2) edges of the kept components' range, where rounding clips.
@@ -52,21 +53,21 @@ def test_the_stated_error_bound_is_within_a_tenth_of_a_degree_and_holds() -> Non
     edges = np.array([[h, h, 0, 0]]) + rng.normal(scale=1e-4, size=(20_000, 4))
     qs = np.concatenate([random, edges, _adversarial()])
     qs = qs / np.linalg.norm(qs, axis=1)[:, None]
-    decoded = compact.dequantize_quats(compact.quantize_quats(qs))
+    decoded = quantization.dequantize_quats(quantization.quantize_quats(qs))
     errors = _angles_deg(qs, decoded)
-    assert errors.max() <= compact.QUAT_ERROR_DEG
+    assert errors.max() <= quantization.QUAT_ERROR_DEG
     # The bound is not vacuous: the worst case found is within 2x of it.
-    assert errors.max() > compact.QUAT_ERROR_DEG / 2
+    assert errors.max() > quantization.QUAT_ERROR_DEG / 2
 
 
 def test_q_and_minus_q_have_one_code_and_codes_fit_40_bits() -> None:
     qs = _adversarial()
     n = len(qs) // 2
-    codes = compact.quantize_quats(qs)
+    codes = quantization.quantize_quats(qs)
     assert np.array_equal(codes[:n], codes[n:])
     assert int(codes.max()) < 2**38
     # Unnormalized input is normalized, not refused.
-    assert np.array_equal(compact.quantize_quats(qs * 3.0), codes)
+    assert np.array_equal(quantization.quantize_quats(qs * 3.0), codes)
 
 
 @pytest.mark.parametrize(
@@ -74,14 +75,14 @@ def test_q_and_minus_q_have_one_code_and_codes_fit_40_bits() -> None:
 )
 def test_a_zero_or_non_finite_quaternion_is_refused(bad: tuple[float, ...]) -> None:
     with pytest.raises(ValueError, match="finite and non-zero"):
-        compact.quantize_quats(np.array([bad]))
+        quantization.quantize_quats(np.array([bad]))
 
 
 def test_a_position_beyond_the_int32_range_is_refused() -> None:
     with pytest.raises(ValueError, match="within"):
-        compact.quantize_positions(np.array([[3e6, 0.0, 0.0]]))
+        quantization.quantize_positions(np.array([[3e6, 0.0, 0.0]]))
     with pytest.raises(ValueError, match="finite"):
-        compact.quantize_positions(np.array([[math.nan, 0.0, 0.0]]))
+        quantization.quantize_positions(np.array([[math.nan, 0.0, 0.0]]))
 
 
 def _snapshot(rng: np.random.Generator, tick: int, counts: list[int]) -> Snapshot:
@@ -98,9 +99,9 @@ def _snapshot(rng: np.random.Generator, tick: int, counts: list[int]) -> Snapsho
 
 def _state(
     snap: Snapshot, rows: np.ndarray | None = None, schema: int = 1
-) -> compact.QuantizedState:
+) -> quantization.QuantizedState:
     rows = np.arange(len(snap.characters)) if rows is None else rows
-    return compact.quantize(
+    return quantization.quantize(
         snap.tick,
         snap.time,
         schema,
@@ -116,14 +117,15 @@ def _state(
 def _assert_matches_full(decoder: compact.CompactDecoder, full: encoding.DecodedFrame) -> None:
     assert sorted(decoder.poses) == sorted(full.positions)
     for index, pose in decoder.poses.items():
-        assert np.max(np.abs(pose.position - full.positions[index])) <= compact.POSITION_STEP / 2
+        error = np.max(np.abs(pose.position - full.positions[index]))
+        assert error <= quantization.POSITION_STEP / 2
         assert _angles_deg(full.rotations[index][None], pose.rotation[None]).max() <= (
-            compact.QUAT_ERROR_DEG
+            quantization.QUAT_ERROR_DEG
         )
         assert pose.joints.shape == full.joints[index].shape
         if len(pose.joints):
             errors = _angles_deg(full.joints[index].astype(float), pose.joints)
-            assert errors.max() <= compact.QUAT_ERROR_DEG
+            assert errors.max() <= quantization.QUAT_ERROR_DEG
 
 
 def test_a_keyframe_decodes_to_the_full_binary_frame_within_the_bounds() -> None:
@@ -244,8 +246,8 @@ def test_a_truncated_frame_is_refused_and_never_half_applied() -> None:
 
 def test_a_stream_encodes_once_per_base_and_keyframes_when_it_must() -> None:
     rng = np.random.default_rng(4)
-    snap = _snapshot(rng, compact.KEYFRAME_TICKS - 2, [10] * 4)
-    stream = compact.CompactStream()
+    snap = _snapshot(rng, compact_streams.KEYFRAME_TICKS - 2, [10] * 4)
+    stream = compact_streams.CompactStream()
     stream.push(_state(snap))
     first = stream.current
     key = stream.frame(None)
@@ -265,10 +267,10 @@ def test_a_stream_encodes_once_per_base_and_keyframes_when_it_must() -> None:
     stream.push(_state(snap, schema=2))
     assert not stream.holds(previous)
     # Memory is bounded: only the last HISTORY states are kept.
-    kept = [_state(snap, schema=2) for _ in range(compact.HISTORY + 1)]
+    kept = [_state(snap, schema=2) for _ in range(compact_streams.HISTORY + 1)]
     for state in kept:
         stream.push(state)
-    assert [stream.holds(s) for s in kept] == [False] + [True] * compact.HISTORY
+    assert [stream.holds(s) for s in kept] == [False] + [True] * compact_streams.HISTORY
 
 
 def _tracking_crowd(moving: int, resting: int, ticks: int) -> list[list[bytes]]:
@@ -284,7 +286,7 @@ def _tracking_crowd(moving: int, resting: int, ticks: int) -> list[list[bytes]]:
         world.submit_bml(block, f"m{k}")
     for _ in range(60):  # settle: the gaze shifts reach the box
         world.tick()
-    streams_of = [compact.CompactStream(), compact.CompactStream()]
+    streams_of = [compact_streams.CompactStream(), compact_streams.CompactStream()]
     parts = [np.arange(moving), np.arange(moving, moving + resting)]
     out: list[list[bytes]] = [[], []]
     for t in range(ticks):
@@ -300,7 +302,7 @@ def _tracking_crowd(moving: int, resting: int, ticks: int) -> list[list[bytes]]:
 
 
 def test_byte_budgets_over_a_crowd_tracking_a_moving_target() -> None:
-    moving, resting, ticks = 20, 20, 2 * compact.KEYFRAME_TICKS
+    moving, resting, ticks = 20, 20, 2 * compact_streams.KEYFRAME_TICKS
     frames_moving, frames_resting = _tracking_crowd(moving, resting, ticks)
     per_moving = sum(len(f) - compact.HEADER.size for f in frames_moving) / ticks / moving
     per_resting = sum(len(f) - compact.HEADER.size for f in frames_resting) / ticks / resting
@@ -321,13 +323,13 @@ def test_positions_keep_a_millimetre_in_every_coords_out_to_the_worlds_edge(coor
         ((), ()),
     )  # fmt: skip
     code = coords_mod.CODES[coords]
-    state = compact.quantize(0, 0.0, 1, code, np.arange(2), theirs, snap.rotations,
+    state = quantization.quantize(0, 0.0, 1, code, np.arange(2), theirs, snap.rotations,
                              snap.stacked, snap.starts)  # fmt: skip
     decoder = compact.CompactDecoder()
     decoder.apply(compact.encode(state))
     for index in (0, 1):
         back = coords_mod.position_from(coords, decoder.poses[index].position)
-        assert np.max(np.abs(back - ours[index])) <= compact.POSITION_STEP / 2 + 1e-9
+        assert np.max(np.abs(back - ours[index])) <= quantization.POSITION_STEP / 2 + 1e-9
 
 
 def test_scan_names_who_a_frame_holds_without_decoding_it() -> None:
@@ -349,11 +351,12 @@ def test_a_part_of_a_state_is_what_quantizing_its_characters_gives() -> None:
     snap = _snapshot(rng, 0, [10, 0, 3, 10, 7, 0, 10, 1])
     whole = _state(snap)
     for rows in (np.array([0, 2, 3, 7]), np.array([1, 5]), np.array([6]), np.zeros(0, np.intp)):
-        part = compact.select(whole, rows)
+        part = quantization.select(whole, rows)
         fresh = _state(snap, rows)
         for name in ("rows", "positions", "rotations", "joints", "starts"):
             assert np.array_equal(getattr(part, name), getattr(fresh, name)), name
-        assert compact.encode(part, compact.select(whole, rows)) == compact.encode(fresh, fresh)
+        delta = compact.encode(part, quantization.select(whole, rows))
+        assert delta == compact.encode(fresh, fresh)
         assert compact.encode(part) == compact.encode(fresh)
 
 
@@ -365,13 +368,13 @@ def test_a_tick_is_quantized_once_per_coords_whatever_the_streams_asking(
     tracker = encoding.SchemaTracker()
     tracker.update(snap)
     calls: list[int] = []
-    quantize = compact.quantize
+    quantize = quantization.quantize
 
-    def counting(*args: object) -> compact.QuantizedState:
+    def counting(*args: object) -> quantization.QuantizedState:
         calls.append(len(args[4]))  # type: ignore[arg-type]
         return quantize(*args)  # type: ignore[arg-type]
 
-    monkeypatch.setattr(compact, "quantize", counting)
+    monkeypatch.setattr(quantization, "quantize", counting)
     encoder = encoding.FrameEncoder(snap, tracker.current)
     # A region's state asked first is quantized for itself: nobody has taken every character.
     first_part = encoder.compact_state("gltf", np.array([1, 4]))
@@ -381,7 +384,7 @@ def test_a_tick_is_quantized_once_per_coords_whatever_the_streams_asking(
     unity = encoder.compact_state("unity", np.array([2, 5]))
     assert calls == [2, 8, 2]
     assert again is everyone
-    monkeypatch.setattr(compact, "quantize", quantize)
+    monkeypatch.setattr(quantization, "quantize", quantize)
     for state, coords in ((first_part, "gltf"), (part, "gltf"), (unity, "unity")):
         fresh = encoding.FrameEncoder(snap, tracker.current).compact_state(coords, state.rows)
         assert compact.encode(state) == compact.encode(fresh)
@@ -391,10 +394,10 @@ def test_a_cache_quantizes_anew_only_what_changed_and_gives_the_same_codes(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     rng = np.random.default_rng(19)
-    cache = compact.QuantizeCache()
+    cache = quantization.QuantizeCache()
     q = rng.normal(size=(500, 4))
-    assert np.array_equal(cache.quantize_quats("j", q), compact.quantize_quats(q))
-    quantize_quats = compact.quantize_quats
+    assert np.array_equal(cache.quantize_quats("j", q), quantization.quantize_quats(q))
+    quantize_quats = quantization.quantize_quats
     quantized: list[int] = []
 
     def counting(x: np.ndarray) -> np.ndarray:
@@ -405,27 +408,27 @@ def test_a_cache_quantizes_anew_only_what_changed_and_gives_the_same_codes(
         q = q.copy()
         moved = rng.random(len(q)) < 0.3
         q[moved] += rng.normal(scale=1e-3, size=(int(moved.sum()), 4))
-        monkeypatch.setattr(compact, "quantize_quats", counting)
+        monkeypatch.setattr(quantization, "quantize_quats", counting)
         got = cache.quantize_quats("j", q)
-        monkeypatch.setattr(compact, "quantize_quats", quantize_quats)
+        monkeypatch.setattr(quantization, "quantize_quats", quantize_quats)
         assert quantized.pop() == moved.sum()
-        assert np.array_equal(got, compact.quantize_quats(q))
+        assert np.array_equal(got, quantization.quantize_quats(q))
     # Zeros of either sign compare equal and keep their code: they quantize alike.
     q[3] = (0.0, 0.6, 0.0, 0.8)
     cache.quantize_quats("j", q)
     q[3] = (-0.0, 0.6, -0.0, 0.8)
-    assert np.array_equal(cache.quantize_quats("j", q), compact.quantize_quats(q))
+    assert np.array_equal(cache.quantize_quats("j", q), quantization.quantize_quats(q))
     # A caller changing its array in place after the call does not change what is cached.
     q[:] = _adversarial()[0]
-    assert np.array_equal(cache.quantize_quats("j", q), compact.quantize_quats(q))
+    assert np.array_equal(cache.quantize_quats("j", q), quantization.quantize_quats(q))
     # A refused quaternion leaves the cache as it was; another shape is quantized afresh.
     bad = q.copy()
     bad[7] = math.nan
     with pytest.raises(ValueError, match="finite and non-zero"):
         cache.quantize_quats("j", bad)
     q[7] = _adversarial()[5]
-    assert np.array_equal(cache.quantize_quats("j", q), compact.quantize_quats(q))
+    assert np.array_equal(cache.quantize_quats("j", q), quantization.quantize_quats(q))
     other = rng.normal(size=(40, 4))
-    assert np.array_equal(cache.quantize_quats("j", other), compact.quantize_quats(other))
+    assert np.array_equal(cache.quantize_quats("j", other), quantization.quantize_quats(other))
     # Names are kept apart.
-    assert np.array_equal(cache.quantize_quats("r", q[:40]), compact.quantize_quats(q[:40]))
+    assert np.array_equal(cache.quantize_quats("r", q[:40]), quantization.quantize_quats(q[:40]))

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from test_server_outbox import Sink, _Transport, register_client, settle
 
-from server import compact, encoding, interest
+from server import compact, compact_streams, encoding, interest, quantization
 from server.app import Client, RealizerServer, ServerConfig
 
 GAZE = '<bml id="{id}"><gaze id="g" target="bluebox" start="0" end="99"/></bml>'
@@ -72,7 +72,7 @@ def _assert_same_pose(decoder: compact.CompactDecoder, full: encoding.DecodedFra
         assert np.max(np.abs(pose.position - full.positions[index])) <= 0.0005 + 1e-9
         dots = np.abs(np.sum(pose.joints * full.joints[index], axis=1))
         angles = np.degrees(2 * np.arccos(np.clip(dots, 0.0, 1.0)))
-        assert angles.max() <= compact.QUAT_ERROR_DEG
+        assert angles.max() <= quantization.QUAT_ERROR_DEG
 
 
 async def _gazing_server(**config: Any) -> tuple[RealizerServer, Client]:
@@ -97,7 +97,7 @@ async def test_a_compact_subscriber_is_told_how_to_decode_and_sees_the_full_fram
     for _ in range(20):
         await _tick(server)
     [schema] = _messages(sink, "schema")
-    assert schema["compact"]["quaternion_error_deg"] == compact.QUAT_ERROR_DEG
+    assert schema["compact"]["quaternion_error_deg"] == quantization.QUAT_ERROR_DEG
     assert schema["compact"]["magic"] == "GZRC"
     frames, full = _frames(sink), _frames(full_sink)
     assert len(frames) == len(full) == 20
@@ -148,10 +148,10 @@ async def test_a_keyframe_comes_periodically_and_after_a_resubscription() -> Non
     server, _ = await _gazing_server()
     viewer, sink = _client(server, 2)
     await _say(server, viewer, type="subscribe", frames="compact")
-    for _ in range(compact.KEYFRAME_TICKS + 5):
+    for _ in range(compact_streams.KEYFRAME_TICKS + 5):
         await _tick(server)
     keys = [_tick_of(f) for f in _frames(sink) if _is_key(f)]
-    assert keys == [1, compact.KEYFRAME_TICKS]
+    assert keys == [1, compact_streams.KEYFRAME_TICKS]
     await _say(server, viewer, type="subscribe", frames="compact")
     await _tick(server)
     assert _is_key(_frames(sink)[-1])
