@@ -10,8 +10,9 @@ squares)). `QUAT_ERROR_DEG` bounds the angle between a unit quaternion and its d
 half of it).  `quantize` turns a snapshot's arrays into a `QuantizedState`, what server.compact
 encodes; `QuantizeCache` makes a series of ticks cost what moved.
 
-`CompactError`, the error of every compact module, is defined here, below server.compact,
-because `position_step` raises it for a coords code it does not know (one read from a frame).
+`CompactError`, the error of compact frames that server.compact's decoder raises, is defined
+here, below server.compact, because `position_step` raises it too, for a coords code it does
+not know (one read from a frame's header).
 """
 
 from __future__ import annotations
