@@ -52,7 +52,8 @@ async def running_cluster(
         yield servers
     finally:
         for server in reversed(servers):
-            await server.stop()
+            async with asyncio.timeout(30):  # a stop that hangs fails the test, loudly
+                await server.stop()
 
 
 async def until(condition: Any, seconds: float = 15.0, step: float = 0.05) -> None:

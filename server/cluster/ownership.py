@@ -33,6 +33,9 @@ from server.session import Client, Origin
 
 log = logging.getLogger("gaze_realizer.cluster")
 
+# A character that came here is not handed on for this long (two membership reads).
+HOLD_S = 2 * POLL_S + 0.5
+
 
 class Ownership:
     """This node's characters and their records."""
@@ -58,6 +61,8 @@ class Ownership:
         # Characters claimed from a dead node whose recorded blocks are still to end: name ->
         # that node.
         self._adopted: dict[str, str] = {}
+        # When each character came here (time.monotonic()).
+        self._arrived: dict[str, float] = {}
         self.adopted = 0
         self.handed_over = 0
 
@@ -215,15 +220,21 @@ class Ownership:
         here = name in world.characters
         settled = self.directory.membership.settled(time.monotonic())
         if record.owner == self.me:
+            now = time.monotonic()
             if not here:
                 self._create(record)
+                self._arrived[name] = now
             should = placement.owner(name, self.directory.membership.live, record.pin)
-            if settled and should is not None and should != self.me:
+            # A character handed here by a node that is leaving would go back to it until
+            # the leaver is out of the membership read: what just came stays a moment.
+            fresh = now - self._arrived.get(name, -HOLD_S) < HOLD_S
+            if settled and not fresh and should is not None and should != self.me:
                 await self._claim(record, revision, should)  # a node joined: hand it over
             return
         if here:
             # Its record names another node now (we handed it over): it ends here.
             self._route(world.remove_character(name))
+            self._arrived.pop(name, None)
             self.handed_over += 1
         if name not in self.directory.remote:
             world.declare_remote(name, record.joints, record.position)
