@@ -15,7 +15,7 @@ import asyncio
 import contextlib
 import logging
 import urllib.parse
-from collections.abc import Awaitable, Callable
+from collections.abc import AsyncIterator, Awaitable, Callable
 from typing import Any
 
 import nats
@@ -185,6 +185,18 @@ class Link:
             return await self.buckets[kind].keys()
         except NoKeysError:
             return []
+
+    async def entries(self, kind: str) -> AsyncIterator[tuple[str, bytes, int]]:
+        """(key, value, revision) of every key of bucket `kind` (one deleted meanwhile: left
+        out)."""
+        bucket = self.buckets[kind]
+        for key in await self.keys(kind):
+            try:
+                entry = await bucket.get(key)
+            except Exception:
+                continue
+            if entry.value:
+                yield key, entry.value, entry.revision or 0
 
     async def drain(self) -> None:
         """Waits until both queues are empty (tests; a clean stop)."""

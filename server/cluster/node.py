@@ -156,16 +156,10 @@ class ClusterNode:
             self.world.remove_pawn(body["remove"])
 
     async def _load_pawns(self) -> None:
-        bucket = self.link.buckets["pawns"]
-        for key in await self.link.keys("pawns"):
-            try:
-                entry = await bucket.get(key)
-            except Exception:
-                continue
-            if entry.value:
-                record = state.PawnRecord.model_validate_json(entry.value)
-                if record.name not in self.world.pawns:
-                    self.world.set_pawn(record.name, record.position, record.rotation)
+        async for _, value, _ in self.link.entries("pawns"):
+            record = state.PawnRecord.model_validate_json(value)
+            if record.name not in self.world.pawns:
+                self.world.set_pawn(record.name, record.position, record.rotation)
 
     def feedback_out(self, messages: list[tuple[str, str]]) -> None:
         """Our characters' feedback (character, JSON message) for every node's subscribers."""

@@ -154,14 +154,8 @@ class Ownership:
         await self._end_blocks(lambda b: b.owner == self.me)
 
     async def _load_characters(self) -> None:
-        bucket = self.link.buckets["characters"]
-        for key in await self.link.keys("characters"):
-            try:
-                entry = await bucket.get(key)
-            except Exception:
-                continue
-            if entry.value:
-                self._take_record(entry.value, entry.revision or 0)
+        async for _, value, revision in self.link.entries("characters"):
+            self._take_record(value, revision)
         await self.reconcile_all()
 
     async def watch(self) -> None:
@@ -276,15 +270,8 @@ class Ownership:
     async def _end_blocks(self, ended: Callable[[state.BlockRecord], bool]) -> None:
         """Ends each recorded block that `ended` picks with one `interrupted` end, and forgets
         its record: one pass over the blocks bucket, however many characters it covers."""
-        bucket = self.link.buckets["blocks"]
-        for key in await self.link.keys("blocks"):
-            try:
-                entry = await bucket.get(key)
-            except Exception:
-                continue
-            if not entry.value:
-                continue
-            block = state.BlockRecord.model_validate_json(entry.value)
+        async for key, value, _ in self.link.entries("blocks"):
+            block = state.BlockRecord.model_validate_json(value)
             if not ended(block):
                 continue
             end = fbk.block_end(block.character, block.block, self.world.time, "interrupted")
