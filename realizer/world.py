@@ -383,25 +383,29 @@ class World:
     def scene(self) -> dict:
         """Characters (name, skeleton, profile, position, rotation) and pawns (name, position,
         rotation)."""
-        chars = [
-            {
-                "name": c.name,
-                "skeleton": c.skeleton_name,
-                "profile": c.profile,
-                "position": c.group.root_pos[c.row].tolist(),
-                "rotation": c.group.root_rot[c.row].tolist(),
-            }
-            for c in self._chars.values()
-        ]
-        pawns = [
-            {
-                "name": n,
-                "position": self._pawns.positions[r].tolist(),
-                "rotation": self._pawns.rotations[r].tolist(),
-            }
-            for n, r in self._pawns.rows.items()
-        ]
+        chars = [self.scene_character(name) for name in self._chars]
+        pawns = [self.scene_pawn(name) for name in self._pawns.rows]
         return {"characters": chars, "pawns": pawns}
+
+    def scene_character(self, name: str) -> dict:
+        """One character's entry of `scene()` (a KeyError for an unknown name)."""
+        c = self._chars[name]
+        return {
+            "name": c.name,
+            "skeleton": c.skeleton_name,
+            "profile": c.profile,
+            "position": c.group.root_pos[c.row].tolist(),
+            "rotation": c.group.root_rot[c.row].tolist(),
+        }
+
+    def scene_pawn(self, name: str) -> dict:
+        """One pawn's entry of `scene()` (a KeyError for an unknown name)."""
+        r = self._pawns.rows[name]
+        return {
+            "name": name,
+            "position": self._pawns.positions[r].tolist(),
+            "rotation": self._pawns.rotations[r].tolist(),
+        }
 
     # ----- BML --------------------------------------------------------------------------
 

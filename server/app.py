@@ -48,9 +48,12 @@ __all__ = ["RealizerServer", "ServerConfig", "add_arguments", "config_from_args"
 
 log = logging.getLogger("gaze_realizer.server")
 
-# In a cluster, how long (as a share of the tick period) a node's frame waits for the other
-# nodes' ticks of the same slot before it goes out with the latest it has.
-PEER_WAIT = 0.4
+# In a cluster, how long after its own tick (as a share of the tick period) a node's frame
+# waits for the other nodes' ticks of the same slot before it goes out with the latest it has.
+# On a loaded machine a peer's tick often comes 5 ms or more after the slot: waiting 0.4 of a
+# period, many frames went out a tick behind, and the BML-to-frame latency through the cluster
+# was one tick longer than one server's at p99 (bench --cluster).
+PEER_WAIT = 0.75
 
 
 class RealizerServer:

@@ -20,22 +20,18 @@ import argparse
 import asyncio
 import contextlib
 import itertools
-import json
 import statistics
 import sys
-import time
 from collections.abc import AsyncIterator
 
 import numpy as np
-from websockets.asyncio.client import ClientConnection
 
 from server import bench_server
-from server.bench_server import _gaze, _get, _request, _session, serve_process
+from server.bench_requests import pipelined, request, session
+from server.bench_server import _gaze, _get, serve_process
 from server.cluster import broker
 
 SETTLE_S = 4.0
-BATCH = 50  # requests in flight at once while populating
-RATE = 500.0  # requests a second at most (the server's default limit is 1000 per client)
 _runs = itertools.count()  # after the last gaze starts, before the tick figures are read
 
 
@@ -85,28 +81,9 @@ async def _nodes(url: str, count: int, per_node: int) -> AsyncIterator[list[int]
         yield ports
 
 
-async def _pipelined(ws: ClientConnection, messages: list[dict]) -> None:
-    """Sends `messages` in batches, each batch's replies awaited before the next: a server whose
-    tick fills most of its period answers one request per tick, so one at a time would take
-    minutes for a crowd. Batches stay under the per-client message rate."""
-    for start in range(0, len(messages), BATCH):
-        batch = messages[start : start + BATCH]
-        ids = {f"p{start + k}" for k in range(len(batch))}
-        began = time.monotonic()
-        for k, message in enumerate(batch):
-            await ws.send(json.dumps({**message, "id": f"p{start + k}"}))
-        while ids:
-            reply = json.loads(await ws.recv())
-            if reply.get("id") in ids:
-                if reply["type"] == "error":
-                    raise RuntimeError(f"server refused {reply}")
-                ids.discard(reply["id"])
-        await asyncio.sleep(max(0.0, BATCH / RATE - (time.monotonic() - began)))
-
-
 async def _gazing(port: int, total: int, nodes: list[str] | None) -> None:
-    ws = await _session(port)
-    await _request(ws, {"type": "pawn.set", "name": "box", "position": list(bench_server.BOX)})
+    ws = await session(port)
+    await request(ws, {"type": "pawn.set", "name": "box", "position": list(bench_server.BOX)})
     creates = []
     for k in range(total):
         create = {
@@ -117,11 +94,11 @@ async def _gazing(port: int, total: int, nodes: list[str] | None) -> None:
         if nodes:
             create["node"] = nodes[k % len(nodes)]
         creates.append(create)
-    await _pipelined(ws, creates)
+    await pipelined(ws, creates)
     gazes = [
         {"type": "bml", "character": f"c{k}", "bml": _gaze(f"t{k}", 3600)} for k in range(total)
     ]
-    await _pipelined(ws, gazes)
+    await pipelined(ws, gazes)
     await asyncio.sleep(SETTLE_S)
     await ws.close()
 

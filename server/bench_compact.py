@@ -28,10 +28,11 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from websockets.asyncio.client import ClientConnection, connect
+from websockets.asyncio.client import ClientConnection
 from websockets.exceptions import ConnectionClosed
 
 from server import compact, compact_streams, quantization
+from server.bench_requests import pipelined, request, session
 
 GAZE = '<bml id="{id}"><gaze id="g" target="box" influence="NECK" start="0" end="{end}"/></bml>'
 ENCODINGS = ("json", "binary v1", "binary v2", "compact")
@@ -142,25 +143,6 @@ class CompactFanoutResult:
         ]
 
 
-async def _request(ws: ClientConnection, message: dict) -> dict:
-    await ws.send(json.dumps({**message, "id": "q"}))
-    while True:
-        raw = await ws.recv()
-        if isinstance(raw, bytes):
-            continue
-        reply = json.loads(raw)
-        if reply.get("id") == "q":
-            if reply["type"] == "error":
-                raise RuntimeError(f"server refused {message['type']}: {reply['message']}")
-            return reply
-
-
-async def _session(port: int, **options: Any) -> ClientConnection:
-    ws = await connect(f"ws://127.0.0.1:{port}/", compression=None, max_size=2**26, **options)
-    await ws.recv()  # hello
-    return ws
-
-
 async def _count(ws: ClientConnection, counter: list[int], sizes: list[int]) -> None:
     with contextlib.suppress(ConnectionClosed):
         async for message in ws:
@@ -228,27 +210,32 @@ async def measure_compact_fanout(
 ) -> CompactFanoutResult:
     """The compact fan-out and the rate-limited link (module doc) on the server at `port`,
     whose tick statistics `health()` reads (GET /healthz)."""
-    control = await _session(port)
-    await _request(control, {"type": "pawn.set", "name": "box", "position": list(_box_at(0))})
-    for k in range(characters):
-        await _request(
-            control,
-            {"type": "character.create", "name": f"c{k}", "position": list(_crowd_position(k))},
-        )
-        await _request(
-            control,
-            {"type": "bml", "character": f"c{k}", "bml": GAZE.format(id=f"b{k}", end=999)},
-        )
-    subs = [await _session(port) for _ in range(subscribers)]
+    control = await session(port)
+    await request(control, {"type": "pawn.set", "name": "box", "position": list(_box_at(0))})
+    await pipelined(
+        control,
+        [
+            {"type": "character.create", "name": f"c{k}", "position": list(_crowd_position(k))}
+            for k in range(characters)
+        ],
+    )
+    await pipelined(
+        control,
+        [
+            {"type": "bml", "character": f"c{k}", "bml": GAZE.format(id=f"b{k}", end=999)}
+            for k in range(characters)
+        ],
+    )
+    subs = [await session(port) for _ in range(subscribers)]
     counters = [[0] for _ in subs]
     sizes: list[int] = []
     for ws in subs:
-        await _request(ws, {"type": "subscribe", "frames": "compact", "feedback": False})
+        await request(ws, {"type": "subscribe", "frames": "compact", "feedback": False})
     # The link reader's region: the first rows of the crowd, about `link_characters`.
     rows = math.ceil(min(link_characters, characters) / 40)
     region = {"min": [-1.0, -1.0, -2.0 * (rows - 1) - 1.0], "max": [80.0, 1.0, 1.0]}
-    link_ws = await _session(port, max_queue=1)
-    await _request(
+    link_ws = await session(port, max_queue=1)
+    await request(
         link_ws,
         {"type": "subscribe", "frames": "compact", "feedback": False, "region": region},
     )
@@ -258,7 +245,7 @@ async def measure_compact_fanout(
         started = time.perf_counter()
         while True:
             position = list(_box_at(time.perf_counter() - started))
-            await _request(control, {"type": "pawn.set", "name": "box", "position": position})
+            await request(control, {"type": "pawn.set", "name": "box", "position": position})
             await asyncio.sleep(1 / 60)
 
     tasks = [

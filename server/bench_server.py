@@ -33,10 +33,11 @@ from collections.abc import AsyncIterator
 from dataclasses import dataclass
 
 import numpy as np
-from websockets.asyncio.client import ClientConnection, connect
+from websockets.asyncio.client import ClientConnection
 from websockets.exceptions import ConnectionClosed
 
 from server import bench_compact
+from server.bench_requests import pipelined, request, session
 from server.encoding import decode_binary
 from server.latency import percentiles
 
@@ -219,33 +220,19 @@ async def _get(port: int, path: str) -> dict:
         writer.close()
 
 
-async def _session(port: int) -> ClientConnection:
-    ws = await connect(f"ws://127.0.0.1:{port}/", compression=None, max_size=2**26)
-    await ws.recv()  # hello
-    return ws
-
-
-async def _request(ws: ClientConnection, message: dict) -> dict:
-    await ws.send(json.dumps({**message, "id": "q"}))
-    while True:
-        reply = json.loads(await ws.recv())
-        if reply.get("id") == "q":
-            if reply["type"] == "error":
-                raise RuntimeError(f"server refused {message['type']}: {reply['message']}")
-            return reply
-
-
 async def _populate(ws: ClientConnection, count: int, nodes: list[str] | None = None) -> list[str]:
     """`count` characters and the pawn they gaze at; in a cluster, dealt out to `nodes` in
     turn (pinned), when given."""
     names = [f"c{k}" for k in range(count)]
-    await _request(ws, {"type": "pawn.set", "name": "box", "position": list(BOX)})
+    await request(ws, {"type": "pawn.set", "name": "box", "position": list(BOX)})
+    creates = []
     for k, name in enumerate(names):
         position = [2.0 * (k % 40), 0.0, -2.0 * (k // 40)]
         create = {"type": "character.create", "name": name, "position": position}
         if nodes:
             create["node"] = nodes[k % len(nodes)]
-        await _request(ws, create)
+        creates.append(create)
+    await pipelined(ws, creates)
     return names
 
 
@@ -276,42 +263,46 @@ async def measure_latency(
 ) -> LatencyResult:
     """One sample per character: BML sent at rest -> first frame in which it moved (in a
     cluster: the characters pinned to `nodes`, the clients all on the node at `port`)."""
-    control = await _session(port)
+    control = await session(port)
     names = await _populate(control, characters, nodes)
-    loads = [await _session(port) for _ in range(subscribers - 1)]
+    loads = [await session(port) for _ in range(subscribers - 1)]
     counters = [[0] for _ in loads]
     for ws in loads:
-        await _request(ws, {"type": "subscribe", "frames": "binary", "feedback": False})
+        await request(ws, {"type": "subscribe", "frames": "binary", "feedback": False})
     tasks = [asyncio.create_task(_drain(ws, c)) for ws, c in zip(loads, counters, strict=True)]
-    probe = await _session(port)
-    await _request(probe, {"type": "subscribe", "frames": "binary", "feedback": False})
+    probe = await session(port)
+    await request(probe, {"type": "subscribe", "frames": "binary", "feedback": False})
     # The first schema with every character (in a cluster, another node's come a tick or so
-    # after the subscription).
+    # after the subscription); a later one renumbers the rows.
     index: dict[str, int] = {}
+
+    async def pose_of(name: str) -> np.ndarray:
+        """The character's joints in the next frame that has it."""
+        nonlocal index
+        while True:
+            message = await probe.recv()
+            if isinstance(message, str):
+                if json.loads(message).get("type") == "schema":
+                    characters = json.loads(message)["characters"]
+                    index = {c["name"]: i for i, c in enumerate(characters)}
+            elif name in index:
+                joints = decode_binary(message).joints
+                if index[name] in joints:
+                    return joints[index[name]]
+
     while not set(names) <= set(index):
-        message = await probe.recv()
-        if isinstance(message, str) and json.loads(message).get("type") == "schema":
-            index = {c["name"]: i for i, c in enumerate(json.loads(message)["characters"])}
+        await pose_of(names[0])
     samples: list[float] = []
     sent_at: dict[str, float] = {}
     rng = random.Random(1)
     for k, name in enumerate(names):
-        row = index[name]
-        baseline = None
-        while baseline is None:
-            message = await probe.recv()
-            if isinstance(message, bytes):
-                baseline = decode_binary(message).joints[row].copy()
+        baseline = (await pose_of(name)).copy()
         await asyncio.sleep(rng.uniform(0.0, 0.02))  # de-correlate from the tick phase
         sent = sent_at[f"b{k}"] = time.monotonic()
         await control.send(json.dumps({"type": "bml", "character": name, "bml": _gaze(f"b{k}", 2)}))
-        while True:
-            message = await probe.recv()
-            if isinstance(message, bytes):
-                joints = decode_binary(message).joints[row]
-                if np.max(np.abs(joints - baseline)) > 1e-6:
-                    samples.append((time.monotonic() - sent) * 1000.0)
-                    break
+        while np.max(np.abs(await pose_of(name) - baseline)) <= 1e-6:
+            pass
+        samples.append((time.monotonic() - sent) * 1000.0)
     health = await _get(port, "/healthz")
     blocks = [] if nodes else (await _get(port, "/latency"))["blocks"]
     _hang_up(tasks, [control, probe, *loads])
@@ -322,22 +313,22 @@ async def measure_fanout(
     port: int, characters: int, subscribers: int, seconds: float
 ) -> FanoutResult:
     """Every character gazing, frames to every subscriber; tick statistics from the server."""
-    control = await _session(port)
+    control = await session(port)
     names = await _populate(control, characters)
-    for k, name in enumerate(names):
-        await _request(
-            control,
-            {"type": "bml", "character": name, "bml": _gaze(f"f{k}", 3 * seconds + 60)},
-        )
-    subs = [await _session(port) for _ in range(subscribers)]
+    gazes = [
+        {"type": "bml", "character": name, "bml": _gaze(f"f{k}", 3 * seconds + 60)}
+        for k, name in enumerate(names)
+    ]
+    await pipelined(control, gazes)
+    subs = [await session(port) for _ in range(subscribers)]
     counters = [[0] for _ in subs]
     for ws in subs:
-        await _request(ws, {"type": "subscribe", "frames": "binary", "feedback": False})
+        await request(ws, {"type": "subscribe", "frames": "binary", "feedback": False})
     sizes: list[int] = []
 
     async def sample_size() -> None:
-        probe = await _session(port)
-        await _request(probe, {"type": "subscribe", "frames": "binary", "feedback": False})
+        probe = await session(port)
+        await request(probe, {"type": "subscribe", "frames": "binary", "feedback": False})
         while not sizes:
             message = await probe.recv()
             if isinstance(message, bytes):

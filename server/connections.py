@@ -33,6 +33,9 @@ from server.session import Client
 
 log = logging.getLogger("gaze_realizer.server")
 
+# How long one client's messages, already received, are answered before the others get a turn.
+BURST_S = 0.002
+
 # Answers one text frame from a client, received at the given time.monotonic().
 OnText = Callable[[Client, str, float], None]
 
@@ -155,6 +158,7 @@ class Connections:
             }
         )
         try:
+            burst = time.perf_counter()
             async for message in connection:
                 if isinstance(message, bytes):
                     client.send_json(
@@ -165,8 +169,12 @@ class Connections:
                     continue
                 on_text(client, message, time.monotonic())
                 # Messages already received are read without waiting: a burst would hold the
-                # loop, and every other client's tick and sends, for all of them at once.
-                await asyncio.sleep(0)
+                # loop, and every other client's tick and sends, for all of them at once. One
+                # message a turn is too few: a tick that overruns its period takes every other
+                # turn, and the client would get one answer a tick.
+                if time.perf_counter() - burst >= BURST_S:
+                    await asyncio.sleep(0)
+                    burst = time.perf_counter()
         except ConnectionClosed:
             pass
         finally:

@@ -195,7 +195,8 @@ async def test_healthz_and_metrics_show_the_cluster_view(nats_url: str) -> None:
         peer = await connect(nodes[0])
         for name in ("h0", "h1", "h2"):
             await peer.ok(type="character.create", name=name, node="n1")
-        await until(lambda: len(nodes[0].cluster.directory.known()) == 3)
+        # The records come over the characters bucket a moment after the replies.
+        await until(lambda: len(nodes[0].cluster.directory.catalogue) == 3)
         health = await _health(nodes[0].port)  # type: ignore[arg-type]
         cluster = health["cluster"]
         assert cluster["node"] == "n0" and cluster["nodes"] == ["n0", "n1"]

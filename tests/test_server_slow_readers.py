@@ -150,3 +150,32 @@ async def test_the_tick_runs_between_the_messages_of_one_clients_burst(
         assert not subscriber.closed.is_set() and srv.dropped_clients == 0
         await subscriber.close()
         await burst.close()
+
+
+async def test_a_burst_of_cheap_messages_is_answered_within_a_few_ticks_that_overrun(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    async with running_server() as srv:
+        tick = srv.world.tick
+
+        def slow_tick() -> Any:
+            time.sleep(0.025)  # every tick overruns the 60 Hz period
+            return tick()
+
+        monkeypatch.setattr(srv.world, "tick", slow_tick)
+        handled: list[int] = []
+        handle = srv.handle_text
+
+        def noting_handle(client: Any, text: str, arrived: float | None = None) -> None:
+            if '"scene"' in text:
+                handled.append(srv.world.tick_index)
+            handle(client, text, arrived)
+
+        monkeypatch.setattr(srv, "handle_text", noting_handle)
+        burst = await Peer.connect(url_of(srv))
+        for k in range(40):
+            await burst.ws.send(json.dumps({"type": "scene", "id": k}))
+        await burst.wait(lambda m: isinstance(m, dict) and m.get("id") == 39)
+        # Answered a turn's worth at a time, not one message between two ticks (40 ticks).
+        assert len(handled) == 40 and handled[-1] - handled[0] <= 15, handled
+        await burst.close()

@@ -148,6 +148,10 @@ class Forwarding:
         )
 
     def _on_ack(self, msg: Msg) -> None:
+        if not msg.data:
+            # NATS's "no responders" status: the owner is gone. Which message it answers it
+            # does not say; that one fails when the owner leaves the membership.
+            return
         self._unacknowledged.pop(int(msg.data), None)
 
     def expire(self, now: float, gone: frozenset[str] = frozenset()) -> None:

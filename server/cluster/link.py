@@ -5,18 +5,21 @@ order, and sent by one task per queue, so that a forwarded `character.create` al
 the owner before the `bml` sent after it (NATS keeps the order of one connection's messages).
 Plain messages (commands, relays, acknowledgements, feedback, ticks) and key-value writes go
 through separate queues: a JetStream write waits for its acknowledgement, and a tick's frames
-must not wait behind it. While NATS is away, plain messages stay in nats-py's reconnect buffer
-and key-value writes are retried in order until they land; the tick goes on meanwhile.
+must not wait behind it. Key-value writes go out many at once, each key's newest only (each
+key holds one record, so only its last write matters). While NATS is away, plain messages stay
+in nats-py's reconnect buffer and key-value writes are retried until they land; the tick goes
+on meanwhile.
 """
 
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
+import itertools
 import logging
 import urllib.parse
-from collections.abc import AsyncIterator, Awaitable, Callable
-from typing import Any
+from collections.abc import AsyncIterator, Callable
 
 import nats
 from nats.aio.client import Client as NATS
@@ -32,6 +35,8 @@ log = logging.getLogger("gaze_realizer.cluster")
 # A key-value write that fails (NATS away) is tried again after this long.
 RETRY_S = 0.25
 MAX_ATTEMPTS = 8
+# Key-value writes in flight at once.
+WRITE_BATCH = 256
 
 
 class Subjects:
@@ -79,7 +84,8 @@ class Subjects:
         return f"{self.prefix}.{kind}.*"
 
 
-KVWrite = Callable[[], Awaitable[Any]]
+# A queued key-value write: bucket kind, key, and value (None: delete).
+KVWrite = tuple[str, str, bytes | None]
 
 
 class Link:
@@ -162,22 +168,13 @@ class Link:
         """Queues a plain message (with a subject for its answer, `reply`); sent in order."""
         self._plain.put_nowait((subject, payload, reply))
 
-    def write(self, operation: KVWrite) -> None:
-        """Queues a key-value write (a coroutine function); run in order, retried until done."""
-        self._writes.put_nowait(operation)
-
     def put(self, kind: str, key: str, value: bytes) -> None:
         """Queues the write of `value` at `key` of bucket `kind`."""
-        self.write(lambda: self.buckets[kind].put(key, value))
+        self._writes.put_nowait((kind, key, value))
 
     def delete(self, kind: str, key: str) -> None:
         """Queues the deletion of `key` from bucket `kind` (nothing if it is not there)."""
-
-        async def delete() -> None:
-            with contextlib.suppress(KeyNotFoundError):
-                await self.buckets[kind].delete(key)
-
-        self.write(delete)
+        self._writes.put_nowait((kind, key, None))
 
     async def keys(self, kind: str) -> list[str]:
         """The keys of bucket `kind`."""
@@ -233,22 +230,59 @@ class Link:
                 self._plain.task_done()
 
     async def _send_writes(self) -> None:
+        """Runs the queued key-value writes, up to `WRITE_BATCH` at once, only the newest of
+        each key. One at a time, each waiting for its acknowledgement, a node whose ticks
+        overrun gets one written a tick, and a crowd's records would lag by minutes."""
+        pending: dict[tuple[str, str], tuple[bytes | None, int]] = {}
+        attempts: collections.Counter[tuple[str, str]] = collections.Counter()
         while True:
-            operation = await self._writes.get()
-            attempts = 0
-            while True:
-                try:
-                    await operation()
-                    break
-                except asyncio.CancelledError:
-                    raise
-                except Exception as exc:
-                    attempts += 1
+            if not pending:
+                self._take_write(pending, attempts, await self._writes.get())
+            while not self._writes.empty():
+                self._take_write(pending, attempts, self._writes.get_nowait())
+            batch = list(itertools.islice(pending.items(), WRITE_BATCH))
+            results = await asyncio.gather(
+                *(self._write(kind, key, value) for (kind, key), (value, _) in batch),
+                return_exceptions=True,
+            )
+            retry = False
+            for (where, (_, items)), result in zip(batch, results, strict=True):
+                if isinstance(result, asyncio.CancelledError):
+                    raise result
+                if isinstance(result, Exception):
+                    attempts[where] += 1
                     # While NATS is away a write waits for it; a write NATS refuses while
                     # connected (too large, say) is given up after a few tries.
                     connected = self.nc is not None and self.nc.is_connected
-                    if connected and attempts >= MAX_ATTEMPTS:
-                        log.error("NATS: key-value write given up: %s", exc)
-                        break
-                    await asyncio.sleep(RETRY_S)
-            self._writes.task_done()
+                    if not connected or attempts[where] < MAX_ATTEMPTS:
+                        retry = True
+                        continue
+                    log.error("NATS: key-value write given up: %s", result)
+                del pending[where]
+                del attempts[where]
+                for _ in range(items):
+                    self._writes.task_done()
+            if retry:
+                await asyncio.sleep(RETRY_S)
+
+    @staticmethod
+    def _take_write(
+        pending: dict[tuple[str, str], tuple[bytes | None, int]],
+        attempts: collections.Counter[tuple[str, str]],
+        write: KVWrite,
+    ) -> None:
+        """Adds a queued write to `pending`, in place of an older one of the same key (whose
+        queue items it then also stands for)."""
+        kind, key, value = write
+        where = (kind, key)
+        _, items = pending.pop(where, (None, 0))
+        pending[where] = (value, items + 1)
+        del attempts[where]
+
+    async def _write(self, kind: str, key: str, value: bytes | None) -> None:
+        bucket = self.buckets[kind]
+        if value is None:
+            with contextlib.suppress(KeyNotFoundError):
+                await bucket.delete(key)
+        else:
+            await bucket.put(key, value)

@@ -93,6 +93,7 @@ class ClusterNode:
         await self.ownership.load()
         self._tasks = [
             asyncio.create_task(self._heartbeat(), name="cluster-heartbeat"),
+            asyncio.create_task(self._watch_membership(), name="cluster-membership"),
             asyncio.create_task(self.ownership.watch(), name="cluster-characters"),
         ]
 
@@ -134,7 +135,7 @@ class ClusterNode:
         """A pawn was set or removed here: every node and the pawns bucket learn it."""
         pawns = self.world.pawns
         if name in pawns:
-            scene = {p["name"]: p for p in self.world.scene()["pawns"]}[name]
+            scene = self.world.scene_pawn(name)
             record = state.PawnRecord(
                 name=name, position=tuple(scene["position"]), rotation=tuple(scene["rotation"])
             )
@@ -272,18 +273,21 @@ class ClusterNode:
     # ------------------------------------------------------------------ membership
 
     async def _heartbeat(self) -> None:
+        """Writes this node's heartbeat every `NODE_HEARTBEAT_S`. A task of its own: on a
+        loaded node a membership read takes seconds, and a heartbeat behind it would expire."""
         nodes = self.link.buckets["nodes"]
-        beat = 0.0
+        while True:
+            await asyncio.sleep(state.NODE_HEARTBEAT_S)
+            try:
+                await nodes.put(state.key(self.me), self.membership.record())
+            except Exception as exc:
+                log.debug("heartbeat failed: %s", exc)
+
+    async def _watch_membership(self) -> None:
+        """Fails overdue forwarded messages and reads the membership, every `POLL_S`."""
         while True:
             await asyncio.sleep(POLL_S)
-            now = time.monotonic()
-            self.forwarding.expire(now)
-            if now - beat >= state.NODE_HEARTBEAT_S:
-                try:
-                    await nodes.put(state.key(self.me), self.membership.record())
-                    beat = now
-                except Exception as exc:
-                    log.debug("heartbeat failed: %s", exc)
+            self.forwarding.expire(time.monotonic())
             try:
                 await self._poll_membership()
             except Exception as exc:

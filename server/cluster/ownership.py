@@ -91,7 +91,7 @@ class Ownership:
     def record_character(self, name: str, pin: str | None = None) -> None:
         """Writes (or rewrites) the record of our character `name` from the World."""
         world = self.world
-        scene = next(c for c in world.scene()["characters"] if c["name"] == name)
+        scene = world.scene_character(name)
         avatar = world.avatar(name)
         skeleton: str | dict[str, Any]
         if avatar is not None:
