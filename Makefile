@@ -39,7 +39,7 @@ serve: $(STAMP) viewer
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/ruff format --check gaze bml realizer server tests
+	$(BIN)/ruff format --check .
 
 test: lint viewer
 	$(BIN)/python -m pytest
