@@ -27,12 +27,12 @@ from collections.abc import AsyncIterator
 import numpy as np
 
 from server import bench_server
-from server.bench_requests import pipelined, request, session
-from server.bench_server import _gaze, _get, serve_process
+from server.bench_requests import pipelined, session
+from server.bench_server import _gaze, _get, _populate, serve_process
 from server.cluster import broker
 
-SETTLE_S = 4.0
-_runs = itertools.count()  # after the last gaze starts, before the tick figures are read
+SETTLE_S = 4.0  # after the last gaze starts, before the tick figures are read
+_runs = itertools.count()  # each run's cluster name
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -83,20 +83,10 @@ async def _nodes(url: str, count: int, per_node: int) -> AsyncIterator[list[int]
 
 async def _gazing(port: int, total: int, nodes: list[str] | None) -> None:
     ws = await session(port)
-    await request(ws, {"type": "pawn.set", "name": "box", "position": list(bench_server.BOX)})
-    creates = []
-    for k in range(total):
-        create = {
-            "type": "character.create",
-            "name": f"c{k}",
-            "position": [2.0 * (k % 40), 0.0, -2.0 * (k // 40)],
-        }
-        if nodes:
-            create["node"] = nodes[k % len(nodes)]
-        creates.append(create)
-    await pipelined(ws, creates)
+    names = await _populate(ws, total, nodes)
     gazes = [
-        {"type": "bml", "character": f"c{k}", "bml": _gaze(f"t{k}", 3600)} for k in range(total)
+        {"type": "bml", "character": name, "bml": _gaze(f"t{k}", 3600)}
+        for k, name in enumerate(names)
     ]
     await pipelined(ws, gazes)
     await asyncio.sleep(SETTLE_S)

@@ -176,6 +176,6 @@ async def test_a_burst_of_cheap_messages_is_answered_within_a_few_ticks_that_ove
         for k in range(40):
             await burst.ws.send(json.dumps({"type": "scene", "id": k}))
         await burst.wait(lambda m: isinstance(m, dict) and m.get("id") == 39)
-        # Answered a turn's worth at a time, not one message between two ticks (40 ticks).
+        # Answered a turn's worth at a time, not one message between two ticks (40 ticks at least).
         assert len(handled) == 40 and handled[-1] - handled[0] <= 15, handled
         await burst.close()
