@@ -290,8 +290,6 @@ class RealizerServer:
         if self.cluster is not None:
             self.cluster.before_tick()
         feedback = self.world.tick()
-        if self.cluster is not None:
-            self.cluster.after_tick(self._frames_wanted())
         world_done = time.perf_counter()
         self._world_ms.append((world_done - started) * 1000.0)
         if latency is not None:
@@ -301,6 +299,10 @@ class RealizerServer:
         if self._vmc is not None:
             self._vmc.send(self.world)
         self.router.stream(self.clients.values(), feedback, frames)
+        if self.cluster is not None:
+            # Last, so that the tick goes out to the other nodes as soon as the loop yields
+            # (its feedback is on its way to them just before it).
+            self.cluster.after_tick(self._frames_wanted())
         self._stream_ms.append((time.perf_counter() - world_done) * 1000.0)
 
     # ---------------------------------------------------------------- clients

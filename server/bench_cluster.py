@@ -10,8 +10,10 @@ own on loopback, against one server process, in the same run.
   characters pinned to n1, so that every BML is forwarded over NATS and every frame comes
   back over it; against one server (goal: p99 within 2 ms of the single server's, on the
   client-observed figure, the one both setups measure alike).
-Rounds alternate the single server and the cluster; medians are quoted. Figures are
-wall-clock, depend on the machine, and are never asserted by tests.
+Rounds alternate the single server and the cluster. Throughput quotes the medians of its
+rounds; latency pools the samples of its rounds (100 each) so that its p99 rests on more than
+one or two of them. Figures are wall-clock, depend on the machine, and are never asserted by
+tests.
 """
 
 from __future__ import annotations
@@ -52,7 +54,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=[1000, 5000],
         help="characters per node for the throughput figure (1000 5000)",
     )
-    group.add_argument("--cluster-rounds", type=int, default=2, help="alternating rounds (2)")
+    group.add_argument(
+        "--cluster-rounds", type=int, default=2, help="alternating throughput rounds (2)"
+    )
+    group.add_argument(
+        "--cluster-latency-rounds",
+        type=int,
+        default=6,
+        help="alternating latency rounds of 100 samples each (6: p99 is the 6th longest)",
+    )
 
 
 @contextlib.asynccontextmanager
@@ -153,7 +163,7 @@ async def _run(args: argparse.Namespace) -> int:
         single_ms: list[float] = []
         cluster_ms: list[float] = []
         health: dict = {}
-        for r in range(rounds):
+        for r in range(args.cluster_latency_rounds):
             order = ("single", "cluster") if r % 2 == 0 else ("cluster", "single")
             for which in order:
                 if which == "single":
@@ -178,9 +188,11 @@ async def _run(args: argparse.Namespace) -> int:
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of `gaze-realizer bench --cluster N`."""
-    if args.cluster < 1 or args.cluster_rounds < 1 or min(args.cluster_characters) < 1:
+    counts = (args.cluster, args.cluster_rounds, args.cluster_latency_rounds)
+    if min(counts) < 1 or min(args.cluster_characters) < 1:
         print(
-            "--cluster, --cluster-rounds and --cluster-characters must be at least 1",
+            "--cluster, --cluster-rounds, --cluster-latency-rounds and --cluster-characters "
+            "must be at least 1",
             file=sys.stderr,
         )
         return 2

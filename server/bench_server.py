@@ -258,6 +258,11 @@ def _gaze(block: str, seconds: float) -> str:
     )
 
 
+# A latency sample whose character has not moved this long after its BML is a failure (a block
+# lost on the way), not a wait for ever.
+SAMPLE_TIMEOUT_S = 5.0
+
+
 async def measure_latency(
     port: int, characters: int, subscribers: int, nodes: list[str] | None = None
 ) -> LatencyResult:
@@ -295,13 +300,23 @@ async def measure_latency(
     samples: list[float] = []
     sent_at: dict[str, float] = {}
     rng = random.Random(1)
+    period = 1.0 / (await _get(port, "/healthz"))["rate"]
     for k, name in enumerate(names):
         baseline = (await pose_of(name)).copy()
-        await asyncio.sleep(rng.uniform(0.0, 0.02))  # de-correlate from the tick phase
+        # Sent at a phase of the tick uniform over one period: a frame just came, and a delay
+        # drawn from any other span would favour some phases over others.
+        await asyncio.sleep(rng.uniform(0.0, period))
         sent = sent_at[f"b{k}"] = time.monotonic()
         await control.send(json.dumps({"type": "bml", "character": name, "bml": _gaze(f"b{k}", 2)}))
-        while np.max(np.abs(await pose_of(name) - baseline)) <= 1e-6:
-            pass
+        try:
+            async with asyncio.timeout(SAMPLE_TIMEOUT_S):
+                while np.max(np.abs(await pose_of(name) - baseline)) <= 1e-6:
+                    pass
+        except TimeoutError:
+            _hang_up(tasks, [control, probe, *loads])
+            raise RuntimeError(
+                f"{name} did not move within {SAMPLE_TIMEOUT_S:g} s of its BML (block b{k})"
+            ) from None
         samples.append((time.monotonic() - sent) * 1000.0)
     health = await _get(port, "/healthz")
     blocks = [] if nodes else (await _get(port, "/latency"))["blocks"]

@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 from server.cluster import placement, state
-from server.cluster.membership import GRACE_S, Membership
+from server.cluster.membership import GRACE_S, MISSING_S, POLL_S, Membership
 
 NAMES = [f"c{i}" for i in range(3000)]
 
@@ -65,6 +65,22 @@ def test_membership_keeps_a_missing_node_until_settled_after_a_reconnect() -> No
     assert m.live == {"a", "b", "c"}
     assert m.update(["a", "c"], now=100.0 + GRACE_S) == (set(), {"b"})
     assert m.live == {"a", "c"}
+
+
+def test_membership_takes_a_node_as_gone_only_once_it_is_missing_for_a_while() -> None:
+    m = Membership("a", now=0.0)
+    t = GRACE_S + 1
+    assert m.update(["a", "b", "c"], now=t) == ({"b", "c"}, set())
+    # A read while heartbeats replace their keys can come back short, or empty.
+    assert m.update([], now=t + POLL_S) == (set(), set())
+    assert m.update(["a", "c"], now=t + 2 * POLL_S) == (set(), set())
+    assert m.update(["a", "b", "c"], now=t + 3 * POLL_S) == (set(), set())
+    assert m.live == {"a", "b", "c"}
+    # Missing from every read for MISSING_S (b is back: its clock starts again).
+    assert m.update(["a", "b"], now=t + 4 * POLL_S) == (set(), set())
+    assert m.update(["a", "b"], now=t + 4 * POLL_S + MISSING_S - 0.01) == (set(), set())
+    assert m.update(["a", "b"], now=t + 4 * POLL_S + MISSING_S) == (set(), {"c"})
+    assert m.live == {"a", "b"}
 
 
 def test_membership_always_counts_this_node() -> None:

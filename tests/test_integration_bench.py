@@ -40,6 +40,19 @@ async def test_latency_needs_a_server_that_stamps() -> None:
             await bench_server.measure_latency(srv.port, characters=1, subscribers=1)
 
 
+async def test_a_character_that_never_moves_fails_the_latency_run_saying_which(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setattr(bench_server, "SAMPLE_TIMEOUT_S", 0.5)
+    monkeypatch.setattr(  # a gaze at a pawn nobody made: refused, so nothing moves
+        bench_server, "_gaze", lambda block, s: f'<bml id="{block}"><gaze target="nowhere"/></bml>'
+    )
+    async with running_server(latency_stats=True) as srv:
+        assert srv.port is not None
+        with pytest.raises(RuntimeError, match=r"c0 did not move within 0.5 s .*\(block b0\)"):
+            await bench_server.measure_latency(srv.port, characters=2, subscribers=1)
+
+
 async def test_fanout_reports_ticks_and_every_subscribers_rate() -> None:
     async with running_server() as srv:
         assert srv.port is not None

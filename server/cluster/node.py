@@ -256,8 +256,7 @@ class ClusterNode:
     async def wait_peers(self, slot: int, within: float) -> None:
         """Waits (at most `within` s) until every node that owns characters has sent its tick
         of `slot`, so that the merged frame shows them all at the same tick."""
-        owners = {r.owner for r, _ in self.directory.catalogue.values()} - {self.me}
-        owners &= self.membership.live
+        owners = self.peers.owners() & self.membership.live
         deadline = time.monotonic() + within
         while any((self.peers.slot(n) or -1) < slot for n in owners):
             left = deadline - time.monotonic()

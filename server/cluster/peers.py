@@ -131,6 +131,11 @@ class PeerTicks:
         keys = [k for t in ticks for k in t.keys]
         return keys, np.concatenate([t.point_positions for t in ticks])
 
+    def owners(self) -> set[str]:
+        """The nodes whose latest frame holds characters: those a merged frame waits for (a
+        node's first characters count from its first frame that has them)."""
+        return {n for n, t in self.latest.items() if t.counts is not None and len(t.counts)}
+
     def slot(self, node: str) -> int | None:
         """The slot of `node`'s latest complete tick."""
         tick = self.latest.get(node)
