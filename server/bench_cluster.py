@@ -137,7 +137,8 @@ async def _run(args: argparse.Namespace) -> int:
     with broker.Broker() as nats:
         print(
             f"cluster of {count} nodes over NATS ({nats.url}) against one server; "
-            f"{rounds} alternating rounds, medians",
+            f"{rounds} alternating throughput rounds, medians; "
+            f"{args.cluster_latency_rounds} alternating latency rounds, samples pooled",
             flush=True,
         )
         for per_node in args.cluster_characters:
