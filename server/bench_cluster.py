@@ -9,7 +9,9 @@ own on loopback, against one server process, in the same run.
 - latency: the `bench --server` latency scenario with its clients on node n0 and its
   characters pinned to n1, so that every BML is forwarded over NATS and every frame comes
   back over it; against one server (goal: p99 within 2 ms of the single server's, on the
-  client-observed figure, the one both setups measure alike).
+  client-observed figure, the one both setups measure alike). With it, one NATS crossing
+  between two processes (server/bench_hop.py): the block and its frame cross twice, the least
+  the cluster adds.
 Rounds alternate the single server and the cluster. Throughput quotes the medians of its
 rounds; latency pools the samples of its rounds (100 each) so that its p99 rests on more than
 one or two of them. Figures are wall-clock, depend on the machine, and are never asserted by
@@ -28,7 +30,7 @@ from collections.abc import AsyncIterator
 
 import numpy as np
 
-from server import bench_server
+from server import bench_hop, bench_server
 from server.bench_requests import pipelined, session
 from server.bench_server import _gaze, _get, _populate, serve_process
 from server.cluster import broker
@@ -174,6 +176,8 @@ async def _run(args: argparse.Namespace) -> int:
                     cluster_ms += samples
         gap = float(np.percentile(cluster_ms, 99) - np.percentile(single_ms, 99))
         verdict = "meets" if gap <= 2.0 else "misses"
+        crossings = await bench_hop.measure_crossings(nats.url)
+        least = 2.0 * float(np.percentile(crossings, 50))
         print(
             f"latency, client-observed (BML sent -> first moving frame decoded), 100 characters, "
             f"10 subscribers: one server {_p(single_ms)} ms; through node n0 for characters on "
@@ -181,6 +185,9 @@ async def _run(args: argparse.Namespace) -> int:
             f"  gateway tick {bench_server._p(health['tick_ms'])} ms (World.tick "
             f"{bench_server._p(health['world_ms'])}, streaming "
             f"{bench_server._p(health['stream_ms'])})",
+            f"  one NATS crossing between two processes idle between messages (nats-py publish "
+            f"-> subscription callback, {len(crossings)} at 60 Hz): {_p(crossings)} ms; a BML "
+            f"block crosses twice, so the cluster adds at least {least:.2f} ms (2 x p50)",
             sep="\n",
             flush=True,
         )
