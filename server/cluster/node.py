@@ -254,8 +254,8 @@ class ClusterNode:
         return merge([local, *remote], local.tick, local.time)
 
     async def wait_peers(self, slot: int, within: float) -> None:
-        """Waits (at most `within` s) until every node that owns characters has sent its tick
-        of `slot`, so that the merged frame shows them all at the same tick."""
+        """Waits (at most `within` s) until every live node whose latest frame had characters
+        has sent its tick of `slot`, so that the merged frame shows them all at the same tick."""
         owners = self.peers.owners() & self.membership.live
         deadline = time.monotonic() + within
         while any((self.peers.slot(n) or -1) < slot for n in owners):
